@@ -1,0 +1,18 @@
+"""Option types shared by every command (typer `Annotated` aliases)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+DataDir = Annotated[
+    Optional[Path],
+    typer.Option("--data-dir", help="Data folder (connectivity/, R2R/, ...). Default: $NAVCOT_DATA, else ./data."),
+]
+Split = Annotated[str, typer.Option("--split", help="Dataset split, e.g. train, val_seen, val_unseen, test.")]
+Dataset = Annotated[str, typer.Option("--dataset", help="r2r, r4r, rxr or reverie.")]
+Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a table.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
+Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]

@@ -1,0 +1,25 @@
+"""Where the R2R-family data lives: --data-dir, else $NAVCOT_DATA, else ./data.
+
+The layout is the official downloads' layout (connectivity/, R2R/, REVERIE/, captions/...).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .errors import NavcotError
+
+
+def resolve_data_dir(data_dir: str | os.PathLike | None = None) -> Path:
+    if data_dir is not None:
+        return Path(data_dir)
+    env = os.environ.get("NAVCOT_DATA")
+    return Path(env) if env else Path("data")
+
+
+def require(path: Path, what: str) -> Path:
+    """Return `path` if it exists, else a clear error saying what was expected there."""
+    if not path.exists():
+        raise NavcotError(f"{what} not found: {path} (set --data-dir or $NAVCOT_DATA)")
+    return path

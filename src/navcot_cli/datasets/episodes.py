@@ -1,0 +1,34 @@
+"""One episode record for every dataset of the R2R family."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass
+class Episode:
+    instr_id: str  # unique per instruction, e.g. R2R f"{path_id}_{j}"
+    scan: str
+    path: list[str] | None  # ground-truth viewpoints (only the start for test splits)
+    heading: float  # start heading, radians
+    instruction: str
+    dataset: str = "r2r"
+    path_id: Any = None
+    extras: dict = field(default_factory=dict)  # dataset-specific: distance, objId, language, ...
+    goals: list[str] | None = None  # success targets; None means the last path viewpoint
+
+    @property
+    def start(self) -> str:
+        return self.path[0]
+
+    @property
+    def has_ground_truth(self) -> bool:
+        return self.path is not None and len(self.path) > 1
+
+    @property
+    def goal_viewpoints(self) -> list[str]:
+        return list(self.goals) if self.goals else [self.path[-1]]
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,38 @@
+"""Shared fixtures. Real-data tests read ../shared/data (or $NAVCOT_DATA) and skip when absent."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURES = Path(__file__).parent / "fixtures"
+
+
+def _find_data() -> Path | None:
+    env = os.environ.get("NAVCOT_DATA")
+    candidates = [Path(env)] if env else []
+    candidates += [REPO.parent / "shared" / "data", REPO.parent.parent / "shared" / "data"]
+    for c in candidates:
+        if (c / "connectivity").is_dir():
+            return c
+    return None
+
+
+REAL_DATA = _find_data()
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    if REAL_DATA is None:
+        pytest.skip("real R2R data not found: set NAVCOT_DATA or place it at ../shared/data")
+    return REAL_DATA
+
+
+@pytest.fixture(scope="session")
+def graphs(data_dir):
+    from navcot_cli.env import NavGraphs
+
+    return NavGraphs.from_data_dir(data_dir)

@@ -5,9 +5,9 @@ either lists the other as `unobstructed` (the simulator's and networkx's
 undirected reading); its weight is the 3-D distance between the camera
 positions (pose[3], pose[7], pose[11]). All-pairs shortest distances and
 predecessors come from one scipy Dijkstra call per scan, on first use, and
-stay cached: the largest scan has 345 viewpoints, so the cache for all 90
-scans is about 10 MB (dense float64 distances + int32 predecessors; sum of
-N^2 over scans is ~0.9 M cells) and takes well under a second to build.
+stay cached: the largest scan has 348 viewpoints, so the cache for all 90
+scans is about 20 MB (dense float64 distances + int32 predecessors over 1.7 M
+cells) and takes about 0.4 s to build (plus 0.2 s to read the JSON).
 """
 
 from __future__ import annotations

@@ -42,7 +42,10 @@ for _name in ("score", "data", "text", "labelling", "finetune", "rollout", "repo
 
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        # standalone_mode=False makes click *return* typer.Exit's code instead of exiting.
+        rc = app(standalone_mode=False)
+        if isinstance(rc, int) and rc:
+            sys.exit(rc)
     except NavcotError as e:
         if os.environ.get("NAVCOT_DEBUG"):
             raise

@@ -1,0 +1,104 @@
+"""REVERIE v1/v2: `REVERIE/{v1,v2}/REVERIE_{split}.json` plus `REVERIE/BBox.tar.gz`.
+
+An entry `{id, scan, path, heading, objId, instructions}` gives one episode per
+instruction, instr_id = f"{id}_{j}" (HAMT/DUET). Success is reaching any
+viewpoint from which the target object is visible: a viewpoint counts when its
+BBox file `{scan}_{vp}.json` lists objId with a non-empty `visible_pos`
+(DUET `reverie/data_utils.py::load_obj2vps`). The tar is read in place, never
+extracted, and its object -> viewpoints index is cached per process.
+
+Split names: "val_unseen" reads v2 when present, else v1; "v1/val_unseen" or
+"v2/val_unseen" pick a version.
+"""
+
+from __future__ import annotations
+
+import json
+import tarfile
+from functools import lru_cache
+from pathlib import Path
+
+from ..errors import NavcotError
+from ..jsonl import load_json
+from .episodes import Episode
+
+REVERIE_FIELDS = ("id", "scan", "path", "heading", "instructions")
+
+
+def reverie_file(data_dir: Path, split: str) -> Path:
+    version, _, name = split.rpartition("/")
+    root = Path(data_dir) / "REVERIE"
+    if version:
+        if version not in ("v1", "v2"):
+            raise NavcotError(f"unknown REVERIE version {version!r} in split {split!r} (v1 or v2)")
+        return root / version / f"REVERIE_{name}.json"
+    for v in ("v2", "v1"):
+        p = root / v / f"REVERIE_{name}.json"
+        if p.exists():
+            return p
+    return root / "v2" / f"REVERIE_{name}.json"
+
+
+@lru_cache(maxsize=4)
+def object_viewpoints(bbox_tar: Path) -> dict[str, frozenset[str]]:
+    """{f"{scan}_{objId}": viewpoints where the object is visible} from the BBox tar."""
+    if not bbox_tar.exists():
+        raise NavcotError(f"REVERIE object boxes not found: {bbox_tar}")
+    index: dict[str, set[str]] = {}
+    try:
+        with tarfile.open(bbox_tar, "r:*") as tar:
+            for member in tar:
+                if not member.isfile() or not member.name.endswith(".json"):
+                    continue
+                scan = Path(member.name).stem.split("_")[0]
+                f = tar.extractfile(member)
+                try:
+                    data = json.load(f)
+                except json.JSONDecodeError as e:
+                    raise NavcotError(f"{bbox_tar}:{member.name}:{e.lineno}: not valid JSON ({e.msg})") from None
+                for vp, objects in data.items():
+                    for obj_id, info in objects.items():
+                        if info.get("visible_pos"):
+                            index.setdefault(f"{scan}_{obj_id}", set()).add(vp)
+    except (tarfile.TarError, EOFError, OSError) as e:
+        raise NavcotError(f"{bbox_tar}: cannot read the tar archive ({e})") from None
+    return {k: frozenset(v) for k, v in index.items()}
+
+
+def load_reverie(data_dir: Path, split: str) -> list[Episode]:
+    path = reverie_file(data_dir, split)
+    if not path.exists():
+        raise NavcotError(f"REVERIE split {split!r} not found: {path}")
+    entries = load_json(path)
+    if not isinstance(entries, list):
+        raise NavcotError(f"{path}: expected a JSON list of REVERIE entries")
+    obj2vps = None
+    out = []
+    for i, item in enumerate(entries, 1):
+        for f in REVERIE_FIELDS:
+            if f not in item:
+                raise NavcotError(f"{path}:{i}: field '{f}' is missing (entry {i})")
+        goals = None
+        if "objId" in item:  # test splits have no target
+            if obj2vps is None:
+                obj2vps = object_viewpoints(Path(data_dir) / "REVERIE" / "BBox.tar.gz")
+            key = f"{item['scan']}_{item['objId']}"
+            if key not in obj2vps:
+                raise NavcotError(f"{path}:{i}: field 'objId': object {key} is visible from no viewpoint in BBox")
+            goals = sorted(obj2vps[key])
+        extras = {k: v for k, v in item.items() if k not in REVERIE_FIELDS}
+        for j, instr in enumerate(item["instructions"]):
+            out.append(
+                Episode(
+                    instr_id=f"{item['id']}_{j}",
+                    scan=item["scan"],
+                    path=list(item["path"]),
+                    heading=float(item["heading"]),
+                    instruction=instr,
+                    dataset="reverie",
+                    path_id=item.get("path_id", item["id"]),
+                    extras=extras,
+                    goals=goals,
+                )
+            )
+    return out

@@ -1,0 +1,145 @@
+"""Per-episode navigation metrics with the HAMT/DUET evaluation definitions.
+
+All functions take `dist`, an (N, N) matrix of shortest-path distances in metres
+(`ScanGraph.distances`), and paths as lists of integer node indices into it, so
+the same code scores a Matterport scan or a toy grid in the tests.
+
+Definitions (cshizhe/VLN-HAMT, VLN-DUET `r2r/env.py::_eval_item`, `eval_utils.py`;
+google-research `r4r/dtw.py`, `r4r/cls.py`):
+- TL  = sum of shortest distances between consecutive predicted viewpoints.
+- NE  = shortest distance from the final viewpoint to the goal.
+- OSR = some viewpoint of the trajectory is < 3 m from the goal.
+- SR  = NE < 3 m.
+- SPL = SR * L / max(TL, L, 0.01), L = length of the ground-truth path (HAMT/DUET);
+  the Anderson et al. `eval.py` convention instead uses L = shortest distance
+  start -> goal and max(TL, L) (`spl_convention="anderson"`).
+- nDTW = exp(-DTW / (3 m * |reference|)), SDTW = SR * nDTW.
+- CLS = PC * LS with PC = mean_u exp(-min_v d(u, v) / 3 m), LS = EL / (EL + |EL - TL|),
+  EL = PC * length(reference).
+Rates come back as fractions here; the scorer reports means in percent.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+SUCCESS_M = 3.0  # the R2R success radius and the nDTW/CLS threshold
+SPL_CONVENTIONS = ("hamt", "anderson")
+METRIC_KEYS = ("tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw")
+
+
+def path_length(dist, path: Sequence[int]) -> float:
+    """Sum of graph distances between consecutive nodes (TL, and the reference length)."""
+    if len(path) < 2:
+        return 0.0
+    return float(np.asarray(dist)[list(path[:-1]), list(path[1:])].sum())
+
+
+def _dtw_from_cost(cost: list[list[float]]) -> float:
+    """DTW over a (P, R) local-cost table, one DP row at a time."""
+    m = len(cost[0])
+    prev = [0.0] + [math.inf] * m  # row i-1 of the (P+1, R+1) DP matrix
+    for row in cost:
+        cur = [math.inf] * (m + 1)
+        for j in range(1, m + 1):
+            cur[j] = row[j - 1] + min(prev[j], cur[j - 1], prev[j - 1])
+        prev = cur
+    return prev[m]
+
+
+def _cls_from(pr: list[list[float]], ref_len: float, pred_len: float, threshold: float) -> float:
+    """CLS from the (P, R) distance table and both path lengths."""
+    coverage = sum(math.exp(-min(col) / threshold) for col in zip(*pr)) / len(pr[0])
+    expected = coverage * ref_len
+    denom = expected + abs(expected - pred_len)
+    # r4r/cls.py divides without a guard; 0/0 only when both paths have length 0.
+    return coverage * (expected / denom if denom > 0 else 1.0)
+
+
+def _table(dist, rows: Sequence[int], cols: Sequence[int]) -> list[list[float]]:
+    return np.asarray(dist)[np.ix_(list(rows), list(cols))].tolist()
+
+
+def dtw(dist, prediction: Sequence[int], reference: Sequence[int]) -> float:
+    """Dynamic time warping cost with graph distance as the local cost."""
+    return _dtw_from_cost(_table(dist, prediction, reference))
+
+
+def ndtw(dist, prediction, reference, threshold: float = SUCCESS_M) -> float:
+    return math.exp(-dtw(dist, prediction, reference) / (threshold * len(reference)))
+
+
+def cls(dist, prediction, reference, threshold: float = SUCCESS_M) -> float:
+    pr = _table(dist, prediction, reference)
+    return _cls_from(pr, path_length(dist, reference), path_length(dist, prediction), threshold)
+
+
+@dataclass(frozen=True)
+class EpisodeScores:
+    tl: float
+    ne: float
+    osr: float
+    sr: float
+    spl: float
+    cls: float
+    ndtw: float
+    sdtw: float
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in METRIC_KEYS}
+
+
+def score_episode(
+    dist,
+    prediction: Sequence[int],
+    reference: Sequence[int],
+    goals: Sequence[int] | None = None,
+    spl_convention: str = "hamt",
+    threshold: float = SUCCESS_M,
+) -> EpisodeScores:
+    """All metrics for one episode (rates as 0/1 fractions).
+
+    `goals` (REVERIE): success means stopping *at* one of these viewpoints and
+    oracle success visiting one (DUET `reverie/env.py`); NE is then the distance
+    to the nearest goal. Without goals the goal is reference[-1].
+    """
+    if spl_convention not in SPL_CONVENTIONS:
+        raise ValueError(f"spl_convention must be one of {SPL_CONVENTIONS}")
+    # One (P, R) table of graph distances serves DTW, CLS, NE and OSR; the
+    # arithmetic is plain Python because episodes are short (P, R ~ 5-30).
+    pr = _table(dist, prediction, reference)
+    tl = path_length(dist, prediction)
+    ref_len = path_length(dist, reference)
+    if goals:
+        goal_set = set(goals)
+        ne = min(_table(dist, prediction[-1:], sorted(goal_set))[0])
+        sr = float(prediction[-1] in goal_set)
+        osr = float(any(v in goal_set for v in prediction))
+    else:
+        ne = pr[-1][-1]
+        sr = float(ne < threshold)
+        osr = float(min(row[-1] for row in pr) < threshold)
+    if spl_convention == "hamt":
+        spl = sr * ref_len / max(tl, ref_len, 0.01)
+    else:
+        sp = float(dist[reference[0]][reference[-1]])
+        spl = sr * sp / max(tl, sp) if max(tl, sp) > 0 else sr
+    nd = math.exp(-_dtw_from_cost(pr) / (threshold * len(reference)))
+    return EpisodeScores(
+        tl=tl, ne=float(ne), osr=osr, sr=sr, spl=spl, cls=_cls_from(pr, ref_len, tl, threshold), ndtw=nd, sdtw=sr * nd
+    )
+
+
+def summarize(per_episode: list[EpisodeScores]) -> dict:
+    """Means over episodes: TL and NE in metres, everything else in percent."""
+    n = len(per_episode)
+    out = {}
+    for k in METRIC_KEYS:
+        mean = sum(getattr(s, k) for s in per_episode) / n if n else 0.0
+        out[k] = mean if k in ("tl", "ne") else 100.0 * mean
+    out["episodes"] = n
+    return out

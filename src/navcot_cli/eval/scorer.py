@@ -1,0 +1,155 @@
+"""Score a predictions file against a split: validate every record, then the HAMT/DUET metrics.
+
+Reads the standard R2R submission format (a JSON list, or JSON lines, of
+`{"instr_id", "trajectory": [[viewpoint, heading, elevation], ...]}`); a
+trajectory may also be a plain list of viewpoints, or DUET's list of per-step
+viewpoint lists. Consecutive repeats of a viewpoint (turns in place, as the
+simulator logs them) collapse to one: they add no length, and DTW would
+otherwise charge each repeat.
+
+Every problem is one `NavcotError` naming the file, line (list item number
+for a JSON list) and record, raised before anything is written.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..datadir import require
+from ..datasets import load_episodes
+from ..datasets.episodes import Episode
+from ..env.graph import NavGraphs
+from ..errors import NavcotError, where
+from ..jsonl import read_json_or_jsonl, write_jsonl
+from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_episode, summarize
+
+
+@dataclass(frozen=True)
+class ScoreConfig:
+    dataset: str = "r2r"
+    split: str = "val_unseen"
+    allow_teleport: bool = False  # accept jumps between non-adjacent viewpoints (TL then uses graph distance)
+    spl_convention: str = "hamt"  # "hamt" (HAMT/DUET) or "anderson" (Matterport3DSimulator eval.py)
+
+
+@dataclass
+class Prediction:
+    lineno: int
+    instr_id: str
+    viewpoints: list[str]  # consecutive repeats collapsed
+
+
+_NUMBER = (float, int)  # exact types: JSON numbers decode to these (and bool is excluded)
+
+
+def _steps_to_viewpoints(traj, loc: str) -> list[str]:
+    """Flatten any accepted trajectory form into the visited viewpoints."""
+    if not isinstance(traj, list):
+        raise NavcotError(f"{loc}: trajectory must be a list, got {type(traj).__name__}")
+    if not traj:
+        raise NavcotError(f"{loc}: trajectory is empty (it must at least contain the start viewpoint)")
+    out: list[str] = []
+    for k, step in enumerate(traj):
+        if type(step) is str:  # plain viewpoint list
+            out.append(step)
+        elif type(step) in (list, tuple) and step and type(step[0]) is str:
+            if len(step) == 3 and type(step[1]) in _NUMBER and type(step[2]) in _NUMBER:
+                out.append(step[0])  # [viewpoint, heading, elevation]: the common case, checked first
+            elif all(type(x) is str for x in step):  # per-step viewpoint list (DUET)
+                out.extend(step)
+            else:
+                raise NavcotError(f"{loc}: step {k} must be [viewpoint, heading, elevation] or a list of viewpoints")
+        else:
+            raise NavcotError(f"{loc}: step {k} is not a viewpoint id, [viewpoint, heading, elevation] or viewpoint list")
+    return [v for i, v in enumerate(out) if i == 0 or v != out[i - 1]]
+
+
+def load_predictions(path: Path) -> list[Prediction]:
+    """Parse and shape-check a predictions file; duplicates are an error."""
+    preds: list[Prediction] = []
+    first_line: dict[str, int] = {}
+    for lineno, rec in read_json_or_jsonl(path):
+        if not isinstance(rec, dict):
+            raise NavcotError(f"{where(path, lineno)}: expected an object with instr_id and trajectory, got {type(rec).__name__}")
+        for field in ("instr_id", "trajectory"):
+            if field not in rec:
+                raise NavcotError(f"{where(path, lineno, field)} is missing")
+        instr_id = rec["instr_id"]
+        if not isinstance(instr_id, (str, int)) or isinstance(instr_id, bool):
+            raise NavcotError(f"{where(path, lineno, 'instr_id')} must be a string")
+        instr_id = str(instr_id)
+        if instr_id in first_line:
+            raise NavcotError(
+                f"{where(path, lineno, 'instr_id')}: duplicate instr_id {instr_id!r} (first at line {first_line[instr_id]})"
+            )
+        first_line[instr_id] = lineno
+        loc = f"{where(path, lineno, 'trajectory')} (instr_id {instr_id})"
+        preds.append(Prediction(lineno, instr_id, _steps_to_viewpoints(rec["trajectory"], loc)))
+    return preds
+
+
+def _check_and_index(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Path, allow_teleport: bool) -> list[int]:
+    g = graphs[ep.scan]
+    loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
+    idx = []
+    for vp in pred.viewpoints:
+        i = g.index.get(vp) if isinstance(vp, str) else None
+        if i is None:
+            raise NavcotError(f"{loc}: unknown viewpoint {vp!r} in scan {ep.scan}")
+        idx.append(i)
+    if pred.viewpoints[0] != ep.path[0]:
+        raise NavcotError(f"{loc}: starts at {pred.viewpoints[0]}, but the episode starts at {ep.path[0]}")
+    if not allow_teleport:
+        for a, b in zip(idx[:-1], idx[1:]):
+            if b not in g.neighbors[a]:
+                raise NavcotError(
+                    f"{loc}: moves from {g.ids[a]} to {g.ids[b]}, which are not adjacent (use --allow-teleport to accept)"
+                )
+    return idx
+
+
+def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[dict]]:
+    """(summary, per-episode rows) for a predictions file; rates in percent."""
+    if config.spl_convention not in SPL_CONVENTIONS:
+        raise NavcotError(f"unknown SPL convention {config.spl_convention!r} (choose from {', '.join(SPL_CONVENTIONS)})")
+    predictions, data_dir = Path(predictions), Path(data_dir)
+    require(data_dir, "data folder")
+    graphs = NavGraphs.from_data_dir(data_dir)
+    preds = load_predictions(predictions)
+    episodes = {e.instr_id: e for e in load_episodes(data_dir, config.dataset, config.split)}
+    if episodes and not any(e.has_ground_truth for e in episodes.values()):
+        raise NavcotError(f"{config.dataset} {config.split} has no ground-truth paths to score against")
+    for p in preds:
+        if p.instr_id not in episodes:
+            raise NavcotError(
+                f"{where(predictions, p.lineno, 'instr_id')}: unknown instr_id {p.instr_id!r} for {config.dataset} {config.split}"
+            )
+    missing = sorted(set(episodes) - {p.instr_id for p in preds})
+    if missing:
+        shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
+        raise NavcotError(f"{predictions}: {len(missing)} of {len(episodes)} episodes have no prediction ({shown})")
+
+    rows, scores = [], []
+    for p in preds:
+        ep = episodes[p.instr_id]
+        g = graphs[ep.scan]
+        pred_idx = _check_and_index(p, ep, graphs, predictions, config.allow_teleport)
+        ref_idx = [g.ix(v) for v in ep.path]
+        goals = [g.ix(v) for v in ep.goals] if ep.goals else None
+        s = score_episode(g.distances, pred_idx, ref_idx, goals=goals, spl_convention=config.spl_convention)
+        scores.append(s)
+        row = {"instr_id": p.instr_id}
+        for k in METRIC_KEYS:
+            v = getattr(s, k)
+            row[k] = v if k in ("tl", "ne") else 100.0 * v
+        rows.append(row)
+    return summarize(scores), rows
+
+
+def run_score(predictions: Path, data_dir: Path, config: ScoreConfig, per_episode: Path | None = None) -> dict:
+    """Score and, when asked, write one JSON line per episode (atomically, only after all checks pass)."""
+    summary, rows = score_predictions(predictions, data_dir, config)
+    if per_episode is not None:
+        write_jsonl(per_episode, rows)
+    return summary

@@ -1,0 +1,131 @@
+"""Metrics against google-research r4r docstrings and hand-worked examples."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from navcot_cli.eval.metrics import cls, dtw, ndtw, path_length, score_episode, summarize
+
+
+# --- r4r docstrings: networkx.grid_graph([3, 4]) with unit edges --------------
+# Its nodes are (x, y), x in 0..3, y in 0..2; shortest distance = Manhattan.
+GRID = [(x, y) for x in range(4) for y in range(3)]
+GIX = {n: i for i, n in enumerate(GRID)}
+GRID_D = np.array([[abs(a[0] - b[0]) + abs(a[1] - b[1]) for b in GRID] for a in GRID], dtype=float)
+
+
+def g(nodes):
+    return [GIX[n] for n in nodes]
+
+
+def test_r4r_dtw_docstring():
+    prediction = g([(0, 0), (1, 0), (2, 0), (3, 0)])
+    reference = g([(0, 0), (1, 0), (2, 1), (3, 2)])
+    assert np.isclose(dtw(GRID_D, prediction, reference), 3.0)
+    assert np.isclose(ndtw(GRID_D, prediction, reference), 0.77880078307140488)
+    s = score_episode(GRID_D, prediction, reference)
+    assert np.isclose(s.sdtw, 0.77880078307140488)  # final distance 2 m < 3 m: success
+    assert np.isclose(score_episode(GRID_D, prediction[:2], reference).sdtw, 0.0)
+
+
+def test_r4r_cls_docstring():
+    reference = g([(0, 0), (1, 0), (1, 1), (2, 1), (2, 2), (3, 2)])
+    assert np.isclose(cls(GRID_D, reference, reference), 1.0)
+    # The docstring calls cls(reference, prediction) on a CLS(prediction, reference)
+    # signature; we keep its argument order to reproduce its numbers.
+    prediction = g([(0, 0), (0, 1), (1, 1), (2, 1), (3, 1), (3, 2)])
+    assert np.isclose(cls(GRID_D, reference, prediction), 0.81994915125863865)
+    prediction = g([(0, 1), (1, 1), (2, 1), (3, 1)])
+    assert np.isclose(cls(GRID_D, reference, prediction), 0.44197196102702557)
+
+
+# --- hand-worked: five viewpoints on a line, 2 m apart ------------------------
+X = np.array([0.0, 2.0, 4.0, 6.0, 8.0])
+LINE_D = np.abs(X[:, None] - X[None, :])
+
+
+def test_overshoot_by_one_step():
+    s = score_episode(LINE_D, [0, 1, 2, 3], [0, 1, 2])
+    assert s.tl == pytest.approx(6.0)
+    assert s.ne == pytest.approx(2.0)
+    assert (s.sr, s.osr) == (1.0, 1.0)
+    assert s.spl == pytest.approx(4 / 6)  # reference length 4 over max(TL 6, 4)
+    # DTW: 0-0, 1-1, 2-2, 3-2 -> cost 2; nDTW = exp(-2 / (3 * 3)).
+    assert s.ndtw == pytest.approx(math.exp(-2 / 9))
+    assert s.sdtw == pytest.approx(math.exp(-2 / 9))
+    # CLS: every reference node visited (PC = 1), LS = 4 / (4 + |4 - 6|).
+    assert s.cls == pytest.approx(4 / 6)
+
+
+def test_failure_keeps_oracle_success():
+    s = score_episode(LINE_D, [0, 1, 2, 3, 4], [0, 1, 2])
+    assert s.ne == pytest.approx(4.0)
+    assert (s.sr, s.osr, s.spl, s.sdtw) == (0.0, 1.0, 0.0, 0.0)
+    # DTW 2 + 4 = 6; coverage 1; LS = 4 / (4 + 4).
+    assert s.ndtw == pytest.approx(math.exp(-6 / 9))
+    assert s.cls == pytest.approx(0.5)
+
+
+def test_partial_coverage_cls():
+    # Stop at the start: ref nodes at 0, 2, 4 m from it -> PC = (1 + e^{-2/3} + e^{-4/3}) / 3.
+    s = score_episode(LINE_D, [0], [0, 1, 2])
+    pc = (1 + math.exp(-2 / 3) + math.exp(-4 / 3)) / 3
+    el = pc * 4
+    assert s.cls == pytest.approx(pc * el / (el + el))
+    assert s.tl == 0.0 and s.ne == pytest.approx(4.0) and s.sr == 0.0
+    assert s.ndtw == pytest.approx(math.exp(-6 / 9))  # 0 + 2 + 4
+
+
+def test_spl_conventions_differ_on_a_detour_reference():
+    reference = [0, 1, 0, 1, 2]  # 8 m long, shortest start-goal 4 m
+    pred = [0, 1, 2, 3, 2]  # 8 m
+    assert path_length(LINE_D, reference) == pytest.approx(8.0)
+    assert score_episode(LINE_D, pred, reference).spl == pytest.approx(1.0)  # 8 / max(8, 8)
+    assert score_episode(LINE_D, pred, reference, spl_convention="anderson").spl == pytest.approx(0.5)  # 4 / 8
+
+
+def test_goal_viewpoints_need_arrival_not_proximity():
+    # REVERIE: within 3 m is not enough; the goal set decides.
+    near = score_episode(LINE_D, [0, 1, 2], [0, 1, 2, 3], goals=[3])
+    assert (near.sr, near.osr) == (0.0, 0.0) and near.ne == pytest.approx(2.0)
+    passed = score_episode(LINE_D, [0, 1, 2, 3, 2], [0, 1, 2, 3], goals=[3])
+    assert (passed.sr, passed.osr) == (0.0, 1.0)
+    at = score_episode(LINE_D, [0, 1, 2, 3], [0, 1, 2, 3], goals=[3, 4])
+    assert (at.sr, at.spl, at.ne) == (1.0, 1.0, 0.0)
+
+
+def test_summary_in_percent():
+    a = score_episode(LINE_D, [0, 1, 2], [0, 1, 2])
+    b = score_episode(LINE_D, [0, 1, 2, 3, 4], [0, 1, 2])
+    out = summarize([a, b])
+    assert list(out) == ["tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw", "episodes"]
+    assert out["sr"] == pytest.approx(50.0) and out["osr"] == pytest.approx(100.0)
+    assert out["tl"] == pytest.approx((4 + 8) / 2) and out["ne"] == pytest.approx(2.0)
+    assert out["episodes"] == 2
+
+
+def test_matches_networkx_reference_on_a_real_scan(graphs):
+    nx = pytest.importorskip("networkx")
+    g = graphs["2azQ1b91cZZ"]
+    G = nx.Graph()
+    for i, nbrs in enumerate(g.neighbors):
+        for j in nbrs:
+            G.add_edge(g.ids[i], g.ids[j], weight=g.edge_length(g.ids[i], g.ids[j]))
+    sd = dict(nx.all_pairs_dijkstra_path_length(G))
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a, b, c = (g.ids[k] for k in rng.choice(len(g.ids), 3, replace=False))
+        ref = nx.shortest_path(G, a, b, weight="weight")
+        pred = nx.shortest_path(G, a, c, weight="weight")
+        # DUET eval_utils.cal_dtw / cal_cls, written out with networkx distances.
+        m = np.full((len(pred) + 1, len(ref) + 1), np.inf)
+        m[0, 0] = 0
+        for i in range(1, len(pred) + 1):
+            for j in range(1, len(ref) + 1):
+                m[i, j] = sd[pred[i - 1]][ref[j - 1]] + min(m[i - 1, j], m[i, j - 1], m[i - 1, j - 1])
+        s = score_episode(g.distances, [g.ix(v) for v in pred], [g.ix(v) for v in ref])
+        assert s.ndtw == pytest.approx(np.exp(-m[-1, -1] / (3 * len(ref))))
+        assert s.ne == pytest.approx(sd[pred[-1]][ref[-1]])

@@ -1,0 +1,234 @@
+"""`navcot score` and `navcot data ...` driven from the command line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import pytest
+
+KEYS = ["tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw", "episodes"]
+
+
+@dataclass
+class Result:
+    returncode: int
+    stdout: str
+    stderr: str
+
+
+def navcot_shell(*args):
+    """The real console entry point in a fresh interpreter (slow: used sparingly)."""
+    return subprocess.run(
+        [sys.executable, "-c", "from navcot_cli.cli import main; main()", *map(str, args)],
+        capture_output=True, text=True, env={"PATH": "/usr/bin:/bin", "NAVCOT_DATA": "/nonexistent"},
+    )
+
+
+@pytest.fixture()
+def navcot(capsys, monkeypatch):
+    """`navcot ARGS` in-process through the same `main()` (error handling included)."""
+    monkeypatch.setenv("NAVCOT_DATA", "/nonexistent")
+    monkeypatch.setenv("COLUMNS", "200")
+    monkeypatch.delenv("NAVCOT_DEBUG", raising=False)
+
+    def run(*args):
+        from navcot_cli.cli import main
+
+        capsys.readouterr()
+        monkeypatch.setattr(sys, "argv", ["navcot", *map(str, args)])
+        code = 0
+        try:
+            main()
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        out = capsys.readouterr()
+        return Result(code, out.out, out.err)
+
+    return run
+
+
+def one_line_error(r, *needles):
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: "), r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def oracle_file(data_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("oracle") / "oracle.json"
+    r = navcot_shell("data", "oracle", "--split", "val_unseen", "--out", out, "--data-dir", data_dir)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_oracle_scores_perfectly(data_dir, oracle_file, tmp_path, navcot):
+    per = tmp_path / "per.jsonl"
+    r = navcot("score", oracle_file, "--split", "val_unseen", "--data-dir", data_dir, "--json", "--per-episode", per)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert list(out) == KEYS
+    assert (out["sr"], out["spl"], out["ne"], out["osr"], out["episodes"]) == (100.0, 100.0, 0.0, 100.0, 2349)
+    rows = [json.loads(line) for line in per.read_text().splitlines()]
+    assert len(rows) == 2349 and list(rows[0]) == ["instr_id"] + KEYS[:-1]
+    assert sum(r["ndtw"] for r in rows) / len(rows) == pytest.approx(out["ndtw"])
+
+
+def test_simulator_log_with_turns_in_place_scores_perfectly(data_dir, navcot):
+    log = data_dir / "R2R" / "agents" / "val_unseen_shortest_agent.json"
+    traj = json.loads(log.read_text())
+    assert any(a[0] == b[0] for t in traj for a, b in zip(t["trajectory"], t["trajectory"][1:]))  # repeats exist
+    r = navcot_shell("score", log, "--split", "val_unseen", "--data-dir", data_dir, "--json")
+    out = json.loads(r.stdout)
+    assert (out["sr"], out["spl"], out["ne"], out["episodes"]) == (100.0, 100.0, 0.0, 2349)
+
+
+def test_table_output_and_other_trajectory_forms(data_dir, oracle_file, tmp_path, navcot):
+    preds = json.loads(oracle_file.read_text())
+    plain = tmp_path / "plain.jsonl"  # JSON lines, plain viewpoint lists
+    plain.write_text("".join(json.dumps({"instr_id": p["instr_id"], "trajectory": [s[0] for s in p["trajectory"]]}) + "\n" for p in preds))
+    steps = tmp_path / "steps.json"  # DUET: per-step viewpoint lists
+    steps.write_text(json.dumps([{"instr_id": p["instr_id"], "trajectory": [[s[0]] for s in p["trajectory"]]} for p in preds]))
+    ref = json.loads(navcot("score", oracle_file, "--split", "val_unseen", "--data-dir", data_dir, "--json").stdout)
+    for f in (plain, steps):
+        r = navcot("score", f, "--split", "val_unseen", "--data-dir", data_dir, "--json")
+        assert json.loads(r.stdout) == ref, r.stderr
+    r = navcot("score", oracle_file, "--split", "val_unseen", "--data-dir", data_dir)
+    assert r.returncode == 0 and "SPL" in r.stdout and "nDTW" in r.stdout and "100.00" in r.stdout
+
+
+# --- bad input: a tiny two-path split beside the real graphs -----------------
+@pytest.fixture()
+def tiny(data_dir, tmp_path):
+    d = tmp_path / "data"
+    (d / "R2R").mkdir(parents=True)
+    (d / "connectivity").symlink_to(data_dir / "connectivity")
+    entries = json.loads((data_dir / "R2R" / "R2R_val_unseen.json").read_text())[:2]
+    for e in entries:
+        e["instructions"] = e["instructions"][:1]
+    (d / "R2R" / "R2R_tiny.json").write_text(json.dumps(entries))
+    good = [{"instr_id": f"{e['path_id']}_0", "trajectory": [[v, 0.0, 0.0] for v in e["path"]]} for e in entries]
+    return d, entries, good
+
+
+def _score(navcot, d, preds, tmp_path, *extra, raw=None):
+    f = tmp_path / "preds.json"
+    f.write_text(raw if raw is not None else json.dumps(preds))
+    return navcot("score", f, "--split", "tiny", "--data-dir", d, "--json", *extra), f
+
+
+def test_tiny_good_predictions_pass(tiny, tmp_path, navcot):
+    d, _, good = tiny
+    r, _ = _score(navcot, d, good, tmp_path)
+    assert r.returncode == 0 and json.loads(r.stdout)["episodes"] == 2
+
+
+def test_bad_predictions_give_one_line_errors(tiny, tmp_path, navcot):
+    d, entries, good = tiny
+    start, second = entries[0]["path"][0], entries[0]["path"][1]
+    far = entries[0]["path"][-1]
+    cases = {
+        "missing": (good[:1], ["1 of 2 episodes have no prediction"]),
+        "duplicate": (good + good[:1], ["preds.json:3", "duplicate instr_id", "first at line 1"]),
+        "unknown id": (good + [{"instr_id": "999999_0", "trajectory": [start]}], ["preds.json:3", "unknown instr_id '999999_0'"]),
+        "unknown vp": ([{**good[0], "trajectory": [start, "nope"]}, good[1]], ["preds.json:1", "unknown viewpoint 'nope'"]),
+        "teleport": ([{**good[0], "trajectory": [start, far]}, good[1]], ["preds.json:1", "not adjacent", "--allow-teleport"]),
+        "empty": ([{**good[0], "trajectory": []}, good[1]], ["preds.json:1", "trajectory is empty"]),
+        "not a list": ([{**good[0], "trajectory": "abc"}, good[1]], ["preds.json:1", "must be a list"]),
+        "bad step": ([{**good[0], "trajectory": [[start, "x", 1.0, 2]]}, good[1]], ["step 0"]),
+        "wrong start": ([{**good[0], "trajectory": [second]}, good[1]], ["episode starts at"]),
+        "no field": ([{"instr_id": good[0]["instr_id"]}, good[1]], ["preds.json:1", "field 'trajectory' is missing"]),
+        "not object": ([5, good[1]], ["preds.json:1", "expected an object"]),
+    }
+    for name, (preds, needles) in cases.items():
+        r, _ = _score(navcot, d, preds, tmp_path)
+        one_line_error(r, *needles)
+    text = json.dumps(good)
+    one_line_error(_score(navcot, d, None, tmp_path, raw=text[: len(text) // 2])[0], "preds.json", "not valid JSON")
+    one_line_error(_score(navcot, d, None, tmp_path, raw='{"instr_id": 1}\nnot json\n')[0], "preds.json:2", "not valid JSON")
+
+
+def test_allow_teleport_accepts_jumps(tiny, tmp_path, navcot):
+    d, entries, good = tiny
+    jump = [{**good[0], "trajectory": [entries[0]["path"][0], entries[0]["path"][-1]]}, good[1]]
+    r, _ = _score(navcot, d, jump, tmp_path, "--allow-teleport")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["sr"] == 100.0
+
+
+def test_missing_files_and_no_partial_output(tiny, tmp_path, navcot):
+    d, _, good = tiny
+    one_line_error(navcot("score", tmp_path / "absent.json", "--split", "tiny", "--data-dir", d), "absent.json", "not found")
+    f = tmp_path / "p.json"
+    f.write_text(json.dumps(good))
+    one_line_error(navcot("score", f, "--split", "tiny", "--data-dir", tmp_path / "nodata"), "nodata", "not found")
+    one_line_error(navcot("score", f, "--split", "tiny"), "/nonexistent")  # $NAVCOT_DATA points nowhere
+    one_line_error(navcot("score", f, "--split", "nosuch", "--data-dir", d), "R2R_nosuch.json")
+    per = tmp_path / "per.jsonl"
+    r = navcot("score", f, "--split", "tiny", "--data-dir", d, "--spl-convention", "odd", "--per-episode", per)
+    one_line_error(r, "unknown SPL convention")
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(good[:1]))
+    one_line_error(navcot("score", bad, "--split", "tiny", "--data-dir", d, "--per-episode", per))
+    assert not per.exists()
+
+
+def test_data_check_and_make_r4r(data_dir, tmp_path, navcot):
+    r = navcot("data", "check", "--data-dir", data_dir, "--split", "val_unseen", "--json")
+    assert r.returncode == 0, r.stderr
+    rows = {x["what"]: x for x in json.loads(r.stdout)["rows"]}
+    assert rows["connectivity"]["detail"] == "90 scans, 10567 included viewpoints"
+    assert rows["r2r val_unseen"]["detail"].startswith("783 paths, 2349 episodes, 11 scans")
+    assert rows["captions langnav"]["detail"].startswith("90/90 scans")
+    # A split whose scan is missing from connectivity/ fails even when not named.
+    d = tmp_path / "d"
+    (d / "connectivity").mkdir(parents=True)
+    for p in (data_dir / "connectivity").glob("*.json"):
+        if not p.name.startswith("2azQ1b91cZZ"):
+            (d / "connectivity" / p.name).symlink_to(p)
+    (d / "R2R").mkdir()
+    (d / "R2R" / "R2R_val_unseen.json").symlink_to(data_dir / "R2R" / "R2R_val_unseen.json")
+    one_line_error(navcot("data", "check", "--data-dir", d), "scans missing from connectivity/")
+    (d / "R2R" / "R2R_val_unseen.json").unlink()
+    assert navcot("data", "check", "--data-dir", d).returncode == 0
+    one_line_error(navcot("data", "check", "--data-dir", d, "--split", "val_train"), "r2r val_train", "not found")
+    out = tmp_path / "R4R_val_seen.json"
+    r = navcot("data", "make-r4r", "--split", "val_seen", "--out", out, "--data-dir", data_dir)
+    assert r.returncode == 0 and "115 paths, 1035 instructions" in r.stdout
+    assert len(json.loads(out.read_text())) == 115
+
+
+def test_help_says_what_it_reads_and_writes(navcot):
+    for args in (["score"], ["data", "check"], ["data", "make-r4r"], ["data", "oracle"]):
+        r = navcot(*args, "--help")
+        assert r.returncode == 0 and "Example:" in r.stdout and "Reads" in r.stdout, r.stdout
+
+
+def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
+    out = tmp_path / "rev.json"
+    assert navcot("data", "oracle", "--dataset", "reverie", "--split", "v1/val_seen", "--out", out, "--data-dir", data_dir).returncode == 0
+    r = navcot("score", out, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir, "--json")
+    full = json.loads(r.stdout)
+    assert (full["sr"], full["osr"], full["spl"], full["episodes"]) == (100.0, 100.0, 100.0, 1423)
+    # Stop one step early wherever that viewpoint cannot see the object: those episodes fail,
+    # even when the stop is within 3 m of the annotated end.
+    from navcot_cli.datasets import load_episodes
+
+    eps = {e.instr_id: e for e in load_episodes(data_dir, "reverie", "v1/val_seen")}
+    preds = json.loads(out.read_text())
+    short = 0
+    for p in preds:
+        t = p["trajectory"]
+        if len(t) > 1 and t[-2][0] not in eps[p["instr_id"]].goals:
+            p["trajectory"] = t[:-1]
+            short += 1
+    out.write_text(json.dumps(preds))
+    r = navcot("score", out, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir, "--json")
+    assert short > 0
+    assert json.loads(r.stdout)["sr"] == pytest.approx(100.0 * (1423 - short) / 1423)

@@ -1,0 +1,308 @@
+"""build-sft: expert trajectories + captions + imagination labels -> instruction-following JSONL.
+
+Teacher forcing. The agent starts on path[0] facing the episode's start heading (snapped to
+30 degrees, as the simulator does) and follows the expert path with `move_to`, so at step t it
+stands on path[t] looking along the view in which it saw path[t] from path[t-1] ("facing the
+way it came"). At each step t < len(path) - 1 the target is the option leading to path[t+1];
+at the last step it is `A. stop`. The history holds the options taken before.
+
+Tasks (one sample per task per step; `id` = f"{instr_id}_{step}_{task}"):
+  cot  prompt -> "Imagination: <label>. Filtered observation: C matches the imagination. Action: C."
+  fi   prompt -> "Imagination: <label>."                                   (future imagination)
+  vif  prompt + "Imagination: <label>. " -> "Filtered observation: C matches the imagination."
+  ap   prompt + "Imagination: <label>. Filtered observation: C ... . " -> "Action: C."
+  dap  DAP prompt (examples answer "Action: B.") -> "Action: C."
+fi/vif/ap are the paper's three pretraining sub-tasks, each conditioned on the gold reasoning
+before it (our reading of the paper; the released code ships only the finetuning data).
+
+Imagination labels: JSONL `{"instr_id", "step", "label", ...}` from label-imagination. A label
+missing for a step t < last is an error naming the instr_id and step; the stop step's label
+defaults to "stop" when absent (the labelling interface always writes "stop" there).
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+from ..datasets import Episode, load_episodes
+from ..env.geometry import AgentState, Candidate, candidates, move_to, start_state
+from ..errors import NavcotError, where
+from ..jsonl import atomic_open, read_jsonl
+from ..text.captions import CaptionStore
+from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
+from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
+
+TASKS = ("cot", "fi", "vif", "ap", "dap")
+LABEL_TASKS = {"cot", "fi", "vif", "ap"}
+
+
+@dataclass(frozen=True)
+class BuildSFTConfig:
+    dataset: str = "r2r"
+    split: str = "train"
+    tasks: tuple[str, ...] = ("cot",)
+    captions: str = "langnav"  # CaptionStore source
+    labels: Path | None = None  # imagination labels JSONL (needed by cot/fi/vif/ap)
+    template: str = "navcot"  # prompt template for cot/fi/vif/ap; dap always uses "dap"
+    style: str = "navcot"  # direction wording: navcot | mapgpt | navcot-released
+    history: str = "last"  # last (released code) | full
+    released_start_bug: bool = False  # measure step-0 directions from heading 0
+    extra_episodes: Path | None = None  # augmentation data in R2R format
+    n_paths: int | None = None  # low-resource: keep this many trajectories ...
+    n_scans: int | None = None  # ... from this many scans
+    seed: int = 0
+    tokenizer: Path | None = None  # local tokenizer folder: also report prompt lengths in tokens
+    quiet: bool = False
+
+
+@dataclass
+class ExpertStep:
+    step: int
+    state: AgentState
+    options: list[Option]
+    target: Option  # options[0] (stop) at the last step
+    history: str  # the History field text
+
+
+# ------------------------------------------------------------------ teacher forcing
+
+
+class StepBuilder:
+    """Options along expert paths, caching candidates per viewpoint (they don't depend on pose)."""
+
+    def __init__(self, graphs, captions: CaptionStore, style: str = "navcot", history: str = "last",
+                 released_start_bug: bool = False):
+        self.graphs, self.captions = graphs, captions
+        self.style, self.history_mode, self.bug = style, history, released_start_bug
+        self._cands: dict[tuple[str, str], list[Candidate]] = {}
+        self._opts: dict[tuple[str, str, int], list[Option]] = {}
+
+    def _candidates(self, scan: str, vp: str) -> list[Candidate]:
+        key = (scan, vp)
+        got = self._cands.get(key)
+        if got is None:
+            # view_index/heading of a candidate are absolute; only rel_* depend on the pose.
+            got = self._cands[key] = sorted_candidates(candidates(self.graphs[scan], AgentState(scan, vp, 12)))
+        return got
+
+    def options(self, state: AgentState, step: int) -> list[Option]:
+        ref = reference_view_for_step(state, step, self.bug)
+        key = (state.scan, state.viewpoint, ref)
+        got = self._opts.get(key)
+        if got is None:
+            cands = self._candidates(state.scan, state.viewpoint)
+            got = self._opts[key] = options_from_candidates(cands, self.captions, state.scan, ref, self.style)
+        return got
+
+    def expert_steps(self, ep: Episode) -> Iterator[ExpertStep]:
+        if not ep.path:
+            raise NavcotError(f"episode {ep.instr_id}: no ground-truth path (test split?)")
+        state = start_state(ep.scan, ep.path[0], ep.heading)
+        taken: list[str] = []
+        last = len(ep.path) - 1
+        for t, vp in enumerate(ep.path):
+            opts = self.options(state, t)
+            if t == last:
+                target = opts[0]
+            else:
+                nxt = ep.path[t + 1]
+                target = next((o for o in opts if o.viewpoint == nxt), None)
+                if target is None:
+                    raise NavcotError(
+                        f"episode {ep.instr_id}: path step {t} -> {t + 1} ({vp} -> {nxt}) is not an edge of scan {ep.scan}"
+                    )
+            yield ExpertStep(t, state, opts, target, history_text(taken, self.history_mode))
+            if t < last:
+                cand = next(c for c in self._candidates(ep.scan, vp) if c.viewpoint == target.viewpoint)
+                state = move_to(state, cand)
+                taken.append(target.text)
+
+
+# ------------------------------------------------------------------ samples
+
+
+def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template: str) -> Iterator[dict]:
+    letter = st.target.letter
+    base = None
+    for task in tasks:
+        if task == "dap":
+            prompt = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template="dap")
+            completion = dap_target(letter)
+        else:
+            if base is None:
+                base = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template=template)
+            full = cot_target(label, letter)
+            imag = full.split(" Filtered observation:")[0]  # "Imagination: <label>."
+            if task == "cot":
+                prompt, completion = base, full
+            elif task == "fi":
+                prompt, completion = base, imag
+            elif task == "vif":
+                prompt, completion = f"{base}{imag} ", filtered_text(letter)
+            else:  # ap
+                prompt, completion = f"{base}{imag} {filtered_text(letter)} ", dap_target(letter)
+        yield {
+            "id": f"{ep.instr_id}_{st.step}_{task}",
+            "instr_id": ep.instr_id,
+            "step": st.step,
+            "task": task,
+            "prompt": prompt,
+            "completion": completion,
+        }
+
+
+def load_labels(path: Path) -> dict[tuple[str, int], str]:
+    out = {}
+    for lineno, rec in read_jsonl(path, required=("instr_id", "step", "label")):
+        if not isinstance(rec["step"], int) or rec["step"] < 0:
+            raise NavcotError(f"{where(path, lineno, 'step')} must be a non-negative integer")
+        if not isinstance(rec["label"], str) or not rec["label"].strip():
+            raise NavcotError(f"{where(path, lineno, 'label')} must be non-empty text")
+        out[(str(rec["instr_id"]), rec["step"])] = rec["label"]
+    return out
+
+
+def load_all_episodes(data_dir: Path, cfg: BuildSFTConfig) -> list[Episode]:
+    eps = load_episodes(data_dir, cfg.dataset, cfg.split)
+    if cfg.extra_episodes is not None:
+        from ..datasets.r2r import expand_r2r_entries
+        from ..jsonl import load_json
+
+        extra = expand_r2r_entries(load_json(cfg.extra_episodes), Path(cfg.extra_episodes), dataset="aug")
+        seen = {e.instr_id for e in eps}
+        for e in extra:
+            if e.instr_id in seen:
+                raise NavcotError(f"{cfg.extra_episodes}: instr_id {e.instr_id} is also in {cfg.dataset} {cfg.split}")
+        eps = eps + extra
+    if cfg.n_paths is not None:
+        from ..datasets.sampling import sample_low_resource
+
+        eps = sample_low_resource(eps, cfg.n_paths, cfg.n_scans, cfg.seed)
+    missing = [e.instr_id for e in eps if not e.has_ground_truth]
+    if missing:
+        raise NavcotError(f"{cfg.dataset} {cfg.split}: {len(missing)} episodes have no expert path (e.g. {missing[0]})")
+    return eps
+
+
+def _check_config(cfg: BuildSFTConfig) -> None:
+    bad = [t for t in cfg.tasks if t not in TASKS]
+    if bad or not cfg.tasks:
+        raise NavcotError(f"unknown task(s) {', '.join(bad) or '(none)'} (choose from {', '.join(TASKS)})")
+    if cfg.template not in TEMPLATES:
+        raise NavcotError(f"unknown template {cfg.template!r} (choose from {', '.join(TEMPLATES)})")
+    from ..text.options import STYLES
+
+    if cfg.style not in STYLES:
+        raise NavcotError(f"unknown direction style {cfg.style!r} (choose from {', '.join(STYLES)})")
+    if cfg.history not in ("last", "full"):
+        raise NavcotError(f"unknown history mode {cfg.history!r} (last or full)")
+    if LABEL_TASKS & set(cfg.tasks) and cfg.labels is None:
+        raise NavcotError(f"--tasks {','.join(cfg.tasks)} needs imagination labels (--labels FILE)")
+
+
+def _length_stats(xs: list[int]) -> dict:
+    if not xs:
+        return {}
+    s = sorted(xs)
+    q = lambda p: s[min(len(s) - 1, int(p * len(s)))]  # noqa: E731
+    return {"min": s[0], "mean": round(statistics.fmean(s), 1), "p50": q(0.5), "p95": q(0.95), "max": s[-1]}
+
+
+def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dataset: str | Path | None = None) -> dict:
+    """Write the SFT JSONL to `out` (atomically); return counts and prompt-length statistics."""
+    from ..env.graph import NavGraphs
+
+    t0 = time.perf_counter()
+    _check_config(cfg)
+    data_dir = Path(data_dir)
+    eps = load_all_episodes(data_dir, cfg)
+    labels = load_labels(cfg.labels) if LABEL_TASKS & set(cfg.tasks) else {}
+    captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
+    graphs = NavGraphs.from_data_dir(data_dir)
+    builder = StepBuilder(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug)
+    t_load = time.perf_counter() - t0
+
+    counts = {t: 0 for t in cfg.tasks}
+    chars: dict[str, list[int]] = {t: [] for t in cfg.tasks}
+    prompts_for_tokens: list[str] = []
+    n_steps = 0
+    from rich.progress import Progress
+
+    with atomic_open(out) as f, Progress(disable=cfg.quiet, transient=True) as bar:
+        task_bar = bar.add_task("build-sft", total=len(eps))
+        for ep in eps:
+            last = len(ep.path) - 1
+            for st in builder.expert_steps(ep):
+                n_steps += 1
+                label = None
+                if LABEL_TASKS & set(cfg.tasks):
+                    label = labels.get((ep.instr_id, st.step))
+                    if label is None:
+                        if st.step != last:
+                            raise NavcotError(
+                                f"{cfg.labels}: no imagination label for instr_id {ep.instr_id} step {st.step}"
+                            )
+                        label = "stop"
+                for rec in step_samples(ep, st, cfg.tasks, label, cfg.template):
+                    f.write(json.dumps(rec, ensure_ascii=False) + "\n")
+                    counts[rec["task"]] += 1
+                    chars[rec["task"]].append(len(rec["prompt"]))
+                    if cfg.tokenizer is not None:
+                        prompts_for_tokens.append(rec["prompt"])
+            bar.advance(task_bar)
+    stats = {
+        "out": str(out),
+        "episodes": len(eps),
+        "steps": n_steps,
+        "samples": sum(counts.values()),
+        "per_task": counts,
+        "prompt_chars": _length_stats([n for xs in chars.values() for n in xs]),
+        "prompt_chars_per_task": {t: _length_stats(xs) for t, xs in chars.items()},
+        "load_s": round(t_load, 2),
+        "build_s": round(time.perf_counter() - t0, 2),
+    }
+    if cfg.tokenizer is not None:
+        stats["prompt_tokens"] = _length_stats(count_tokens(cfg.tokenizer, prompts_for_tokens))
+    if hf_dataset is not None:
+        save_hf_dataset(out, hf_dataset, quiet=cfg.quiet)
+        stats["hf_dataset"] = str(hf_dataset)
+    stats["wall_s"] = round(time.perf_counter() - t0, 2)  # including tokens and the HF copy
+    return stats
+
+
+def count_tokens(tokenizer_dir: str | Path, texts: list[str]) -> list[int]:
+    from transformers import AutoTokenizer
+
+    tok = AutoTokenizer.from_pretrained(str(tokenizer_dir))
+    out = []
+    for i in range(0, len(texts), 2048):
+        out.extend(len(ids) for ids in tok(texts[i : i + 2048], add_special_tokens=False)["input_ids"])
+    return out
+
+
+def save_hf_dataset(jsonl: str | Path, out_dir: str | Path, quiet: bool = False) -> None:
+    """Also save the JSONL as a `datasets` dataset (load with datasets.load_from_disk)."""
+    import shutil
+    import tempfile
+
+    from datasets import Dataset
+    from datasets.utils.logging import disable_progress_bar
+
+    if quiet:
+        disable_progress_bar()
+    out_dir = Path(out_dir)
+    rows = [rec for _, rec in read_jsonl(jsonl)]
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:  # write beside the target, then swap it in, so a kill never leaves half a dataset
+        Dataset.from_list(rows).save_to_disk(str(tmp / "ds"))
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        (tmp / "ds").rename(out_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

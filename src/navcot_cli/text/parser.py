@@ -1,0 +1,122 @@
+"""Read a model's navigational chain of thought. Never raises on model output.
+
+API (used by rollout and report)::
+
+    parse_cot(text, letters, *, expect_cot=True) -> ParsedCoT(imagination, filtered_observation,
+                                                             action, status)
+        letters: the option letters offered at this step, e.g. "ABCD" or ["A", "B", "C", "D"].
+        action: an offered letter or None.  status: one of STATUSES.
+
+What it reads: `Imagination: <text>. Filtered observation: <L> matches the imagination.
+Action: <L>.` Models that learned the few-shot format often keep going with a new
+"Input: Instruction: ..."; everything from there on is ignored. Field names are matched
+case-insensitively; the action is the first capital letter after the first "Action:".
+
+Statuses, in the order they are checked:
+  "empty"                        no text at all
+  "missing_action"               no "Action: <capital letter>"
+  "invalid_action"               the action letter is not among the options (action = None)
+  "missing_imagination"          (CoT only) no "Imagination:" field or it is empty
+  "missing_filtered_observation" (CoT only) no "Filtered observation:" field
+  "contradiction"                the filtered observation names one option, the action another
+  "ok"
+Only "empty", "missing_action" and "invalid_action" leave `action` None; the other failure
+statuses keep the action so a caller can still act on it and count the failure.
+The paper's failure cases map to these: missing fields, an action not among the options,
+and reasoning that contradicts the action.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import asdict, dataclass
+from typing import Iterable
+
+STATUSES = (
+    "ok",
+    "empty",
+    "missing_action",
+    "invalid_action",
+    "missing_imagination",
+    "missing_filtered_observation",
+    "contradiction",
+)
+
+_CONTINUATION = re.compile(r"\n\s*Input\s*:|Input:\s*Instruction:", re.IGNORECASE)
+_FIELD = re.compile(r"(imagination|filtered\s+observation|action)\s*:", re.IGNORECASE)
+_LETTER = re.compile(r"\s*[\(\[<\"']?\s*([A-Z])(?![A-Za-z])")
+
+
+@dataclass(frozen=True)
+class ParsedCoT:
+    imagination: str | None
+    filtered_observation: str | None  # the letter it names, else its raw text
+    action: str | None
+    status: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _fields(text: str) -> dict[str, str]:
+    """First occurrence of each field -> its raw text up to the next field label."""
+    marks = [(m.start(), m.end(), " ".join(m.group(1).lower().split())) for m in _FIELD.finditer(text)]
+    out: dict[str, str] = {}
+    for i, (_, end, name) in enumerate(marks):
+        stop = marks[i + 1][0] if i + 1 < len(marks) else len(text)
+        out.setdefault(name, text[end:stop])
+    return out
+
+
+def _clean(value: str) -> str:
+    value = value.split("\n")[0] if value.strip() else value
+    return " ".join(value.split()).rstrip(".").strip()
+
+
+def _first_letter(value: str) -> str | None:
+    m = _LETTER.match(value)
+    return m.group(1) if m else None
+
+
+def parse_cot(text, letters: Iterable[str], *, expect_cot: bool = True) -> ParsedCoT:
+    try:
+        return _parse(text, letters, expect_cot)
+    except Exception:  # a parser bug must not stop a rollout; report it as unparsed
+        return ParsedCoT(None, None, None, "missing_action")
+
+
+def _parse(text, letters, expect_cot: bool) -> ParsedCoT:
+    if not isinstance(text, str) or not text.strip():
+        return ParsedCoT(None, None, None, "empty")
+    offered = {str(x) for x in letters}
+    m = _CONTINUATION.search(text)
+    if m and m.start() > 0:
+        text = text[: m.start()]
+    fields = _fields(text)
+
+    imagination = _clean(fields["imagination"]) if "imagination" in fields else None
+    imagination = imagination or None
+    filtered_raw = fields.get("filtered observation")
+    filtered = None
+    if filtered_raw is not None:
+        filtered = _first_letter(filtered_raw) or (_clean(filtered_raw) or None)
+
+    if "action" not in fields:
+        return ParsedCoT(imagination, filtered, None, "missing_action")
+    action = _first_letter(fields["action"])
+    if action is None:
+        return ParsedCoT(imagination, filtered, None, "missing_action")
+    if action not in offered:
+        return ParsedCoT(imagination, filtered, None, "invalid_action")
+    if expect_cot:
+        if imagination is None:
+            return ParsedCoT(imagination, filtered, action, "missing_imagination")
+        if filtered is None:
+            return ParsedCoT(imagination, filtered, action, "missing_filtered_observation")
+    if filtered is not None and len(filtered) == 1 and filtered.isupper() and filtered != action:
+        return ParsedCoT(imagination, filtered, action, "contradiction")
+    return ParsedCoT(imagination, filtered, action, "ok")

@@ -1,0 +1,124 @@
+"""Prompt templates, all in one place, and the one function that assembles a step's prompt.
+
+API (used by build-sft and rollout)::
+
+    build_step_prompt(instruction, options, history, *, step, template="navcot") -> str
+        instruction: str; options: list[Option] (A = stop first); history: the History
+        field text (see options.history_text); step: 0-based step (picks the in-context
+        example: NavCoT shows a first-step example at step 0, a later-step one after).
+    cot_target(label, letter) -> "Imagination: open door. Filtered observation: C matches the imagination. Action: C."
+    dap_target(letter) -> "Action: C."
+    TEMPLATES: names -> Template
+
+A NavCoT prompt is `example + query`, exactly as the released `PromptManager.get_prompt`:
+
+    Input: Instruction: <example instruction> Observation: [A. stop, B. go forward to <...>, ...]. History: None.
+    Output: Imagination: mirror. Filtered observation: B matches the imagination. Action: B.
+    Input: Instruction: <instruction> Observation: [A. stop, B. turn left to <...>]. History: Step 1. go forward to <...>.
+    Output: <- the model continues here
+
+Typos of the released code fixed in "navcot" (the "navcot-released" template keeps them,
+for exact reproduction, together with the "navcot-released" direction style):
+  1. the in-context examples' options lack the "to" the real options have
+     ("go forward <a wall>" -> "go forward to <a wall>");
+  2. the second example has a double space ("A. stop,  B.") and "a open door" ("an open door");
+  3. the query's Observation is Python's repr of a list (`['A. stop', 'B. ...']`) while the
+     examples use `[A. stop, B. ...]`; we render the query like the examples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+from .options import Option
+
+
+@dataclass(frozen=True)
+class Template:
+    name: str
+    examples: tuple[str, str]  # (example for step 0, example for later steps); "" for none
+    preamble: str = ""  # task description before the examples (zero-shot)
+    output_prefix: str = ""  # text after "Output: " that the model continues from
+    python_list_observation: bool = False  # the released code's repr() of the options list
+
+
+NAVCOT_EXAMPLES = (
+    "Input: Instruction: walk towards the mirror, walk through the open door and stop. "
+    "Observation: [A. stop, B. go forward to <a wall with a mirror>, C. turn left to <a bedroom with a bed>]. "
+    "History: None.\n"
+    "Output: Imagination: mirror. Filtered observation: B matches the imagination. Action: B.\n",
+    "Input: Instruction: walk towards the mirror and walk through the open door. "
+    "Observation: [A. stop, B. go forward to <a bedroom with a bed>, C. turn right to <an open door leading to a hallway>]. "
+    "History: Step 1. go forward to <a wall with a mirror>.\n"
+    "Output: Imagination: open door. Filtered observation: C matches the imagination. Action: C.\n",
+)
+
+# Verbatim from expectorlin/NavCoT finetune_src/utils/prompt_manager.py (typos included).
+NAVCOT_RELEASED_EXAMPLES = (
+    "Input: Instruction: walk towards the mirror, walk through the open door and stop. "
+    "Observation: [A. stop, B. go forward <a wall with a mirror>, C. turn left <a bedroom with a bed>]. "
+    "History: None.\n"
+    "Output: Imagination: mirror. Filtered observation: B matches the imagination. Action: B.\n",
+    "Input: Instruction: walk towards the mirror and walk through the open door. "
+    "Observation: [A. stop,  B. go forward <a bedroom with a bed>, C. turn right <a open door leading to a hallway>]. "
+    "History: Step 1. go forward <a wall with a mirror>.\n"
+    "Output: Imagination: open door. Filtered observation: C matches the imagination. Action: C.\n",
+)
+
+# Direct Action Prediction: same inputs, the output is the action alone.
+DAP_EXAMPLES = tuple(e.split("Output: ")[0] + "Output: Action: " + e.rsplit("Action: ", 1)[1] for e in NAVCOT_EXAMPLES)
+
+# The zero-shot "original CoT" the paper ablates: no in-context example, free reasoning
+# ("Let's think step by step") that must end with the action letter.
+ZERO_SHOT_PREAMBLE = (
+    "You are a navigation agent in a building. Read the instruction, the options you can take "
+    "(a direction and what you would see there) and the steps taken so far, then choose one option. "
+    "End your answer with 'Action: <letter>.'\n"
+)
+
+TEMPLATES: dict[str, Template] = {
+    "navcot": Template("navcot", NAVCOT_EXAMPLES),
+    "navcot-released": Template("navcot-released", NAVCOT_RELEASED_EXAMPLES, python_list_observation=True),
+    "dap": Template("dap", DAP_EXAMPLES),
+    "zero-shot-cot": Template("zero-shot-cot", ("", ""), ZERO_SHOT_PREAMBLE, "Let's think step by step."),
+}
+
+
+def observation_text(options: Sequence[Option], python_list: bool = False) -> str:
+    lines = [o.line() for o in options]
+    if python_list:
+        return str(lines)
+    return "[" + ", ".join(lines) + "]"
+
+
+def build_step_prompt(
+    instruction: str,
+    options: Sequence[Option],
+    history: str,
+    *,
+    step: int,
+    template: str = "navcot",
+) -> str:
+    """The full prompt for one decision; the model's text follows it directly."""
+    try:
+        tpl = TEMPLATES[template]
+    except KeyError:
+        raise ValueError(f"unknown prompt template {template!r} (choose from {', '.join(TEMPLATES)})") from None
+    example = tpl.examples[0 if step == 0 else 1]
+    obs = observation_text(options, tpl.python_list_observation)
+    query = f"Input: Instruction: {instruction.strip()} Observation: {obs}. History: {history}.\nOutput: "
+    return tpl.preamble + example + query + tpl.output_prefix
+
+
+def filtered_text(letter: str) -> str:
+    return f"Filtered observation: {letter} matches the imagination."
+
+
+def cot_target(label: str, letter: str) -> str:
+    label = " ".join(label.split()).rstrip(".")  # one line, no doubled full stop
+    return f"Imagination: {label}. {filtered_text(letter)} Action: {letter}."
+
+
+def dap_target(letter: str) -> str:
+    return f"Action: {letter}."

@@ -1,0 +1,275 @@
+"""build-sft on real R2R data: teacher forcing, tasks, labels, the golden episode, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from navcot_cli.datasets import load_episodes
+from navcot_cli.datasets.sampling import sample_low_resource
+from navcot_cli.env.geometry import candidates, start_state
+from navcot_cli.errors import NavcotError
+from navcot_cli.stages.build_sft import BuildSFTConfig, StepBuilder, build_sft, step_samples
+from navcot_cli.text.captions import CaptionStore
+from navcot_cli.text.options import build_options
+from navcot_cli.text.parser import parse_cot
+
+FIXTURES = Path(__file__).parent / "fixtures"
+N_PATHS = 4  # val_seen paths kept by the low-resource sampler in most tests (12 instructions)
+
+
+def _episodes(data_dir, n_paths=N_PATHS, seed=0):
+    return sample_low_resource(load_episodes(data_dir, "r2r", "val_seen"), n_paths, seed=seed)
+
+
+def _write_labels(path, episodes, skip=None):
+    with open(path, "w") as f:
+        for e in episodes:
+            for t in range(len(e.path)):
+                if (e.instr_id, t) == skip:
+                    continue
+                label = "stop" if t == len(e.path) - 1 else f"landmark {t}"
+                f.write(json.dumps({"instr_id": e.instr_id, "step": t, "label": label, "scores": {}, "view": None}) + "\n")
+    return path
+
+
+def _cfg(tmp_path, data_dir, **kw):
+    eps = _episodes(data_dir)
+    if "labels" not in kw:
+        kw["labels"] = _write_labels(tmp_path / "default_labels.jsonl", eps)
+    return BuildSFTConfig(split="val_seen", n_paths=N_PATHS, seed=0, quiet=True, **kw), eps
+
+
+def _read(path):
+    return [json.loads(x) for x in Path(path).read_text().splitlines()]
+
+
+def test_teacher_forcing_states_and_targets(data_dir, graphs):
+    builder = StepBuilder(graphs, CaptionStore.open("langnav", data_dir=data_dir))
+    for ep in _episodes(data_dir):
+        g = graphs[ep.scan]
+        steps = list(builder.expert_steps(ep))
+        assert [s.state.viewpoint for s in steps] == ep.path
+        assert steps[0].state == start_state(ep.scan, ep.path[0], ep.heading)
+        for t in range(1, len(ep.path)):
+            # facing the way it came: the view in which path[t] was seen from path[t-1]
+            seen = next(c for c in candidates(g, steps[t - 1].state) if c.viewpoint == ep.path[t])
+            assert steps[t].state.view_index == seen.view_index
+            assert steps[t - 1].target.viewpoint == ep.path[t]
+            assert steps[t].history == f"Step {t}. {steps[t - 1].target.text}"
+        assert steps[-1].target.letter == "A" and steps[-1].target.is_stop
+        assert steps[0].history == "None"
+        # the cached options equal what a rollout builds from the same state (train/test consistency)
+        for s in steps:
+            assert s.options == build_options(g, s.state, builder.captions)
+
+
+def test_cot_samples_one_per_step_with_parseable_targets(tmp_path, data_dir):
+    cfg, eps = _cfg(tmp_path, data_dir)
+    stats = build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    recs = _read(tmp_path / "sft.jsonl")
+    assert stats["episodes"] == len(eps) and stats["samples"] == len(recs) == sum(len(e.path) for e in eps)
+    by_id = {r["id"]: r for r in recs}
+    assert len(by_id) == len(recs)
+    for e in eps:
+        last = by_id[f"{e.instr_id}_{len(e.path) - 1}_cot"]
+        assert last["completion"] == "Imagination: stop. Filtered observation: A matches the imagination. Action: A."
+        first = by_id[f"{e.instr_id}_0_cot"]
+        assert f"Input: Instruction: {e.instruction.strip()} Observation: [A. stop, " in first["prompt"]
+        assert first["completion"].startswith("Imagination: landmark 0. ")
+    for r in recs:
+        assert set(r) == {"id", "instr_id", "step", "task", "prompt", "completion"}
+        letters = [line.split(".")[0] for line in r["prompt"].rsplit("Observation: [", 1)[1].split("]")[0].split(", ")]
+        assert parse_cot(r["completion"], letters).status == "ok"
+        assert r["prompt"].endswith("\nOutput: ")
+
+
+def test_pretraining_tasks_and_dap(tmp_path, data_dir):
+    cfg, eps = _cfg(tmp_path, data_dir, tasks=("fi", "vif", "ap", "dap", "cot"))
+    build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    recs = {r["id"]: r for r in _read(tmp_path / "sft.jsonl")}
+    e = eps[0]
+    cot = recs[f"{e.instr_id}_1_cot"]
+    fi, vif, ap, dap = (recs[f"{e.instr_id}_1_{t}"] for t in ("fi", "vif", "ap", "dap"))
+    # fi + vif + ap pieces concatenate back into the full CoT target, each conditioned on the gold prefix
+    assert fi["prompt"] == cot["prompt"] and fi["completion"] == "Imagination: landmark 1."
+    assert vif["prompt"] == cot["prompt"] + fi["completion"] + " "
+    assert ap["prompt"] == vif["prompt"] + vif["completion"] + " "
+    assert ap["prompt"] + ap["completion"] == cot["prompt"] + cot["completion"]
+    assert dap["completion"] == ap["completion"] and dap["completion"].startswith("Action: ")
+    assert "Output: Action: " in dap["prompt"] and "Imagination" not in dap["prompt"]
+
+
+def test_dap_needs_no_labels_and_cot_does(tmp_path, data_dir):
+    cfg, _ = _cfg(tmp_path, data_dir, tasks=("dap",), labels=None)
+    assert build_sft(data_dir, tmp_path / "d.jsonl", cfg)["per_task"]["dap"] > 0
+    cfg, _ = _cfg(tmp_path, data_dir, tasks=("cot",), labels=None)
+    with pytest.raises(NavcotError, match="needs imagination labels"):
+        build_sft(data_dir, tmp_path / "c.jsonl", cfg)
+
+
+def test_missing_label_is_a_clear_error_and_writes_nothing(tmp_path, data_dir):
+    eps = _episodes(data_dir)
+    skip = (eps[1].instr_id, 1)
+    labels = _write_labels(tmp_path / "labels.jsonl", eps, skip=skip)
+    cfg, _ = _cfg(tmp_path, data_dir, labels=labels)
+    out = tmp_path / "sft.jsonl"
+    with pytest.raises(NavcotError, match=f"no imagination label for instr_id {skip[0]} step 1"):
+        build_sft(data_dir, out, cfg)
+    assert not out.exists()
+
+
+def test_missing_stop_label_defaults_to_stop(tmp_path, data_dir):
+    eps = _episodes(data_dir)
+    skip = (eps[0].instr_id, len(eps[0].path) - 1)
+    cfg, _ = _cfg(tmp_path, data_dir, labels=_write_labels(tmp_path / "l.jsonl", eps, skip=skip))
+    build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    rec = {r["id"]: r for r in _read(tmp_path / "sft.jsonl")}[f"{skip[0]}_{skip[1]}_cot"]
+    assert rec["completion"].startswith("Imagination: stop.")
+
+
+def test_bad_label_line_names_file_line_field(tmp_path, data_dir):
+    p = tmp_path / "labels.jsonl"
+    p.write_text('{"instr_id": "x", "step": 0, "label": "door"}\n{"instr_id": "x", "step": "one", "label": "hall"}\n')
+    cfg, _ = _cfg(tmp_path, data_dir, labels=p)
+    with pytest.raises(NavcotError, match=r"labels.jsonl:2: field 'step'"):
+        build_sft(data_dir, tmp_path / "o.jsonl", cfg)
+
+
+def test_missing_caption_is_a_clear_error(tmp_path, data_dir):
+    eps = _episodes(data_dir, n_paths=1)
+    cfg = BuildSFTConfig(split="val_seen", n_paths=1, tasks=("dap",), quiet=True)
+    # canonical captions with every view of the episode's scan but one view of a path viewpoint
+    store = CaptionStore.open("langnav", data_dir=data_dir)
+    victim = eps[0].path[1]
+    caps = tmp_path / "caps.jsonl"
+    with open(caps, "w") as f:
+        for rec in store.records([eps[0].scan]):
+            f.write(json.dumps(rec) + "\n")
+    full = build_sft(data_dir, tmp_path / "ok.jsonl", BuildSFTConfig(**{**cfg.__dict__, "captions": str(caps)}))
+    assert full["samples"] > 0
+    lines = [x for x in caps.read_text().splitlines() if json.loads(x)["viewpoint"] != victim]
+    caps.write_text("\n".join(lines) + "\n")
+    with pytest.raises(NavcotError, match=f"no caption for scan {eps[0].scan} viewpoint {victim} view"):
+        build_sft(data_dir, tmp_path / "o.jsonl", BuildSFTConfig(**{**cfg.__dict__, "captions": str(caps)}))
+
+
+def test_deterministic_and_hf_dataset(tmp_path, data_dir):
+    cfg, _ = _cfg(tmp_path, data_dir, tasks=("cot", "dap"))
+    build_sft(data_dir, tmp_path / "a.jsonl", cfg)
+    build_sft(data_dir, tmp_path / "b.jsonl", cfg, hf_dataset=tmp_path / "hf")
+    assert (tmp_path / "a.jsonl").read_bytes() == (tmp_path / "b.jsonl").read_bytes()
+    from datasets import load_from_disk
+
+    ds = load_from_disk(str(tmp_path / "hf"))
+    assert ds.to_list() == _read(tmp_path / "a.jsonl")
+
+
+def test_history_full_and_styles(tmp_path, data_dir):
+    cfg, eps = _cfg(tmp_path, data_dir, history="full", style="mapgpt")
+    build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    recs = {r["id"]: r for r in _read(tmp_path / "sft.jsonl")}
+    e = max(eps, key=lambda x: len(x.path))
+    p = recs[f"{e.instr_id}_{len(e.path) - 1}_cot"]["prompt"].rsplit("History: ", 1)[1]
+    assert all(f"Step {i}. " in p for i in range(1, len(e.path)))
+    assert not any(" go back to <" in r["prompt"].rsplit("Input:", 1)[1] for r in recs.values())
+
+
+def test_extra_episodes_and_duplicates(tmp_path, data_dir):
+    raw = json.loads((data_dir / "R2R" / "R2R_val_seen.json").read_text())
+    eps = _episodes(data_dir)
+    item = dict(next(x for x in raw if str(x["path_id"]) == str(eps[0].path_id)))
+    aug = dict(item, path_id="aug7", instructions=["walk ahead and stop."])
+    (tmp_path / "aug.json").write_text(json.dumps([aug]))
+    # dap needs no labels, so the whole split plus the extra file goes through
+    cfg = BuildSFTConfig(split="val_seen", tasks=("dap",), extra_episodes=tmp_path / "aug.json", quiet=True)
+    stats = build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    ids = {r["instr_id"] for r in _read(tmp_path / "sft.jsonl")}
+    assert "aug7_0" in ids and stats["episodes"] == 1021 + 1
+    aug_first = next(r for r in _read(tmp_path / "sft.jsonl") if r["id"] == "aug7_0_0_dap")
+    assert "Input: Instruction: walk ahead and stop. Observation:" in aug_first["prompt"]
+    (tmp_path / "dup.json").write_text(json.dumps([item]))
+    with pytest.raises(NavcotError, match="also in r2r val_seen"):
+        build_sft(data_dir, tmp_path / "o.jsonl", BuildSFTConfig(**{**cfg.__dict__, "extra_episodes": tmp_path / "dup.json"}))
+
+
+def test_low_resource_sampling(tmp_path, data_dir):
+    cfg = BuildSFTConfig(split="val_seen", tasks=("dap",), n_paths=3, n_scans=2, seed=1, quiet=True)
+    build_sft(data_dir, tmp_path / "a.jsonl", cfg)
+    recs = _read(tmp_path / "a.jsonl")
+    paths = {r["instr_id"].rsplit("_", 1)[0] for r in recs}
+    assert len(paths) == 3
+    eps = {e.instr_id: e for e in load_episodes(data_dir, "r2r", "val_seen")}
+    assert len({eps[r["instr_id"]].scan for r in recs}) == 2
+
+
+@pytest.mark.parametrize("dataset", ["r4r", "reverie"])
+def test_other_datasets(tmp_path, data_dir, dataset):
+    cfg = BuildSFTConfig(dataset=dataset, split="val_seen", tasks=("dap",), n_paths=2, quiet=True)
+    try:
+        stats = build_sft(data_dir, tmp_path / "o.jsonl", cfg)
+    except NavcotError as e:
+        pytest.skip(f"{dataset} not available here: {e}")
+    assert stats["samples"] == stats["steps"] > 0
+
+
+def test_golden_episode(data_dir, graphs):
+    gold = json.loads((FIXTURES / "golden_r2r_episode.json").read_text())
+    md = (FIXTURES / "golden_r2r_episode.md").read_text()
+    ep = next(e for e in load_episodes(data_dir, gold["dataset"], gold["split"]) if e.instr_id == gold["instr_id"])
+    assert ep.path == gold["path"] and ep.instruction == gold["instruction"]
+    builder = StepBuilder(graphs, CaptionStore.open(gold["captions"], data_dir=data_dir), gold["style"], gold["history"])
+    steps = list(builder.expert_steps(ep))
+    assert len(steps) == len(gold["steps"])
+    for st, g in zip(steps, gold["steps"]):
+        recs = {r["task"]: r for r in step_samples(ep, st, ("cot", "dap"), g["label"], gold["template"])}
+        assert st.state.view_index == g["agent_view"]
+        assert [(o.letter, o.viewpoint, o.view_index, o.direction) for o in st.options[1:]] == [
+            (c["letter"], c["viewpoint"], c["view"], c["direction"]) for c in g["candidates"]
+        ]
+        assert st.target.letter == g["target"]
+        assert recs["cot"]["prompt"] == g["prompt"] and recs["cot"]["completion"] == g["completion"]
+        assert recs["dap"]["prompt"] == g["dap_prompt"] and recs["dap"]["completion"] == g["dap_completion"]
+        assert g["prompt"] in md and g["completion"] in md
+
+
+def test_cli_build_sft_json_and_error(tmp_path, data_dir):
+    from navcot_cli.cli import app
+
+    eps = _episodes(data_dir)
+    labels = _write_labels(tmp_path / "labels.jsonl", eps)
+    args = ["build-sft", "--split", "val_seen", "--data-dir", str(data_dir), "--n-paths", str(N_PATHS),
+            "--labels", str(labels), "--tasks", "cot,dap", "--out", str(tmp_path / "o.jsonl")]
+    res = CliRunner().invoke(app, args + ["--json"])
+    assert res.exit_code == 0, res.output
+    stats = json.loads(res.output)
+    assert stats["per_task"] == {"cot": stats["steps"], "dap": stats["steps"]}
+    # a bad task name: one line on stderr, exit 1, no traceback
+    bad = subprocess.run(
+        [sys.executable, "-c", "from navcot_cli.cli import main; main()", *args[:-2], "--tasks", "cot,xyz",
+         "--out", str(tmp_path / "x.jsonl")],
+        capture_output=True, text=True, env={**os.environ, "NAVCOT_DEBUG": ""},
+    )
+    assert bad.returncode == 1 and bad.stderr.startswith("Error: unknown task(s) xyz") and "Traceback" not in bad.stderr
+    assert not (tmp_path / "x.jsonl").exists()
+
+
+def test_released_start_bug_measures_step0_from_heading_zero(data_dir, graphs):
+    from navcot_cli.text.options import direction_phrase
+
+    caps = CaptionStore.open("langnav", data_dir=data_dir)
+    fixed, buggy = StepBuilder(graphs, caps), StepBuilder(graphs, caps, released_start_bug=True)
+    differs = 0
+    for ep in _episodes(data_dir, n_paths=20):
+        a, b = list(fixed.expert_steps(ep)), list(buggy.expert_steps(ep))
+        assert [s.options for s in a[1:]] == [s.options for s in b[1:]]  # only step 0 changes
+        for o in b[0].options[1:]:
+            assert o.direction == direction_phrase(12, o.view_index)
+        differs += a[0].options != b[0].options
+    assert differs > 0

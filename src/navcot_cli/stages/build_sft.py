@@ -246,6 +246,7 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
                         if st.step != last:
                             raise NavcotError(
                                 f"{cfg.labels}: no imagination label for instr_id {ep.instr_id} step {st.step}"
+                                " (missing, or null because its instruction has no landmarks)"
                             )
                         label = "stop"
                 for rec in step_samples(ep, st, cfg.tasks, label, cfg.template):

@@ -1,0 +1,12 @@
+"""Text-generation backends behind one small protocol, chosen by name.
+
+    from navcot_cli.models import get_backend
+    lm = get_backend("hf", model_path="/models/llama")     # or "openai", "fake"
+    lm.generate(["Instruction: ..."], max_new_tokens=64, stop=["\\n\\n"])
+
+Backends are imported lazily so `navcot --help` never imports torch.
+"""
+
+from .base import BACKENDS, Backend, get_backend, register
+
+__all__ = ["BACKENDS", "Backend", "get_backend", "register"]

@@ -1,0 +1,204 @@
+"""`navcot caption`: BLIP captions of the 36 discretized views of each viewpoint.
+
+Images come from one of two layouts under IMAGES:
+
+* `views`:  IMAGES/{scan}/{viewpoint}/{view}.jpg, already rendered (any simulator dump);
+* `skybox`: IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg, the
+  Matterport3D download; navcot renders the views itself (`stages.skybox`, the
+  simulator's camera: 60 deg vertical FOV, 640x480), with each viewpoint's pose
+  from the connectivity file.
+
+`only_candidate_views` keeps just the views that can become options: for every
+viewpoint, the view of each navigable neighbour (on average ~4 of the 36), which
+is all that build-sft and any rollout ever show. `splits` restricts the scans
+to those with episodes in these splits. Output: canonical captions JSONL, one line per view
+`{"scan","viewpoint","view","caption"}`, appended record by record; a rerun
+skips what is there and, when nothing is left, loads no model.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import NavcotError
+from ..jsonl import ResumableWriter, load_json
+from .labelling_common import progress
+
+LAYOUTS = ("views", "skybox")
+_SKYBOX = re.compile(r"^(?P<vp>[0-9a-f]+)_skybox0_sami\.jpg$")
+
+
+@dataclass(frozen=True)
+class CaptionConfig:
+    layout: str = "views"
+    scans: tuple[str, ...] = ()  # empty: every scan folder under IMAGES
+    only_candidate_views: bool = False
+    dataset: str = "r2r"
+    splits: tuple[str, ...] = ()  # non-empty: only scans with episodes in these splits
+    prompt: str = ""  # BLIP conditional prefix, e.g. "a photo of"
+    max_new_tokens: int = 30
+    batch_size: int = 16
+    device: str = "cpu"
+    size: tuple[int, int] = (640, 480)  # skybox renders (width, height): the simulator's camera
+    quiet: bool = False
+
+
+def scan_poses(data_dir: Path, scan: str) -> dict[str, np.ndarray]:
+    """{viewpoint: 3x3 pose rotation} from connectivity/{scan}_connectivity.json."""
+    path = Path(data_dir) / "connectivity" / f"{scan}_connectivity.json"
+    out = {}
+    for i, item in enumerate(load_json(path), 1):
+        pose = item.get("pose")
+        if not isinstance(pose, list) or len(pose) != 16:
+            raise NavcotError(f"{path}: entry {i}: field 'pose' must be 16 numbers")
+        out[item["image_id"]] = np.array(pose, dtype=np.float64).reshape(4, 4)[:3, :3]
+    return out
+
+
+class ViewImages:
+    """PIL images of discretized views, from rendered views or from skyboxes."""
+
+    def __init__(self, root: str | Path, layout: str, data_dir: Path | None = None, size: tuple[int, int] = (640, 480)):
+        if layout not in LAYOUTS:
+            raise NavcotError(f"unknown image layout {layout!r} (views or skybox)")
+        if layout == "skybox" and data_dir is None:
+            raise NavcotError("the skybox layout needs the data folder (connectivity poses)")
+        self.root, self.layout, self.data_dir, self.size = Path(root), layout, data_dir, size
+        if not self.root.is_dir():
+            raise NavcotError(f"{self.root}: image folder not found")
+        self._poses: dict[str, dict] = {}
+        self._faces_key, self._faces = None, None
+
+    def scans(self) -> list[str]:
+        return sorted(p.name for p in self.root.iterdir() if p.is_dir())
+
+    def viewpoints(self, scan: str) -> list[str]:
+        d = self.root / scan
+        if self.layout == "views":
+            return sorted(p.name for p in d.iterdir() if p.is_dir()) if d.is_dir() else []
+        sky = d / "matterport_skybox_images"
+        if not sky.is_dir():
+            return []
+        return sorted(m["vp"] for p in sky.iterdir() if (m := _SKYBOX.match(p.name)))
+
+    def _skybox_faces(self, scan: str, vp: str) -> np.ndarray:
+        from PIL import Image
+
+        if self._faces_key != (scan, vp):  # the 36 views of a viewpoint come in a row
+            faces = []
+            for i in range(6):
+                path = self.root / scan / "matterport_skybox_images" / f"{vp}_skybox{i}_sami.jpg"
+                if not path.exists():
+                    raise NavcotError(f"{path}: skybox face missing (scan {scan}, viewpoint {vp})")
+                faces.append(np.asarray(Image.open(path).convert("RGB")))
+            if any(f.shape != faces[0].shape or f.shape[0] != f.shape[1] for f in faces):
+                raise NavcotError(f"{self.root / scan}: skybox faces of {vp} are not six equal squares")
+            from .skybox import cube_stack
+
+            self._faces_key, self._faces = (scan, vp), cube_stack(faces)
+        return self._faces
+
+    def load(self, scan: str, vp: str, view: int):
+        from PIL import Image
+
+        if self.layout == "views":
+            path = self.root / scan / vp / f"{view}.jpg"
+            if not path.exists():
+                raise NavcotError(f"{path}: view image missing (scan {scan}, viewpoint {vp}, view {view})")
+            return Image.open(path).convert("RGB")
+        from .skybox import render_view
+
+        if scan not in self._poses:
+            self._poses[scan] = scan_poses(self.data_dir, scan)
+        pose = self._poses[scan].get(vp)
+        if pose is None:
+            raise NavcotError(f"viewpoint {vp} is not in connectivity/{scan}_connectivity.json")
+        return Image.fromarray(render_view(self._skybox_faces(scan, vp), pose, view, *self.size))
+
+
+def candidate_views(data_dir: Path, scans: list[str]) -> set[tuple[str, str, int]]:
+    """(scan, viewpoint, view) of every navigable candidate's view, for every viewpoint of `scans`.
+
+    These are the only views that ever become options (a candidate's view does not
+    depend on where the agent looks), so they cover build-sft and any rollout.
+    """
+    from ..env import NavGraphs
+    from ..env.geometry import AgentState, candidates
+
+    graphs = NavGraphs.from_data_dir(data_dir)
+    out = set()
+    for scan in scans:
+        g = graphs[scan]
+        for vp in g.ids:
+            out.update((scan, vp, c.view_index) for c in candidates(g, AgentState(scan, vp, 0)))
+    return out
+
+
+def episode_scans(data_dir: Path, dataset: str, splits: tuple[str, ...]) -> set[str]:
+    from ..datasets import load_episodes
+
+    return {e.scan for split in splits for e in load_episodes(data_dir, dataset, split)}
+
+
+class BlipCaptioner:
+    def __init__(self, path: str | Path, device: str = "cpu"):
+        import torch
+        from transformers import AutoTokenizer, BlipForConditionalGeneration, BlipImageProcessorPil
+
+        path = Path(path)
+        if not (path / "config.json").exists():
+            raise NavcotError(f"{path}: not a transformers BLIP folder (no config.json)")
+        self.torch, self.device = torch, device
+        self.model = BlipForConditionalGeneration.from_pretrained(path).to(device).eval()
+        self.images = BlipImageProcessorPil.from_pretrained(path)
+        self.tok = AutoTokenizer.from_pretrained(path)
+
+    def __call__(self, images: list, prompt: str, max_new_tokens: int) -> list[str]:
+        px = self.images(images=images, return_tensors="pt")["pixel_values"].to(self.device)
+        kw = {}
+        if prompt:
+            enc = self.tok([prompt] * len(images), return_tensors="pt")
+            kw["input_ids"] = enc["input_ids"].to(self.device)
+        with self.torch.no_grad():
+            ids = self.model.generate(pixel_values=px, max_new_tokens=max_new_tokens, do_sample=False, num_beams=1, **kw)
+        return [" ".join(t.split()) for t in self.tok.batch_decode(ids, skip_special_tokens=True)]
+
+
+def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: CaptionConfig,
+                  data_dir: Path | None = None) -> dict:
+    """Caption every selected view into `out_path` (resumable). Returns counts."""
+    images = ViewImages(images_root, cfg.layout, data_dir, cfg.size)
+    scans = list(cfg.scans) or images.scans()
+    if cfg.splits:  # only the scans some episode of these splits is in
+        if data_dir is None:
+            raise NavcotError("--split needs the data folder (episodes)")
+        keep = episode_scans(data_dir, cfg.dataset, cfg.splits)
+        scans = [s for s in scans if s in keep]
+    if cfg.only_candidate_views:
+        if data_dir is None:
+            raise NavcotError("--only-candidate-views needs the data folder (navigation graphs)")
+        items = sorted(candidate_views(data_dir, scans))
+    else:
+        items = [(s, vp, v) for s in scans for vp in images.viewpoints(s) for v in range(36)]
+    writer = ResumableWriter(out_path, key_fn=lambda r: (r["scan"], r["viewpoint"], r["view"]))
+    todo = [k for k in items if k not in writer.done]
+    stats = {"views": len(items), "resumed": len(items) - len(todo), "written": 0, "model_loaded": False}
+    try:
+        if todo:
+            captioner = BlipCaptioner(model_path, cfg.device)
+            stats["model_loaded"] = True
+            with progress(len(todo), "caption", cfg.quiet) as advance:
+                for i in range(0, len(todo), cfg.batch_size):
+                    batch = todo[i : i + cfg.batch_size]
+                    caps = captioner([images.load(*k) for k in batch], cfg.prompt, cfg.max_new_tokens)
+                    for (scan, vp, view), cap in zip(batch, caps):
+                        writer.write({"scan": scan, "viewpoint": vp, "view": view, "caption": cap})
+                        stats["written"] += 1
+                    advance(len(batch))
+    finally:
+        writer.close()
+    return stats

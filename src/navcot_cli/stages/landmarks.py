@@ -1,0 +1,285 @@
+"""`navcot extract-landmarks`: the objects and places each instruction mentions, in order.
+
+Two ways to get them:
+
+* an LLM (any backend of `navcot_cli.models`: a local transformers model, or an
+  OpenAI-compatible server) with NavCoT's landmark prompt and one task example;
+  answers are cached by a hash of the request, so a rerun asks nothing twice;
+* `offline`: no model. A phrase matcher over real vocabularies:
+  - the Matterport3D object names annotated in REVERIE's BBox files
+    (`REVERIE/BBox.tar.gz`, 1,325 names such as "kitchen#counter"),
+  - Matterport3D's region categories (the room labels of the dataset paper),
+  - the COCO classes, the `obj_class` vocabulary of LangNav's DETR dense captions.
+  The instruction is lower-cased and split into words; at each word the longest
+  vocabulary phrase (up to 4 words, plurals folded to singular for matching)
+  is taken, extended to the left by colour/material adjectives ("red carpet",
+  "wooden door"); repeats (and a bare "door" after "red door") are dropped,
+  first-mention order kept. Single-word names that are mostly direction words
+  or verbs in instructions ("left", "end", "top", "stand", ...) are excluded.
+  Deterministic; its recall against hand-annotated instructions
+  (tests/fixtures/landmarks_gold.jsonl) is checked in tests/test_landmarks.py.
+
+Output: JSONL, one line per instr_id `{"instr_id", "instruction", "landmarks"}`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import tarfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..errors import NavcotError
+from ..jsonl import ResumableWriter
+from .labelling_common import progress
+
+# -- the LLM prompt (NavCoT's landmark extraction with a task example)
+PROMPT = (
+    "You are given a navigation instruction. List the landmarks it mentions (objects and places, "
+    "such as rooms, furniture, doors and stairs) in the order the instruction mentions them, "
+    "separated by commas. Do not list directions or actions.\n\n"
+    "Instruction: Walk out of the bathroom and turn left. Walk past the bed and stop in front of "
+    "the wooden dresser next to the window.\n"
+    "Landmarks: bathroom, bed, wooden dresser, window\n\n"
+    "Instruction: {instruction}\n"
+    "Landmarks:"
+)
+STOP = ["\n"]
+
+# Matterport3D region categories (Chang et al. 2017, the `.house` region labels)
+REGIONS = (
+    "bathroom bedroom closet dining room entryway foyer lobby family room garage hallway library "
+    "laundry room kitchen living room meeting room conference room lounge office porch terrace deck "
+    "driveway game room stairs toilet utility room tool room tv room gym workout room outdoor "
+    "balcony bar classroom dining booth spa sauna patio yard backyard hall landing corridor "
+    "doorway entrance staircase staircases steps pool room area"
+).split(" ")
+REGION_PHRASES = (
+    "dining room", "family room", "laundry room", "living room", "meeting room", "conference room",
+    "game room", "utility room", "tool room", "tv room", "workout room", "dining booth", "dining area",
+    "sitting area", "kitchen area", "bathroom area", "living area", "area rug",
+)
+# COCO classes (DETR, as in LangNav's dense captions)
+COCO = (
+    "person, bicycle, car, motorcycle, airplane, bus, train, truck, boat, traffic light, fire hydrant, "
+    "stop sign, parking meter, bench, bird, cat, dog, horse, sheep, cow, elephant, bear, zebra, giraffe, "
+    "backpack, umbrella, handbag, tie, suitcase, frisbee, skis, snowboard, sports ball, kite, baseball bat, "
+    "baseball glove, skateboard, surfboard, tennis racket, bottle, wine glass, cup, fork, knife, spoon, bowl, "
+    "banana, apple, sandwich, orange, broccoli, carrot, hot dog, pizza, donut, cake, chair, couch, "
+    "potted plant, bed, dining table, toilet, tv, laptop, mouse, remote, keyboard, cell phone, microwave, "
+    "oven, toaster, sink, refrigerator, book, clock, vase, scissors, teddy bear, hair drier, toothbrush"
+).split(", ")
+# vocabulary names that in instructions are nearly always directions, parts or verbs
+EXCLUDE = set(
+    "left right turn top bottom end front back side middle center centre way edge stop wait exit "
+    "stand step walk go head straight forward around past other next last first second third inside outside "
+    "open close object objects misc unknown remove frame floor ceiling wall".split()
+) - {"floor", "wall"}
+ADJECTIVES = set(
+    "red blue green yellow white black brown grey gray orange purple pink beige gold silver dark "
+    "wooden wood glass metal marble stone brick tiled tile carpeted leather stained sliding double "
+    "large small big little long short tall narrow wide round square spiral open closed "
+    "glass-door double-door".split()
+)
+STOPWORDS = set("a an the of to and or with on in at by".split())
+
+
+@dataclass(frozen=True)
+class LandmarkConfig:
+    dataset: str = "r2r"
+    split: str = "val_unseen"
+    backend: str = "offline"  # offline | hf | openai | fake
+    model_path: str | None = None  # hf
+    base_url: str | None = None  # openai
+    model_name: str = "gpt-3.5-turbo"  # openai
+    device: str = "cpu"
+    batch_size: int = 8
+    max_new_tokens: int = 64
+    limit: int | None = None  # first N episodes only
+    quiet: bool = False
+
+
+def _singular(w: str) -> str:
+    if len(w) > 4 and w.endswith("ies"):
+        return w[:-3] + "y"
+    if len(w) > 4 and w.endswith(("ches", "shes", "sses", "xes")):
+        return w[:-2]
+    if len(w) > 3 and w.endswith("s") and not w.endswith(("ss", "us", "is")):
+        return w[:-1]
+    return w
+
+
+def _norm_phrase(words: list[str]) -> tuple[str, ...]:
+    return tuple(_singular(w) for w in words)
+
+
+_WORD = re.compile(r"[a-z]+")
+
+
+def words(text: str) -> list[str]:
+    return _WORD.findall(text.lower())
+
+
+def matterport_object_names(data_dir: Path) -> list[str]:
+    """All object names of REVERIE's BBox annotations, '#' read as a space."""
+    path = Path(data_dir) / "REVERIE" / "BBox.tar.gz"
+    if not path.exists():
+        raise NavcotError(f"{path}: not found (the offline landmark backend reads its object names)")
+    names: set[str] = set()
+    with tarfile.open(path) as tf:
+        for m in tf:
+            if not m.isfile() or not m.name.endswith(".json"):
+                continue
+            for objs in json.load(tf.extractfile(m)).values():
+                for o in objs.values():
+                    names.add(o.get("name", ""))
+    return sorted(names)
+
+
+class OfflineExtractor:
+    """Longest-match phrase extraction over a fixed vocabulary (see the module doc)."""
+
+    name = "offline-v1"
+
+    def __init__(self, vocabulary: list[str]):
+        self.phrases: set[tuple[str, ...]] = set()
+        for name in vocabulary:
+            ws = words(name.replace("#", " "))
+            if not ws or len(ws) > 4 or all(w in STOPWORDS | ADJECTIVES for w in ws):
+                continue
+            if len(ws) == 1 and ws[0] in EXCLUDE:  # "night stand" stays, "stand" goes
+                continue
+            self.phrases.add(_norm_phrase(ws))
+        self.max_len = max((len(p) for p in self.phrases), default=1)
+
+    @classmethod
+    def from_data_dir(cls, data_dir: Path) -> "OfflineExtractor":
+        vocab = matterport_object_names(data_dir) + REGIONS + list(REGION_PHRASES) + COCO
+        return cls(vocab)
+
+    def extract(self, instruction: str) -> list[str]:
+        ws = words(instruction)
+        norm = [_singular(w) for w in ws]
+        out: list[str] = []
+        i = 0
+        while i < len(ws):
+            hit = 0
+            for n in range(min(self.max_len, len(ws) - i), 0, -1):
+                if tuple(norm[i : i + n]) in self.phrases:
+                    hit = n
+                    break
+            if not hit:
+                i += 1
+                continue
+            start = i
+            while start > 0 and ws[start - 1] in ADJECTIVES:  # "red carpet", "sliding glass door"
+                start -= 1
+            phrase = " ".join(ws[start : i + hit])
+            # "the red door ... the door": the bare repeat names the same thing
+            if not any(p == phrase or p.endswith(" " + phrase) for p in out):
+                out.append(phrase)
+            i += hit
+        return out
+
+
+def parse_landmarks(text: str) -> list[str]:
+    """An LLM answer 'a, b, c' -> ['a', 'b', 'c'] (lower-case, stripped, no repeats)."""
+    out: list[str] = []
+    for part in re.split(r"[,;\n]", text):
+        p = part.strip().strip(".").strip().lower()
+        p = re.sub(r"^(\d+[.)]|-|\*)\s*", "", p)
+        if p and p not in out and p != "none":
+            out.append(p)
+    return out
+
+
+def _make_backend(cfg: LandmarkConfig, cache_path: Path):
+    from ..models import get_backend
+    from ..models.cache import CachingBackend
+
+    if cfg.backend == "hf":
+        if not cfg.model_path:
+            raise NavcotError("--backend hf needs --model PATH (a local transformers model folder)")
+        kw = dict(model_path=cfg.model_path, device=cfg.device, batch_size=cfg.batch_size)
+        name = f"hf:{Path(cfg.model_path).resolve()}"
+    elif cfg.backend == "openai":
+        if not cfg.base_url:
+            raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
+        kw = dict(base_url=cfg.base_url, model=cfg.model_name)
+        name = f"openai:{cfg.base_url.rstrip('/')}:{cfg.model_name}:chat"
+    elif cfg.backend == "fake":
+        kw, name = {}, "fake"
+    else:
+        raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")
+    return CachingBackend(lambda: get_backend(cfg.backend, **kw), name=name, cache_path=cache_path)
+
+
+def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache_path: Path | None = None,
+                      backend=None) -> dict:
+    """Write one landmarks line per instruction of `cfg.dataset/cfg.split`; resume if `out_path` exists.
+
+    `backend` overrides cfg.backend with a ready Backend (tests); `cache_path`
+    defaults to `<out_path>.cache.jsonl`. Returns counts.
+    """
+    from ..datasets import load_episodes
+
+    episodes = load_episodes(data_dir, cfg.dataset, cfg.split)
+    if cfg.limit is not None:
+        episodes = episodes[: cfg.limit]
+    out_path = Path(out_path)
+    cache_path = Path(cache_path) if cache_path else out_path.with_name(out_path.name + ".cache.jsonl")
+    writer = ResumableWriter(out_path, key_fn=lambda r: r["instr_id"])
+    todo = [e for e in episodes if e.instr_id not in writer.done]
+    stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "written": 0,
+             "backend": cfg.backend, "model_calls": 0}
+    if not todo:
+        writer.close()
+        return stats
+
+    offline = backend is None and cfg.backend == "offline"
+    extractor = OfflineExtractor.from_data_dir(data_dir) if offline else None
+    lm = None if offline else (backend or _make_backend(cfg, cache_path))
+    try:
+        with progress(len(todo), f"landmarks {cfg.split}", cfg.quiet) as advance:
+            step = 1 if offline else cfg.batch_size
+            for i in range(0, len(todo), step):
+                batch = todo[i : i + step]
+                if offline:
+                    lists = [extractor.extract(e.instruction) for e in batch]
+                else:
+                    prompts = [PROMPT.format(instruction=" ".join(e.instruction.split())) for e in batch]
+                    lists = [parse_landmarks(t) for t in lm.generate(prompts, cfg.max_new_tokens, STOP)]
+                for e, lms in zip(batch, lists):
+                    writer.write({"instr_id": e.instr_id, "instruction": e.instruction, "landmarks": lms})
+                    stats["written"] += 1
+                advance(len(batch))
+    finally:
+        writer.close()
+        if lm is not None and hasattr(lm, "close"):
+            stats["model_calls"] = getattr(lm, "misses", 0)
+            lm.close()
+    return stats
+
+
+def head_word(phrase: str) -> str:
+    """The head noun of a landmark phrase: the last word, or the last word before 'of'
+    ("picture of the girl" -> "picture"), singular."""
+    ws = words(phrase)
+    if "of" in ws[1:]:
+        ws = ws[: ws.index("of", 1)]
+    return _singular(ws[-1]) if ws else ""
+
+
+def landmark_recall(predicted: list[list[str]], gold: list[list[str]]) -> dict:
+    """Micro recall/precision of head nouns, and exact-phrase recall, over paired lists."""
+    tp = n_gold = n_pred = tp_pred = exact = 0
+    for pred, ref in zip(predicted, gold):
+        ph, gh = {head_word(p) for p in pred}, {head_word(g) for g in ref}
+        tp += sum(head_word(g) in ph for g in ref)
+        tp_pred += sum(head_word(p) in gh for p in pred)
+        exact += sum(g.lower() in pred for g in ref)
+        n_gold += len(ref)
+        n_pred += len(pred)
+    return {"recall": tp / max(n_gold, 1), "precision": tp_pred / max(n_pred, 1),
+            "exact_recall": exact / max(n_gold, 1), "gold": n_gold, "predicted": n_pred}

@@ -1,0 +1,79 @@
+"""`navcot report`: an HTML page of what the agent did and why."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from .options import DataDir, Dataset, Json, Quiet, Seed, Split
+
+
+@app.command("report")
+def report(
+    predictions: Annotated[Path, typer.Option("--predictions", help="Rollout predictions, R2R submission JSON.")],
+    reasoning: Annotated[Path, typer.Option("--reasoning", help="Rollout reasoning JSONL (one line per step).")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for report.html, summary.json and plots/.")],
+    split: Split = "val_unseen",
+    dataset: Dataset = "r2r",
+    data_dir: DataDir = None,
+    landmarks: Annotated[Optional[Path], typer.Option("--landmarks", help="extract-landmarks JSONL; without it the imagination is matched against the instruction text.")] = None,
+    episodes: Annotated[Optional[str], typer.Option("--episodes", help="Only these instr_ids, comma-separated.")] = None,
+    sample: Annotated[Optional[int], typer.Option("--sample", help="Only a random sample of N episodes (with --seed).")] = None,
+    seed: Seed = 0,
+    title: Annotated[str, typer.Option("--title", help="Page title.")] = "navcot report",
+    dpi: Annotated[int, typer.Option("--dpi", help="Resolution of the plots (90 keeps a full split's page small; 200+ for papers).")] = 90,
+    json_out: Json = False,
+    quiet: Quiet = False,
+) -> None:
+    """Write a self-contained HTML report of a rollout: summary metrics and charts, a sortable
+    table of episodes, and per episode a top-down map of the navigation graph (ground truth,
+    agent, start, goal) next to the step-by-step reasoning (options, imagination, filtered
+    observation, action, and whether the action left the ground-truth path).
+
+    Reads: --predictions (R2R submission JSON), --reasoning (rollout JSONL), the split's
+    ground truth and connectivity from the data folder, optionally --landmarks.
+    Writes: OUT/report.html (no network needed: CSS, script and images inline),
+    OUT/summary.json, OUT/plots/*.png and OUT/plots/episodes/<instr_id>.png.
+
+    Example:
+      navcot report --predictions runs/val_unseen.json --reasoning runs/val_unseen.steps.jsonl \\
+        --split val_unseen --out runs/report --sample 50 --seed 0
+    """
+    from ..datadir import resolve_data_dir
+    from ..stages.report import ReportConfig, build_report
+
+    cfg = ReportConfig(
+        split=split,
+        dataset=dataset,
+        episodes=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes is not None else None,
+        sample=sample,
+        seed=seed,
+        landmarks=landmarks,
+        title=title,
+        dpi=dpi,
+        progress=not quiet and not json_out,
+    )
+    summary = build_report(predictions, reasoning, out, resolve_data_dir(data_dir), cfg)
+    if json_out:
+        keep = ("report", "episodes", "metrics", "steps", "parse_failures", "imagination_match_rate",
+                "fo_action_disagreements", "fo_action_checked", "fo_disagree_fo_right",
+                "fo_disagree_action_right", "left_gt_episodes", "seconds", "html_bytes")
+        print(json.dumps({k: summary[k] for k in keep}))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"navcot report: {summary['episodes']} episodes -> {summary['report']}")
+    for col in ("TL", "NE", "OSR", "SR", "SPL", "CLS", "nDTW", "SDTW"):
+        table.add_column(col, justify="right")
+    table.add_row(*(f"{summary['metrics'][k]:.2f}" for k in ("tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw")))
+    Console().print(table)
+    rate = summary["imagination_match_rate"]
+    print(f"steps {summary['steps']}, parse failures {summary['parse_failures']}, "
+          f"imagination matched {'-' if rate is None else f'{100 * rate:.1f}%'}, "
+          f"filtered obs != action {summary['fo_action_disagreements']}/{summary['fo_action_checked']}, "
+          f"{summary['seconds']['total']:.1f} s")

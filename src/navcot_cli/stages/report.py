@@ -1,0 +1,449 @@
+"""`navcot report`: one self-contained HTML page showing what the agent did and why.
+
+Reads a rollout's predictions (R2R submission JSON) and reasoning (JSONL, one
+line per step), the split's ground truth and the navigation graphs; writes
+
+    OUT/report.html          summary metrics, summary charts, a sortable episode
+                             table, and per episode a top-down map next to the
+                             step-by-step chain (options, imagination, filtered
+                             observation, action, did it leave the path)
+    OUT/summary.json         the same numbers as data
+    OUT/plots/*.png          every chart alone (episode maps: OUT/plots/episodes/)
+
+Everything is checked before anything is written, so bad input gives one
+`NavcotError` line and no half-written report. The page needs no network:
+CSS and the sorting script are inline, images are base64 PNGs, and every piece
+of text that came from a model or a data file is HTML-escaped.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+import re
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Optional
+
+from ..errors import NavcotError, where
+from ..eval.metrics import SUCCESS_M
+from ..jsonl import atomic_open, read_jsonl, write_json
+
+REASONING_FIELDS = ("instr_id", "step", "viewpoint", "options", "parsed", "action", "action_viewpoint")
+# text/parser.py statuses that are not parse failures: "contradiction" parsed fine, its filtered
+# observation just names another option than the action (counted as a disagreement instead);
+# the rollout writes "not_asked" for a stop forced at the step limit (no model output).
+OK_STATUSES = {"ok", "contradiction", "not_asked"}
+ARTICLES = {"a", "an", "the"}
+LENGTH_BINS = (0, 6, 8, 10, 12, 14, 16, 20)  # ground-truth path length bin edges, metres
+MAX_STEPS_BIN = 10  # "10+" moves share one bin
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    split: str = "val_unseen"
+    dataset: str = "r2r"
+    episodes: Optional[tuple[str, ...]] = None  # keep only these instr_ids
+    sample: Optional[int] = None  # or a random sample of this many
+    seed: int = 0
+    landmarks: Optional[Path] = None  # extract-landmarks JSONL (optional)
+    dpi: int = 90
+    title: str = "navcot report"
+    progress: bool = False  # rich progress bar on stderr
+
+
+# --- reading and checking the inputs ---------------------------------------------------------
+
+def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[str, tuple[int, list[str]]]:
+    """instr_id -> (line, agent viewpoints, in-place turns collapsed), checked against the split and graphs.
+    The scorer's reader parses and shape-checks the file; unlike `navcot score`, a report accepts a
+    rollout that covers only part of the split."""
+    from ..eval.scorer import load_predictions
+
+    out: dict[str, tuple[int, list[str]]] = {}
+    for p in load_predictions(path):
+        ep = episodes.get(p.instr_id)
+        if ep is None:
+            raise NavcotError(f"{where(path, p.lineno, 'instr_id')}: {p.instr_id!r} is not an episode of {split} "
+                              "(wrong --split or --dataset?)")
+        graph = graphs[ep.scan]
+        for vp in p.viewpoints:
+            if not isinstance(vp, str) or vp not in graph:
+                raise NavcotError(f"{where(path, p.lineno, 'trajectory')} (instr_id {p.instr_id}): "
+                                  f"unknown viewpoint {vp!r} in scan {ep.scan}")
+        if p.viewpoints[0] != ep.path[0]:
+            raise NavcotError(f"{where(path, p.lineno, 'trajectory')} (instr_id {p.instr_id}): starts at "
+                              f"{p.viewpoints[0]}, but the episode starts at {ep.path[0]}")
+        out[p.instr_id] = (p.lineno, p.viewpoints)
+    if not out:
+        raise NavcotError(f"{path}: no predictions")
+    return out
+
+
+def _check_step(path: Path, line: int, rec: dict) -> None:
+    if not isinstance(rec["step"], int) or rec["step"] < 0:
+        raise NavcotError(f"{where(path, line, 'step')} must be a non-negative integer")
+    opts = rec["options"]
+    if not isinstance(opts, list) or not all(isinstance(o, dict) and "letter" in o and "text" in o for o in opts):
+        raise NavcotError(f"{where(path, line, 'options')} must be a list of {{letter, viewpoint, text}}")
+    if not isinstance(rec["parsed"], dict):
+        raise NavcotError(f"{where(path, line, 'parsed')} must be an object")
+    for f in ("action", "action_viewpoint"):
+        if rec[f] is not None and not isinstance(rec[f], str):
+            raise NavcotError(f"{where(path, line, f)} must be a string or null")
+
+
+def _load_reasoning(path: Path, keep: set[str]) -> tuple[dict[str, list[dict]], int]:
+    """instr_id -> steps sorted by step (only for `keep`), and how many lines were for other episodes."""
+    steps: dict[str, dict[int, tuple[int, dict]]] = defaultdict(dict)
+    other = 0
+    for line, rec in read_jsonl(path, required=REASONING_FIELDS):
+        iid = str(rec["instr_id"])
+        if iid not in keep:
+            other += 1
+            continue
+        _check_step(path, line, rec)
+        seen = steps[iid].get(rec["step"])
+        if seen is not None:
+            raise NavcotError(f"{where(path, line, 'step')}: step {rec['step']} of {iid!r} repeats line {seen[0]}")
+        rec["_line"] = line  # for errors found later (viewpoint outside the scan)
+        steps[iid][rec["step"]] = (line, rec)
+    return {iid: [r for _, (_, r) in sorted(d.items())] for iid, d in steps.items()}, other
+
+
+def _load_landmarks(path: Path) -> dict[str, list[str]]:
+    out = {}
+    for line, rec in read_jsonl(path, required=("instr_id", "landmarks")):
+        lms = rec["landmarks"]
+        if not isinstance(lms, list) or not all(isinstance(x, str) for x in lms):
+            raise NavcotError(f"{where(path, line, 'landmarks')} must be a list of strings")
+        out[str(rec["instr_id"])] = lms
+    return out
+
+
+def select_episodes(ids: list[str], cfg: ReportConfig, source: Path) -> list[str]:
+    """The instr_ids to show, in the predictions' order; sampling is seeded and order-independent."""
+    if cfg.episodes is not None and cfg.sample is not None:
+        raise NavcotError("give --episodes or --sample, not both")
+    if cfg.episodes is not None:
+        known = set(ids)
+        missing = [e for e in cfg.episodes if e not in known]
+        if missing:
+            raise NavcotError(f"--episodes: {missing[0]!r} is not in {source}")
+        wanted = set(cfg.episodes)
+        return [i for i in ids if i in wanted]
+    if cfg.sample is not None:
+        if cfg.sample < 1:
+            raise NavcotError(f"--sample must be at least 1, got {cfg.sample}")
+        # Sample from the sorted ids so the choice does not depend on the file's order.
+        chosen = set(random.Random(cfg.seed).sample(sorted(ids), min(cfg.sample, len(ids))))
+        return [i for i in ids if i in chosen]
+    return list(ids)
+
+
+# --- per-step analysis ----------------------------------------------------------------------
+
+def _norm(text: str) -> str:
+    words = re.sub(r"[^a-z0-9 ]+", " ", (text or "").lower()).split()
+    return " ".join(w for w in words if w not in ARTICLES)
+
+
+def _phrase_in(needle: str, hay: str) -> bool:
+    return bool(needle) and f" {needle} " in f" {hay} "
+
+
+def imagination_matches(imagination: str, landmarks: list[str]) -> bool:
+    """Imagination names a landmark: same words (articles and punctuation aside), or one contains the other."""
+    im = _norm(imagination)
+    return bool(im) and any(_phrase_in(im, _norm(lm)) or _phrase_in(_norm(lm), im) for lm in landmarks if _norm(lm))
+
+
+def filtered_letter(text: str, letters: list[str]) -> Optional[str]:
+    """The option a filtered observation points at, NavCoT's form being "C matches the imagination":
+    a leading letter ("C ...", "(C)", "C.", "option C ..."), else None (unclear)."""
+    m = re.match(r"^\s*(?i:option\s+)?\(?([A-Z])(?:[).:,]|\s|$)", text or "")
+    if m and m.group(1) in letters:
+        return m.group(1)
+    return None
+
+
+def _analyse_step(rec: dict, graph, gt: list[str], gt_set: set[str], goal: str, landmarks: list[str], instruction: str) -> dict:
+    vp, act_vp = rec["viewpoint"], rec["action_viewpoint"]
+    stop = rec["action"] is not None and act_vp is None
+    # The expert's move from here: next on the ground-truth path, else the shortest way back to the goal.
+    if vp in gt_set:
+        i = gt.index(vp)
+        expert = gt[i + 1] if i + 1 < len(gt) else None
+    else:
+        sp = graph.shortest_path(vp, goal) if vp in graph else [goal]
+        expert = sp[1] if len(sp) > 1 else None
+    letters = [str(o["letter"]) for o in rec["options"]]
+    expert_letter = next((str(o["letter"]) for o in rec["options"] if o.get("viewpoint") == expert), None)
+    if stop:
+        if vp == goal:
+            verdict = "stops at goal"
+        elif vp in graph and graph.distance(vp, goal) < SUCCESS_M:
+            verdict = "stops near goal"  # within the success radius: not a mistake
+        else:
+            verdict = "stops early" if vp in gt_set else "stops off path"
+    elif vp in gt_set:
+        verdict = "on path" if act_vp in gt_set else "LEAVES path"
+    else:
+        verdict = "back on path" if act_vp in gt_set else "off path"
+    parsed = rec["parsed"]
+    imag = str(parsed.get("imagination") or "")
+    fo = str(parsed.get("filtered_observation") or "")
+    fo_letter = filtered_letter(fo, letters)
+    has_imag = bool(_norm(imag)) and _norm(imag) != "stop"
+    if landmarks:
+        match = imagination_matches(imag, landmarks) if has_imag else None
+    else:  # no landmarks file: does the imagination appear in the instruction itself?
+        match = _phrase_in(_norm(imag), _norm(instruction)) if has_imag else None
+    return {
+        "step": rec["step"],
+        "viewpoint": vp,
+        "options": rec["options"],
+        "imagination": imag,
+        "filtered_observation": fo,
+        "fo_letter": fo_letter,
+        "action": rec["action"],
+        "parsed_action": parsed.get("action"),
+        "status": str(parsed.get("status", "")),
+        "resolution": str(rec.get("resolution", "")),
+        "raw_output": str(rec.get("raw_output", "")),
+        "expert_letter": expert_letter,
+        "verdict": verdict,
+        "left_gt": verdict in ("LEAVES path", "stops early"),
+        "parse_failed": str(parsed.get("status", "")) not in OK_STATUSES,
+        "fo_disagrees": fo_letter is not None and rec["action"] is not None and fo_letter != rec["action"],
+        "imagination_match": match,
+        "match_kind": "landmark" if landmarks else "instruction",
+    }
+
+
+def _episode_row(ep, graph, agent: list[str], steps: list[dict], landmarks: list[str]) -> dict:
+    from ..eval.metrics import score_episode
+
+    ix = graph.ix
+    goals = [ix(g) for g in ep.goals] if ep.goals else None
+    scores = score_episode(graph.distances, [ix(v) for v in agent], [ix(v) for v in ep.path], goals)
+    gt_set, goal = set(ep.path), ep.path[-1]
+    chain = [_analyse_step(r, graph, ep.path, gt_set, goal, landmarks, ep.instruction) for r in steps]
+    left = next((s["step"] for s in chain if s["left_gt"]), None)
+    return {
+        "instr_id": ep.instr_id,
+        "scan": ep.scan,
+        "instruction": ep.instruction,
+        **scores.as_dict(),
+        "gt_length": graph.path_length(ep.path),
+        "moves": len(agent) - 1,
+        "steps": len(chain),
+        "parse_failures": sum(s["parse_failed"] for s in chain),
+        "fo_disagreements": sum(s["fo_disagrees"] for s in chain),
+        "left_gt_at": left,
+        "landmarks": landmarks,
+        "agent_path": agent,
+        "gt_path": list(ep.path),
+        "chain": chain,
+    }
+
+
+# --- summaries ------------------------------------------------------------------------------
+
+def _mean(xs) -> Optional[float]:
+    xs = list(xs)
+    return sum(xs) / len(xs) if xs else None
+
+
+def _bins(rows: list[dict], key: Callable[[dict], tuple[int, str]]) -> list[dict]:
+    groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[key(r)].append(r)
+    return [{"label": lab, "n": len(g), "sr": _mean(r["sr"] for r in g), "ndtw": _mean(r["ndtw"] for r in g)}
+            for (_, lab), g in sorted(groups.items())]
+
+
+def _length_bin(r: dict) -> tuple[int, str]:
+    edges = LENGTH_BINS
+    for k in range(len(edges) - 1, -1, -1):
+        if r["gt_length"] >= edges[k]:
+            return k, (f"{edges[k]}-{edges[k + 1]} m" if k + 1 < len(edges) else f"{edges[k]}+ m")
+    return 0, "0 m"
+
+
+def _moves_bin(r: dict) -> tuple[int, str]:
+    m = min(r["moves"], MAX_STEPS_BIN)
+    return m, f"{m}+" if m == MAX_STEPS_BIN else str(m)
+
+
+def _by_step(rows: list[dict], per_step: Callable[[dict, dict], dict]) -> list[dict]:
+    """Per step index: n steps, then the mean of each value per_step(row, step) gives (None = not counted)."""
+    acc: dict[int, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        for s in r["chain"]:
+            acc[s["step"]]["_n"].append(1)
+            for k, v in per_step(r, s).items():
+                if v is not None:
+                    acc[s["step"]][k].append(float(v))
+    out = []
+    for step in sorted(acc):
+        d = {"step": step, "n": len(acc[step]["_n"])}
+        d.update({k: _mean(v) for k, v in acc[step].items() if k != "_n"})
+        out.append(d)
+    return out
+
+
+def summarize_rows(rows: list[dict], landmark_source: str) -> dict:
+    from ..eval.metrics import METRIC_KEYS
+
+    n = len(rows)
+    metrics = {k: (_mean(r[k] for r in rows) or 0.0) * (1 if k in ("tl", "ne") else 100) for k in METRIC_KEYS}
+    steps = [s for r in rows for s in r["chain"]]
+    matched = [s["imagination_match"] for s in steps if s["imagination_match"] is not None]
+    fo_known = [s for s in steps if s["fo_letter"] is not None and s["action"] is not None]
+    resolutions: dict[str, int] = defaultdict(int)
+    for s in steps:
+        resolutions[s["resolution"] or "?"] += 1
+    return {
+        "episodes": n,
+        "metrics": metrics,
+        "steps": len(steps),
+        "episodes_without_reasoning": sum(1 for r in rows if not r["chain"]),
+        "parse_failures": sum(s["parse_failed"] for s in steps),
+        "resolutions": dict(sorted(resolutions.items())),
+        "imagination_match_rate": _mean(matched),
+        "imagination_match_source": landmark_source,
+        "fo_action_disagreements": sum(s["fo_disagrees"] for s in steps),
+        "fo_action_checked": len(fo_known),
+        # When they disagree, which of the two was right (the ground-truth / expert option)?
+        "fo_disagree_fo_right": sum(s["fo_disagrees"] and s["fo_letter"] == s["expert_letter"] for s in steps),
+        "fo_disagree_action_right": sum(s["fo_disagrees"] and s["action"] == s["expert_letter"] for s in steps),
+        "left_gt_episodes": sum(1 for r in rows if r["left_gt_at"] is not None),
+        "by_gt_length": _bins(rows, _length_bin),
+        "by_moves": _bins(rows, _moves_bin),
+        "imagination_by_step": _by_step(rows, lambda r, s: {
+            "success": s["imagination_match"] if r["sr"] else None,
+            "failure": s["imagination_match"] if not r["sr"] else None}),
+        "fo_disagree_by_step": _by_step(rows, lambda r, s: {
+            "disagree": s["fo_disagrees"] if s["fo_letter"] is not None else None,
+            "left_gt": s["left_gt"]}),
+    }
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+def _charts(summary: dict, dpi: int, cfg_landmarks: bool) -> list[tuple[str, bytes, str]]:
+    from .report_plots import binned_chart, rate_by_step_chart
+
+    src = summary["imagination_match_source"]
+    return [
+        ("by_gt_length", binned_chart("Success and nDTW by ground-truth path length", "ground-truth path length",
+                                      summary["by_gt_length"], dpi),
+         "SR (fraction of episodes stopping within 3 m of the goal) and mean nDTW, by ground-truth path length."),
+        ("by_moves", binned_chart("Success and nDTW by number of agent moves", "agent moves", summary["by_moves"], dpi),
+         "SR and mean nDTW by how many moves the agent made before stopping."),
+        ("imagination_by_step", rate_by_step_chart("Imagination matched " + ("a landmark" if cfg_landmarks else "the instruction"), "fraction of steps",
+                                                   summary["imagination_by_step"],
+                                                   [("success", "successful episodes"), ("failure", "failed episodes")], dpi),
+         f"Per step index: how often the imagination matched {src} (steps whose imagination is empty or 'stop' not counted)."),
+        ("fo_disagree_by_step", rate_by_step_chart("Filtered observation vs action", "fraction of steps",
+                                                   summary["fo_disagree_by_step"],
+                                                   [("disagree", "filtered obs. names another option"),
+                                                    ("left_gt", "action left the ground-truth path")], dpi),
+         "Per step index: where the option named by the filtered observation is not the action taken, "
+         "next to how often the action left the ground-truth path."),
+    ]
+
+
+def _progress(enabled: bool, total: int):
+    from rich.console import Console
+    from rich.progress import Progress
+
+    prog = Progress(console=Console(stderr=True), disable=not enabled, transient=False)
+    return prog, prog.add_task("rendering episodes", total=total)
+
+
+def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Path, cfg: ReportConfig) -> dict:
+    """Check the inputs, then write OUT/report.html, OUT/summary.json and OUT/plots/. Returns the summary."""
+    from ..datasets import load_episodes
+    from ..env import NavGraphs
+    from .report_html import render_page
+    from .report_plots import ScanPlotter
+
+    if not 30 <= cfg.dpi <= 600:
+        raise NavcotError(f"--dpi must be between 30 and 600, got {cfg.dpi}")
+    t0 = time.perf_counter()
+    predictions, reasoning, out_dir = Path(predictions), Path(reasoning), Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise NavcotError(f"--out {out_dir} is a file; give a folder for the report")
+    episodes = {e.instr_id: e for e in load_episodes(data_dir, cfg.dataset, cfg.split)}
+    graphs = NavGraphs.from_data_dir(data_dir)
+    preds = _load_predictions(predictions, episodes, graphs, f"{cfg.dataset} {cfg.split}")
+    chosen = select_episodes(list(preds), cfg, predictions)
+    if not chosen:
+        raise NavcotError("no episodes selected (--episodes is empty)")
+    for iid in chosen:
+        if not episodes[iid].has_ground_truth:
+            raise NavcotError(f"{where(predictions, preds[iid][0], 'instr_id')}: {iid!r} has no ground-truth path "
+                              f"in split {cfg.split!r}; a report needs one")
+    steps, other = _load_reasoning(reasoning, set(chosen))
+    landmarks = _load_landmarks(Path(cfg.landmarks)) if cfg.landmarks else {}
+    for iid in chosen:  # a step recorded on a viewpoint outside the scan means the files do not belong together
+        for rec in steps.get(iid, []):
+            if rec["viewpoint"] not in graphs[episodes[iid].scan]:
+                raise NavcotError(f"{where(reasoning, rec['_line'], 'viewpoint')}: {rec['viewpoint']!r} ({iid!r} step "
+                                  f"{rec['step']}) is not in scan {episodes[iid].scan}")
+
+    # Scores and per-step analysis for every chosen episode (nothing written yet).
+    rows = [_episode_row(episodes[i], graphs[episodes[i].scan], preds[i][1], steps.get(i, []), landmarks.get(i, []))
+            for i in chosen]
+    source = "a landmark of the instruction" if cfg.landmarks else "a phrase of the instruction (no landmarks file)"
+    summary = summarize_rows(rows, source)
+    summary["reasoning_lines_for_other_episodes"] = other
+    t_analysis = time.perf_counter() - t0
+
+    # Episode maps: one reusable figure per scan, episodes grouped by scan.
+    maps: list[bytes] = [b""] * len(rows)
+    prog, task = _progress(cfg.progress, len(rows))
+    with prog:
+        by_scan: dict[str, list[int]] = defaultdict(list)
+        for k, r in enumerate(rows):
+            by_scan[r["scan"]].append(k)
+        for scan in sorted(by_scan):
+            plotter = ScanPlotter(graphs[scan], dpi=cfg.dpi)
+            for k in by_scan[scan]:
+                maps[k] = plotter.render(rows[k]["gt_path"], rows[k]["agent_path"])
+                prog.advance(task)
+            plotter.close()
+    charts = _charts(summary, cfg.dpi, bool(cfg.landmarks))
+    t_plots = time.perf_counter() - t0 - t_analysis
+
+    inputs = {"predictions": predictions.name, "reasoning": reasoning.name, "dataset": cfg.dataset, "split": cfg.split,
+              "episodes": f"{len(rows)} of {len(preds)} predicted"}
+    if cfg.landmarks:
+        inputs["landmarks"] = Path(cfg.landmarks).name
+    if cfg.sample is not None:
+        inputs["sample"] = f"{cfg.sample} (seed {cfg.seed})"
+    page = render_page(cfg.title, inputs, summary, charts, rows, maps)
+
+    plots = out_dir / "plots"
+    for k, r in enumerate(rows):
+        with atomic_open(plots / "episodes" / f"{_safe(r['instr_id'])}.png", "wb") as f:
+            f.write(maps[k])
+    for name, png, _ in charts:
+        with atomic_open(plots / f"{name}.png", "wb") as f:
+            f.write(png)
+    table = [{k: v for k, v in r.items() if k not in ("chain", "instruction", "landmarks")} for r in rows]
+    write_json(out_dir / "summary.json", {**summary, "inputs": inputs, "episodes_table": table}, indent=1)
+    with atomic_open(out_dir / "report.html") as f:
+        f.write(page)
+    summary["seconds"] = {"analysis": round(t_analysis, 3), "plots": round(t_plots, 3),
+                          "total": round(time.perf_counter() - t0, 3)}
+    summary["html_bytes"] = len(page.encode("utf-8"))
+    summary["report"] = str(out_dir / "report.html")
+    return summary
+
+
+def _safe(instr_id: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", instr_id)

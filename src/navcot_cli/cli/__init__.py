@@ -41,28 +41,12 @@ for _name in ("score", "data", "text", "labelling", "finetune", "rollout", "repo
 
 
 def main() -> None:
+    # Standalone mode lets click handle usage errors, --help and typer.Exit; our own
+    # user errors come through as NavcotError and become one line on stderr.
     try:
-        # standalone_mode=False makes click *return* typer.Exit's code instead of exiting.
-        rc = app(standalone_mode=False)
-        if isinstance(rc, int) and rc:
-            sys.exit(rc)
+        app()
     except NavcotError as e:
         if os.environ.get("NAVCOT_DEBUG"):
             raise
         print(f"Error: {e}", file=sys.stderr)
         sys.exit(1)
-    except (KeyboardInterrupt,):
-        print("Interrupted.", file=sys.stderr)
-        sys.exit(130)
-    except Exception as e:  # click usage errors and typer.Exit come through here
-        import click
-
-        if isinstance(e, click.exceptions.Exit):
-            sys.exit(e.exit_code)
-        if isinstance(e, click.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
-            print("Aborted.", file=sys.stderr)
-            sys.exit(1)
-        raise

@@ -1,0 +1,46 @@
+"""Every command documents itself, and the CLI starts without the heavy libraries."""
+
+import subprocess
+import sys
+
+import typer.main
+
+from navcot_cli.cli import app
+
+
+def _leaf_commands(group, prefix=()):
+    for name, cmd in sorted(group.commands.items()):
+        if hasattr(cmd, "commands"):  # a group (typer vendors its own click)
+            yield from _leaf_commands(cmd, prefix + (name,))
+        else:
+            yield prefix + (name,), cmd
+
+
+def test_every_command_has_help_with_an_example():
+    root = typer.main.get_command(app)
+    leaves = list(_leaf_commands(root))
+    names = {" ".join(p) for p, _ in leaves}
+    # the stages of the method are all there
+    for expected in ("score", "build-sft", "extract-landmarks", "label-imagination", "label", "caption", "report",
+                     "data check", "data make-r4r", "data import-captions"):
+        assert expected in names, f"missing command: navcot {expected}"
+    for path, cmd in leaves:
+        text = cmd.help or ""
+        assert len(text.strip()) > 40, f"navcot {' '.join(path)} has no real help"
+        assert "Example" in text, f"navcot {' '.join(path)} --help gives no example"
+
+
+def test_help_does_not_import_torch():
+    code = (
+        "import sys; from navcot_cli.cli import app; "
+        "bad = [m for m in ('torch', 'transformers', 'peft', 'open_clip') if m in sys.modules]; "
+        "print(','.join(bad))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
+
+
+def test_unknown_command_is_a_usage_error_not_a_traceback():
+    out = subprocess.run([sys.executable, "-m", "navcot_cli.cli", "no-such-command"], capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "Traceback" not in out.stderr

@@ -1,0 +1,308 @@
+"""`navcot finetune`: parameter-efficient in-domain training of a causal LM on build-sft records.
+
+Reads top to bottom: load data and model -> apply the method -> loop over optimizer steps
+(gradient accumulation to the global batch, checkpoint every N steps) -> save -> evaluate.
+
+Defaults are the paper's / LLaMA2-Accessory's released recipe
+(`exps/finetune/sg/alpaca_llamaPeft_normBias_r2r.sh`, `main_finetune.py`): AdamW betas (0.9, 0.95),
+lr 1e-3 -> min_lr 5e-6 half-cycle cosine after a linear warm-up (1 warm-up epoch of 2 = half the
+steps), weight decay 0.02 (none on biases and norm weights), grad clip 2.0, max 400 tokens, global
+batch 16 = 4 GPUs x 2 x accum 2.
+
+Loss: summed token cross-entropy over the completion tokens of the whole global batch divided by
+their count, so the result does not depend on how the batch is split into micro-batches/processes.
+
+Multi-GPU: the loop uses accelerate's `Accelerator`; each process takes its share of every global
+batch (DDP all-reduces the gradients once per optimizer step). Run it as
+    accelerate launch --num_processes 4 $(which navcot) finetune --model llama-2-7b --train ... --out ...
+(checked here on CPU: `ACCELERATE_USE_CPU=true torchrun --nproc_per_node 2 $(which navcot) finetune ...`
+runs gloo DDP and logs the single-process losses to 1e-7 with --method bias).
+On CUDA the defaults switch to bf16 autocast and gradient checkpointing; with bf16 and a PEFT method
+the frozen base is loaded in bf16 (7B: ~13.5 GB) and only the trainable tensors are kept in fp32.
+
+Resume: checkpoints/step-N/state.pt holds the trainable tensors, the optimizer state, the torch RNG
+state and the loss history; the batch of step s is a pure function of (seed, s), so `--resume`
+reproduces the unbroken run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from ..errors import NavcotError
+from .peft_methods import MethodConfig, apply_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
+from .sft_data import collate, data_hash, encode_all, global_batch_indices, load_examples
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    model: str  # base model folder (HF format)
+    out: str
+    train: str | None = None  # build-sft JSONL
+    hf_dataset: str | None = None  # or a datasets folder / name
+    hf_split: str = "train"
+    eval: str | None = None  # held-out build-sft JSONL (e.g. val_unseen)
+    tasks: tuple[str, ...] | None = None  # keep only these tasks (None: all)
+    method: MethodConfig = field(default_factory=MethodConfig)
+    lr: float = 1e-3
+    min_lr: float = 5e-6
+    weight_decay: float = 0.02
+    warmup_frac: float = 0.5  # Accessory: warmup_epochs 1 of epochs 2
+    grad_clip: float = 2.0
+    max_length: int = 400
+    global_batch: int = 16
+    micro_batch: int = 4
+    epochs: float = 2.0
+    max_steps: int | None = None  # overrides epochs
+    max_episodes: int | None = None  # low-resource: keep this many instr_ids (seeded choice)
+    seed: int = 0
+    save_every: int = 0  # checkpoint every N optimizer steps (0: never)
+    resume: bool = False
+    init_from: str | None = None  # a previous run (or its adapter/) to start from
+    eval_limit: int | None = 500  # eval examples (None: all)
+    gen_tokens: int = 64  # max new tokens when generating for accuracy
+    precision: str = "auto"  # auto | no | bf16 | fp16
+    gradient_checkpointing: bool | None = None  # None: on for CUDA
+    quiet: bool = False
+    command: str = ""
+
+
+def _select_episodes(examples, n, seed):
+    import numpy as np
+
+    ids = sorted({e.instr_id for e in examples})
+    if n >= len(ids):
+        return examples
+    keep = set(np.random.default_rng(seed).choice(ids, size=n, replace=False).tolist())
+    return [e for e in examples if e.instr_id in keep]
+
+
+def lr_at(step: int, total: int, cfg: FinetuneConfig) -> float:
+    """Accessory's adjust_learning_rate: linear warm-up, then half-cycle cosine to min_lr."""
+    warm = int(cfg.warmup_frac * total)
+    if step < warm:
+        return cfg.lr * step / warm
+    ratio = (step - warm) / max(1, total - warm)
+    return cfg.min_lr + (cfg.lr - cfg.min_lr) * 0.5 * (1.0 + math.cos(math.pi * min(1.0, ratio)))
+
+
+def _param_groups(model, wd):
+    decay, no_decay = [], []
+    for n, p in model.named_parameters():
+        if p.requires_grad:
+            (no_decay if n.endswith(".bias") or n.endswith("norm.weight") else decay).append(p)
+    return [{"params": no_decay, "weight_decay": 0.0}, {"params": decay, "weight_decay": wd}]
+
+
+def _latest_checkpoint(out: Path) -> Path | None:
+    ck = sorted((out / "checkpoints").glob("step-*/state.pt"), key=lambda p: int(p.parent.name[5:]))
+    return ck[-1] if ck else None
+
+
+def _resume_key(cfg: FinetuneConfig) -> dict:
+    """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval)."""
+    keep = ("model", "train", "hf_dataset", "hf_split", "tasks", "lr", "min_lr", "weight_decay", "warmup_frac",
+            "grad_clip", "max_length", "global_batch", "epochs", "max_steps", "max_episodes", "seed", "init_from")
+    d = {k: getattr(cfg, k) for k in keep}
+    d["tasks"] = list(cfg.tasks) if cfg.tasks else None
+    return {**d, "method": asdict(cfg.method)}
+
+
+def _save_checkpoint(out: Path, step: int, model, optimizer, history: list, key: dict | None = None, keep: int = 2) -> None:
+    import torch
+
+    d = out / "checkpoints" / f"step-{step}"
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = d / "state.pt.tmp"
+    torch.save({"step": step, "trainable": trainable_state(model), "optimizer": optimizer.state_dict(),
+                "rng": torch.get_rng_state(), "history": history, "key": key}, tmp)
+    os.replace(tmp, d / "state.pt")
+    for old in sorted((out / "checkpoints").glob("step-*"), key=lambda p: int(p.name[5:]))[:-keep]:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def _plot(history: list, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot([h["step"] for h in history], [h["loss"] for h in history], lw=1)
+    ax.set_xlabel("optimizer step")
+    ax.set_ylabel("train loss (completion tokens)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def finetune(cfg: FinetuneConfig) -> dict:
+    """Train, save adapter/model + tokenizer + run card + loss curve into cfg.out; return the run card."""
+    import torch
+    from accelerate import Accelerator
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from .sft_eval import evaluate
+
+    if cfg.quiet:
+        from transformers.utils import logging as hf_logging
+
+        hf_logging.disable_progress_bar()
+    out = Path(cfg.out)
+    if not Path(cfg.model).exists():
+        raise NavcotError(f"--model {cfg.model}: folder not found")
+    if (out / "run_card.json").exists() and not cfg.resume:
+        raise NavcotError(f"{out}: already holds a finished run (run_card.json); pick another --out")
+    if cfg.global_batch < 1 or cfg.micro_batch < 1:
+        raise NavcotError("--global-batch and --micro-batch must be >= 1")
+
+    cuda = torch.cuda.is_available()
+    precision = cfg.precision if cfg.precision != "auto" else ("bf16" if cuda and torch.cuda.is_bf16_supported() else "no")
+    acc = Accelerator(mixed_precision=precision)
+    world, rank = acc.num_processes, acc.process_index
+    if cfg.global_batch % world:
+        raise NavcotError(f"--global-batch {cfg.global_batch} is not divisible by {world} processes")
+    torch.manual_seed(cfg.seed)
+
+    # --- data
+    examples = load_examples(cfg.train, cfg.hf_dataset, cfg.hf_split, cfg.tasks)
+    if cfg.max_episodes:
+        examples = _select_episodes(examples, cfg.max_episodes, cfg.seed)
+    tok_src = Path(cfg.model)
+    tokenizer = AutoTokenizer.from_pretrained(tok_src)
+    if tokenizer.pad_token_id is None:  # real LLaMA tokenizers have none
+        tokenizer.pad_token = tokenizer.unk_token or tokenizer.eos_token
+    enc = encode_all(tokenizer, examples, cfg.max_length)
+    encoded, n_trunc = [(ids, labels) for ids, labels, _ in enc], sum(t for *_, t in enc)
+    n = len(encoded)
+    per_epoch = max(1, n // cfg.global_batch)
+    total = cfg.max_steps or max(1, int(round(cfg.epochs * per_epoch)))
+
+    # --- model
+    base = cfg.model
+    if cfg.init_from and cfg.method.method == "full":
+        base = str(find_trained_dir(Path(cfg.init_from)))  # full: the previous model *is* the base
+    half = precision == "bf16" and cfg.method.method != "full"
+    model = AutoModelForCausalLM.from_pretrained(base, dtype=torch.bfloat16 if half else torch.float32)
+    model = apply_method(model, cfg.method)
+    for p in model.parameters():  # fp32 master copies of what AdamW updates
+        if p.requires_grad and p.dtype != torch.float32:
+            p.data = p.data.float()
+    if cfg.init_from and cfg.method.method != "full":
+        load_trained_into(model, find_trained_dir(Path(cfg.init_from)), cfg.method)
+    gc = cfg.gradient_checkpointing if cfg.gradient_checkpointing is not None else cuda
+    if gc:
+        model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
+        if hasattr(model, "enable_input_require_grads"):
+            model.enable_input_require_grads()
+    n_train = sum(p.numel() for p in model.parameters() if p.requires_grad)
+    n_total = sum(p.numel() for p in model.parameters())
+    optimizer = torch.optim.AdamW(_param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95))
+
+    start, history = 0, []
+    if cfg.resume and (ck := _latest_checkpoint(out)) is not None:
+        state = torch.load(ck, map_location="cpu", weights_only=False)
+        if state.get("key") != _resume_key(cfg):
+            diff = sorted(k for k in _resume_key(cfg) if (state.get("key") or {}).get(k) != _resume_key(cfg)[k])
+            raise NavcotError(f"{ck}: checkpoint of a different run (differs in: {', '.join(diff)}); use another --out")
+        load_trainable_state(model, state["trainable"], str(ck))
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["rng"])
+        start, history = state["step"], state["history"]
+    model, optimizer = acc.prepare(model, optimizer)
+    model.train()
+
+    # --- loop
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    t0, tokens_seen = time.time(), 0
+    prog = Progress(TextColumn("finetune"), BarColumn(), MofNCompleteColumn(), TextColumn("loss {task.fields[loss]}"),
+                    TimeRemainingColumn(), console=Console(stderr=True), disable=cfg.quiet or not acc.is_main_process)
+    with prog:
+        task = prog.add_task("train", total=total, completed=start, loss="-")
+        for step in range(start, total):
+            idx = global_batch_indices(n, step, cfg.global_batch, cfg.seed)
+            n_tok = sum(sum(1 for y in encoded[i][1] if y != -100) for i in idx)  # whole global batch
+            mine = idx[rank::world]
+            micro = [mine[j:j + cfg.micro_batch] for j in range(0, len(mine), cfg.micro_batch)]
+            for g in optimizer.param_groups:
+                g["lr"] = lr_at(step, total, cfg)
+            loss_sum = 0.0
+            for j, mb in enumerate(micro):
+                ids, att, lab = (t.to(acc.device) for t in collate([encoded[i] for i in mb], tokenizer.pad_token_id))
+                ctx = acc.no_sync(model) if j < len(micro) - 1 else _null()
+                with ctx, acc.autocast():
+                    logits = model(input_ids=ids, attention_mask=att).logits.float()  # (B, T, V)
+                    tok_loss = torch.nn.functional.cross_entropy(
+                        logits[:, :-1].reshape(-1, logits.size(-1)), lab[:, 1:].reshape(-1), ignore_index=-100, reduction="sum")
+                    # DDP averages gradients over processes; scale so the sum is over the global batch
+                    loss = tok_loss * world / n_tok
+                    acc.backward(loss)
+                loss_sum += tok_loss.item()
+                tokens_seen += int(att.sum())
+            if cfg.grad_clip > 0:
+                acc.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            step_loss = acc.reduce(torch.tensor(loss_sum, device=acc.device), reduction="sum").item() / n_tok
+            history.append({"step": step + 1, "loss": step_loss, "lr": optimizer.param_groups[0]["lr"]})
+            prog.update(task, advance=1, loss=f"{step_loss:.3f}")
+            if cfg.save_every and (step + 1) % cfg.save_every == 0 and step + 1 < total and acc.is_main_process:
+                _save_checkpoint(out, step + 1, acc.unwrap_model(model), optimizer, history, _resume_key(cfg))
+    train_s = time.time() - t0
+    acc.wait_for_everyone()
+    if not acc.is_main_process:
+        return {}
+
+    # --- save (run_card.json last: its presence marks a finished run)
+    model = acc.unwrap_model(model)
+    model.eval()
+    if gc:  # generation wants its KV cache back
+        model.gradient_checkpointing_disable()
+        model.config.use_cache = True
+    out.mkdir(parents=True, exist_ok=True)
+    save_trained(model, out, cfg.method, base_model=str(Path(cfg.model).resolve()))
+    tokenizer.save_pretrained(out / "tokenizer")
+    _plot(history, out / "loss_curve.png", f"{cfg.method.method} on {Path(cfg.train or cfg.hf_dataset).name}")
+    metrics = {"train_loss_last": history[-1]["loss"] if history else None,
+               "train_loss_first": history[0]["loss"] if history else None}
+    if cfg.eval:
+        with acc.autocast():  # bf16 base + fp32 trainables need autocast at eval time too
+            metrics.update(evaluate(model, tokenizer, cfg.eval, cfg.tasks, cfg.max_length, cfg.eval_limit,
+                                    cfg.gen_tokens, acc.device, cfg.seed, cfg.quiet))
+    card = {
+        "command": cfg.command or " ".join(sys.argv),
+        "config": {**asdict(cfg), "tasks": list(cfg.tasks) if cfg.tasks else None},
+        "data": {"train": cfg.train or cfg.hf_dataset, "train_sha256": data_hash(cfg.train, examples),
+                 "examples": n, "episodes": len({e.instr_id for e in examples}), "truncated": n_trunc,
+                 "eval": cfg.eval, "eval_sha256": data_hash(cfg.eval, []) if cfg.eval else None},
+        "parameters": {"trainable": n_train, "total": n_total, "fraction": n_train / n_total},
+        "training": {"steps": total, "resumed_from": start, "steps_per_epoch": per_epoch, "processes": world,
+                     "precision": precision, "gradient_checkpointing": bool(gc), "device": str(acc.device),
+                     "wall_s": round(train_s, 2), "tokens_per_s": round(tokens_seen / train_s, 1) if train_s > 0 else None},
+        "metrics": metrics,
+        "history": history,
+    }
+    from ..jsonl import write_json
+
+    write_json(out / "run_card.json", card, indent=1)
+    return card
+
+
+class _null:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False

@@ -1,0 +1,193 @@
+"""What gets trained: `bias`, `adapter`, `lora` or `full`, and how each is saved and loaded back.
+
+- bias: LLaMA-Adapter V2 / LLaMA2-Accessory `llama_peft` "normBias" tuning, the paper's LLaMA-2
+  setting: every linear layer of every decoder block (q, k, v, o, gate, up, down) gets a trainable
+  bias, and the RMSNorm weights (two per block and the final one) are unfrozen; everything else is
+  frozen. Llama's linear layers have *no* bias, so we add zero-initialised ones (the model's output
+  is unchanged at step 0). peft 0.22 has no such method: its `bias="all"|"lora_only"` option only
+  unfreezes biases that already exist (none in Llama) and comes attached to LoRA weights. On the
+  LLaMA-2-7B architecture this is 32 x (4x4096 + 2x11008 + 4096 + 2x4096) + 4096 = 1,626,112
+  trainable parameters, the paper's "1.6 M".
+- adapter: LLaMA-Adapter, peft's `AdaptionPromptConfig` (learnable prompts with zero-init gates in
+  the top `adapter_layers` layers). Paper sizes adapter_len 10, adapter_layers 30 -> on LLaMA-7B
+  30 x (10 x 4096 + 1) = 1,228,830 trainable, the paper's "1.2 M".
+- lora: peft LoRA on the attention projections.
+- full: every parameter (only sensible for the small embedded backbones).
+
+Saved layout inside a run folder: `adapter/` (bias: `bias_tuning.safetensors`; adapter/lora:
+peft's own `adapter_model.safetensors` + `adapter_config.json`) or `model/` (full), plus
+`adapter/navcot_method.json` naming the method and the base model, so `load_trained(run_dir)`
+rebuilds the model for rollout.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from ..errors import NavcotError
+
+METHODS = ("bias", "adapter", "lora", "full")
+BIAS_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
+METHOD_FILE = "navcot_method.json"
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    method: str = "bias"
+    adapter_len: int = 10  # paper / LLaMA-Adapter
+    adapter_layers: int = 30  # capped at the model's depth
+    lora_r: int = 8
+    lora_alpha: int = 16
+    lora_dropout: float = 0.05
+
+
+# ---------------------------------------------------------------- bias tuning
+
+def add_biases(model) -> int:
+    """Give every decoder linear layer a zero bias (in place); return how many were added."""
+    import torch
+
+    n = 0
+    for name, mod in model.named_modules():
+        if isinstance(mod, torch.nn.Linear) and name.rsplit(".", 1)[-1] in BIAS_TARGETS and mod.bias is None:
+            w = mod.weight
+            mod.bias = torch.nn.Parameter(torch.zeros(mod.out_features, device=w.device, dtype=w.dtype))
+            n += 1
+    return n
+
+
+def _is_bias_trainable(name: str) -> bool:
+    return name.endswith(".bias") or ("norm" in name and name.endswith(".weight"))
+
+
+def apply_bias_tuning(model):
+    add_biases(model)
+    for name, p in model.named_parameters():
+        p.requires_grad_(_is_bias_trainable(name))
+    return model
+
+
+# ---------------------------------------------------------------- dispatch
+
+def apply_method(model, cfg: MethodConfig):
+    """Return the model prepared for training with `cfg.method` (trainable flags set)."""
+    if cfg.method not in METHODS:
+        raise NavcotError(f"--method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    if cfg.method == "full":
+        for p in model.parameters():
+            p.requires_grad_(True)
+        return model
+    if cfg.method == "bias":
+        return apply_bias_tuning(model)
+    from peft import AdaptionPromptConfig, LoraConfig, get_peft_model
+
+    if cfg.method == "adapter":
+        layers = min(cfg.adapter_layers, model.config.num_hidden_layers)
+        pcfg = AdaptionPromptConfig(task_type="CAUSAL_LM", adapter_len=cfg.adapter_len, adapter_layers=layers)
+    else:
+        pcfg = LoraConfig(task_type="CAUSAL_LM", r=cfg.lora_r, lora_alpha=cfg.lora_alpha,
+                          lora_dropout=cfg.lora_dropout, target_modules=["q_proj", "k_proj", "v_proj", "o_proj"])
+    return get_peft_model(model, pcfg)
+
+
+def trainable_state(model) -> dict:
+    """The trainable tensors by name (what a checkpoint must hold)."""
+    return {n: p.detach().cpu().clone() for n, p in model.named_parameters() if p.requires_grad}
+
+
+def load_trainable_state(model, state: dict, source: str) -> None:
+    """Copy `state` into the model's trainable parameters; every trainable name must be present."""
+    import torch
+
+    params = dict(model.named_parameters())
+    missing = [n for n, p in params.items() if p.requires_grad and n not in state]
+    if missing:
+        raise NavcotError(f"{source}: no tensor for trainable parameter '{missing[0]}' (different method or model?)")
+    with torch.no_grad():
+        for n, t in state.items():
+            if n in params:
+                if params[n].shape != t.shape:
+                    raise NavcotError(f"{source}: tensor '{n}' has shape {tuple(t.shape)}, model wants {tuple(params[n].shape)}")
+                params[n].copy_(t.to(params[n].dtype))
+
+
+# ---------------------------------------------------------------- save / load
+
+def save_trained(model, out_dir: Path, cfg: MethodConfig, base_model: str) -> Path:
+    """Write the trained part into `out_dir` (`adapter/` or `model/`); return that folder."""
+    from safetensors.torch import save_file
+
+    if cfg.method == "full":
+        target = out_dir / "model"
+        model.save_pretrained(target)
+    else:
+        target = out_dir / "adapter"
+        target.mkdir(parents=True, exist_ok=True)
+        if cfg.method == "bias":
+            save_file({k: v.contiguous() for k, v in trainable_state(model).items()}, str(target / "bias_tuning.safetensors"))
+        else:
+            model.save_pretrained(target)
+    (target / METHOD_FILE).write_text(json.dumps({**asdict(cfg), "base_model": base_model}, indent=1) + "\n")
+    return target
+
+
+def read_method(trained_dir: Path) -> dict:
+    f = Path(trained_dir) / METHOD_FILE
+    if not f.exists():
+        raise NavcotError(f"{trained_dir}: no {METHOD_FILE} (not an adapter/ or model/ folder written by navcot finetune)")
+    return json.loads(f.read_text())
+
+
+def find_trained_dir(path: Path) -> Path:
+    """Accept a run folder or its adapter/ / model/ subfolder."""
+    path = Path(path)
+    for cand in (path, path / "adapter", path / "model"):
+        if (cand / METHOD_FILE).exists():
+            return cand
+    raise NavcotError(f"{path}: no trained adapter or model found (expected {METHOD_FILE} in it, adapter/ or model/)")
+
+
+def load_trained_into(model, trained_dir: Path, cfg: MethodConfig) -> None:
+    """Load a saved run's trained part into a model already prepared with `apply_method(cfg)`."""
+    from safetensors.torch import load_file
+
+    trained_dir = Path(trained_dir)
+    saved = read_method(trained_dir)
+    if saved["method"] != cfg.method:
+        raise NavcotError(f"{trained_dir}: trained with --method {saved['method']}, this run uses {cfg.method}")
+    if cfg.method == "bias":
+        state = load_file(str(trained_dir / "bias_tuning.safetensors"))
+    elif cfg.method == "full":
+        from transformers import AutoModelForCausalLM
+
+        state = {n: p for n, p in AutoModelForCausalLM.from_pretrained(trained_dir).named_parameters()}
+    else:
+        from peft import set_peft_model_state_dict
+
+        set_peft_model_state_dict(model, load_file(str(trained_dir / "adapter_model.safetensors")))
+        return
+    load_trainable_state(model, state, str(trained_dir))
+
+
+def load_trained(path, base_model: str | None = None, dtype=None):
+    """(model, tokenizer) ready for generation from a `navcot finetune` output folder."""
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    tdir = find_trained_dir(Path(path))
+    saved = read_method(tdir)
+    cfg = MethodConfig(**{k: v for k, v in saved.items() if k in MethodConfig.__dataclass_fields__})
+    run_dir = tdir.parent
+    tok_dir = run_dir / "tokenizer" if (run_dir / "tokenizer").exists() else (base_model or saved["base_model"])
+    tokenizer = AutoTokenizer.from_pretrained(tok_dir)
+    if cfg.method == "full":
+        model = AutoModelForCausalLM.from_pretrained(tdir, dtype=dtype)
+    else:
+        base = base_model or saved["base_model"]
+        if not Path(base).exists():
+            raise NavcotError(f"{tdir / METHOD_FILE}: base model '{base}' not found (pass base_model=...)")
+        model = apply_method(AutoModelForCausalLM.from_pretrained(base, dtype=dtype), cfg)
+        load_trained_into(model, tdir, cfg)
+    model.eval()
+    return model, tokenizer

@@ -1,0 +1,121 @@
+"""Held-out evaluation of a finetuned model on build-sft records (teacher forcing across steps).
+
+- loss: mean cross-entropy over the completion tokens (same mask as training).
+- action accuracy: at every expert step the prompt holds the expert history; the model writes its
+  answer greedily and we parse the action letter; correct when it equals the target's letter.
+- imagination accuracy (CoT records): the parsed imagination equals the target's (case and
+  surrounding punctuation ignored).
+Parsing uses the text world's `parse_cot` when it exists, else the regexes below (same fields).
+"""
+
+from __future__ import annotations
+
+import re
+
+_LETTERS = re.compile(r"(?:^|[\s,\[])([A-Z])\.\s")
+_ACTION = re.compile(r"Action:\s*([A-Z])\b")
+_IMAG = re.compile(r"Imagination:\s*(.*?)\s*(?:Filtered observation:|Action:|$)", re.S)
+
+
+def _fallback_parse(text: str, letters):
+    acts = _ACTION.findall(text)
+    act = acts[0] if acts else None
+    m = _IMAG.search(text)
+    imag = m.group(1).strip().rstrip(".").strip() if m else None
+    return imag, (act if act is None or not letters or act in letters else None)
+
+
+def parse(text: str, letters) -> tuple[str | None, str | None]:
+    """(imagination, action letter) of a model answer; never raises."""
+    try:
+        from ..text.parser import parse_cot
+    except ImportError:
+        return _fallback_parse(text, letters)
+    p = parse_cot(text, list(letters))
+    return p.imagination, p.action
+
+
+def _norm(s):
+    return re.sub(r"[^a-z0-9 ]+", "", s.lower()).strip() if s else None
+
+
+def option_letters(prompt: str) -> list[str]:
+    """Letters of the options the *query* offers (the last `A. stop` block of the prompt)."""
+    # NavCoT prompts list them inline, `Observation: [A. stop, B. turn left to <...>, ...]`;
+    # the in-context example comes first, so the query's block is the last one.
+    start = prompt.rfind("A. ")
+    tail = prompt[start:] if start >= 0 else prompt
+    if "]" in tail:
+        tail = tail[: tail.index("]")]
+    return sorted(set(_LETTERS.findall(" " + tail))) or [chr(65 + i) for i in range(26)]
+
+
+def evaluate(model, tokenizer, path, tasks, max_length, limit, gen_tokens, device, seed=0, quiet=True) -> dict:
+    import numpy as np
+    import torch
+
+    from .sft_data import collate, encode, load_examples
+
+    exs = load_examples(str(path), tasks=tasks)
+    order = np.random.default_rng(seed).permutation(len(exs))
+    exs = [exs[i] for i in order[: limit or len(exs)]]
+
+    # loss, teacher forced on the target
+    tot, cnt = 0.0, 0
+    with torch.no_grad():
+        for j in range(0, len(exs), 8):
+            enc = [encode(tokenizer, e.prompt, e.completion, max_length)[:2] for e in exs[j:j + 8]]
+            ids, att, lab = (t.to(device) for t in collate(enc, tokenizer.pad_token_id))
+            logits = model(input_ids=ids, attention_mask=att).logits.float()
+            tot += torch.nn.functional.cross_entropy(logits[:, :-1].reshape(-1, logits.size(-1)), lab[:, 1:].reshape(-1),
+                                                     ignore_index=-100, reduction="sum").item()
+            cnt += int((lab[:, 1:] != -100).sum())
+
+    # greedy answers, left-padded batches
+    pad = tokenizer.pad_token_id
+    right = acts = imag_ok = imag_n = no_action = 0
+    by_task: dict[str, list[int]] = {}
+    samples: list[dict] = []
+    pred_counts: dict[str, int] = {}  # a model that always answers the commonest letter shows here
+    gold_counts: dict[str, int] = {}
+    with torch.no_grad():
+        for j in range(0, len(exs), 16):
+            chunk = exs[j:j + 16]
+            prompts = []
+            for e in chunk:
+                p = tokenizer(e.prompt, add_special_tokens=False)["input_ids"][-(max_length - gen_tokens - 1):]
+                prompts.append([tokenizer.bos_token_id] + p if tokenizer.bos_token_id is not None else p)
+            T = max(len(p) for p in prompts)
+            ids = torch.tensor([[pad] * (T - len(p)) + p for p in prompts], device=device)
+            att = torch.tensor([[0] * (T - len(p)) + [1] * len(p) for p in prompts], device=device)
+            gen = model.generate(input_ids=ids, attention_mask=att, max_new_tokens=gen_tokens, do_sample=False,
+                                 pad_token_id=pad, eos_token_id=tokenizer.eos_token_id)
+            for e, g in zip(chunk, gen[:, T:]):
+                text = tokenizer.decode(g, skip_special_tokens=True)
+                if len(samples) < 5:  # a few raw answers in the run card, to see what "wrong" looks like
+                    samples.append({"id": e.id, "target": e.completion, "output": text})
+                letters = option_letters(e.prompt)
+                gi, ga = parse(e.completion, letters)
+                pi, pa = parse(text, letters)
+                if e.task == "cot" and gi is not None:
+                    imag_n += 1
+                    imag_ok += int(_norm(pi) == _norm(gi))
+                if ga is None:  # a target without an action (e.g. an fi/vif record)
+                    continue
+                ok = int(pa is not None and pa == ga)
+                right += ok
+                acts += 1
+                no_action += pa is None
+                by_task.setdefault(e.task, []).append(ok)
+                pred_counts[pa or "none"] = pred_counts.get(pa or "none", 0) + 1
+                gold_counts[ga] = gold_counts.get(ga, 0) + 1
+    out = {"eval_examples": len(exs), "eval_loss": tot / max(1, cnt), "action_acc": right / max(1, acts), "action_examples": acts,
+           "no_action_rate": no_action / max(1, acts),
+           "action_acc_by_task": {t: sum(v) / len(v) for t, v in sorted(by_task.items())}}
+    if imag_n:
+        out["imagination_acc"] = imag_ok / imag_n
+    out["predicted_letters"] = dict(sorted(pred_counts.items()))
+    out["target_letters"] = dict(sorted(gold_counts.items()))
+    out["majority_baseline_acc"] = max(gold_counts.values()) / acts if acts else None
+    out["samples"] = samples
+    return out

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import sys
+from typing import NamedTuple
 from pathlib import Path
 
 import pytest
@@ -36,3 +38,31 @@ def graphs(data_dir):
     from navcot_cli.env import NavGraphs
 
     return NavGraphs.from_data_dir(data_dir)
+
+
+class CliResult(NamedTuple):
+    code: int
+    out: str
+    err: str
+
+
+@pytest.fixture()
+def navcot(capsys, monkeypatch):
+    """`navcot ARGS` in-process through the real `main()` (its error handling included)."""
+    monkeypatch.setenv("COLUMNS", "200")
+    monkeypatch.delenv("NAVCOT_DEBUG", raising=False)
+
+    def run(*args) -> CliResult:
+        from navcot_cli.cli import main
+
+        capsys.readouterr()
+        monkeypatch.setattr(sys, "argv", ["navcot", *map(str, args)])
+        code = 0
+        try:
+            main()
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        out = capsys.readouterr()
+        return CliResult(code, out.out, out.err)
+
+    return run

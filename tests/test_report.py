@@ -11,7 +11,6 @@ from __future__ import annotations
 import base64
 import json
 import re
-import sys
 from pathlib import Path
 
 import pytest
@@ -200,25 +199,6 @@ def test_landmarks_file_drives_imagination_match(rollout, tmp_path, data_dir, ep
 
 # --- the command line and bad input -------------------------------------------------------------
 
-@pytest.fixture()
-def navcot(capsys, monkeypatch):
-    monkeypatch.setenv("COLUMNS", "200")
-    monkeypatch.delenv("NAVCOT_DEBUG", raising=False)
-
-    def call(*args):
-        from navcot_cli.cli import main
-
-        capsys.readouterr()
-        monkeypatch.setattr(sys, "argv", ["navcot", *map(str, args)])
-        code = 0
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else 1
-        o = capsys.readouterr()
-        return code, o.out, o.err
-
-    return call
 
 
 def test_cli_json(navcot, rollout, tmp_path, data_dir, episodes):

@@ -28,26 +28,10 @@ def navcot_shell(*args):
 
 
 @pytest.fixture()
-def navcot(capsys, monkeypatch):
-    """`navcot ARGS` in-process through the same `main()` (error handling included)."""
+def navcot(navcot, monkeypatch):
+    """The shared in-process `navcot` runner, with no data folder unless a test names one."""
     monkeypatch.setenv("NAVCOT_DATA", "/nonexistent")
-    monkeypatch.setenv("COLUMNS", "200")
-    monkeypatch.delenv("NAVCOT_DEBUG", raising=False)
-
-    def run(*args):
-        from navcot_cli.cli import main
-
-        capsys.readouterr()
-        monkeypatch.setattr(sys, "argv", ["navcot", *map(str, args)])
-        code = 0
-        try:
-            main()
-        except SystemExit as e:
-            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
-        out = capsys.readouterr()
-        return Result(code, out.out, out.err)
-
-    return run
+    return lambda *args: Result(*navcot(*args))
 
 
 def one_line_error(r, *needles):

@@ -52,7 +52,7 @@ class NaiveStepBuilder(bs.StepBuilder):
 
     def options(self, state, step):
         cands = self._candidates(state.scan, state.viewpoint)
-        return options_from_candidates(cands, self.captions, state.scan, reference_view_for_step(state, step), self.style)
+        return options_from_candidates(cands, self.captions, state.scan, state.viewpoint, reference_view_for_step(state, step), self.style)
 
 
 def timed(fn):

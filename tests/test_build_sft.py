@@ -234,6 +234,9 @@ def test_golden_episode(data_dir, graphs):
             (c["letter"], c["viewpoint"], c["view"], c["direction"]) for c in g["candidates"]
         ]
         assert st.target.letter == g["target"]
+        # each caption is the current viewpoint's view that looks at the candidate
+        assert [o.caption for o in st.options[1:]] == [c["caption"] for c in g["candidates"]]
+        assert all(o.caption == builder.captions.caption(ep.scan, st.state.viewpoint, o.view_index) for o in st.options[1:])
         assert recs["cot"]["prompt"] == g["prompt"] and recs["cot"]["completion"] == g["completion"]
         assert recs["dap"]["prompt"] == g["dap_prompt"] and recs["dap"]["completion"] == g["dap_completion"]
         assert g["prompt"] in md and g["completion"] in md

@@ -105,7 +105,7 @@ def test_build_options_on_real_viewpoint(data_dir, graphs):
     for o in opts[1:]:
         c = cands[o.viewpoint]
         assert o.view_index == c.view_index
-        assert o.text == f"{direction_phrase(state.view_index, c.view_index)} to <{captions.caption(scan, o.viewpoint, c.view_index)}>"
+        assert o.text == f"{direction_phrase(state.view_index, c.view_index)} to <{captions.caption(scan, vp, c.view_index)}>"  # view of the current viewpoint
     # after moving the agent faces the candidate's view: that candidate's own column is "forward"
     first = next(c for c in cands.values() if c.view_index // 12 == 1)
     moved = move_to(state, first)

@@ -96,7 +96,7 @@ class StepBuilder:
         got = self._opts.get(key)
         if got is None:
             cands = self._candidates(state.scan, state.viewpoint)
-            got = self._opts[key] = options_from_candidates(cands, self.captions, state.scan, ref, self.style)
+            got = self._opts[key] = options_from_candidates(cands, self.captions, state.scan, state.viewpoint, ref, self.style)
         return got
 
     def expert_steps(self, ep: Episode) -> Iterator[ExpertStep]:

@@ -134,14 +134,20 @@ def options_from_candidates(
     cands: Sequence[Candidate],
     captions,
     scan: str,
+    viewpoint: str,
     reference_view: int,
     style: str = "navcot",
 ) -> list[Option]:
-    """`A. stop` then one option per candidate (already in display order)."""
+    """`A. stop` then one option per candidate (already in display order).
+
+    A candidate's caption is that of the view *from the agent's viewpoint* that
+    looks at it (released code: key "{scan}_{current_vp}_{ix}"), not a view of
+    the candidate's own panorama.
+    """
     out = [Option(letter="A", text="stop")]
     for i, c in enumerate(cands, 1):
         phrase = direction_phrase(reference_view, c.view_index, style)
-        cap = captions.caption(scan, c.viewpoint, c.view_index)
+        cap = captions.caption(scan, viewpoint, c.view_index)
         out.append(
             Option(
                 letter=letter(i),
@@ -164,7 +170,7 @@ def build_options(
 ) -> list[Option]:
     """Options an agent standing in `state` reads (captions: a CaptionStore)."""
     ref = state.view_index if reference_view is None else reference_view
-    return options_from_candidates(sorted_candidates(candidates(graph, state)), captions, state.scan, ref, style)
+    return options_from_candidates(sorted_candidates(candidates(graph, state)), captions, state.scan, state.viewpoint, ref, style)
 
 
 def history_text(chosen: Sequence[str], mode: str = "last") -> str:

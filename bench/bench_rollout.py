@@ -1,0 +1,142 @@
+"""Our rollout vs a loop written the released NavCoT code's way, same model, same episodes.
+
+The released loop (finetune_src/r2r + LLaMA2-Accessory `MetaModel.generate`):
+  * fixed batches of 32 episodes, each batch runs until all 32 have stopped;
+  * every step prompts all 32, finished episodes included (their answers are thrown away);
+  * always decodes 64 new tokens past the longest prompt (eos does not stop a batch; the
+    text is cut at eos afterwards), no constraint on the action letter;
+  * a random action on a parse failure -- replaced here by our resolution (score the letters
+    after "Action:") so that the two loops' trajectories are comparable.
+Ours: episodes in flight step together, finished ones leave and new ones join (batch 64),
+each sequence stops at its own `Action: X`, the letter after "Action:" is constrained.
+
+Under greedy decoding the trajectories should be the same; a difference can come from
+(1) floating-point: the same prompt padded to another batch width gives logits that differ
+in the last bits, which can flip a near-tie; (2) a parse failure resolved from a re-tokenized
+prefix (released loop) vs the constrained letter at the same position (ours).
+
+Usage: python bench/bench_rollout.py [--run runs/demo-...] [--episodes 200] [--data-dir DIR]
+Uses the newest demo run folder (model/ + finetune/) under runs/ or /work/runs; without one,
+a random tiny model (timing only: it never writes a CoT).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def find_data() -> Path | None:
+    env = os.environ.get("NAVCOT_DATA")
+    for c in ([Path(env)] if env else []) + [REPO.parent / "shared" / "data", REPO.parent.parent / "shared" / "data"]:
+        if (c / "connectivity").is_dir():
+            return c
+    return None
+
+
+def newest_demo_run() -> Path | None:
+    runs = [p for d in (REPO / "runs", REPO.parent.parent / "runs", Path("/work/runs")) if d.is_dir()
+            for p in d.glob("demo-*") if (p / "finetune" / "run_card.json").exists()]
+    return max(runs, key=lambda p: p.stat().st_mtime) if runs else None
+
+
+def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: int = 64):
+    """The released code's loop; returns ({instr_id: trajectory}, decisions, prompts sent)."""
+    from navcot_cli.stages.rollout import NO_PARSE, Decision, decide
+
+    trajs, decisions, sent = {}, 0, 0
+    for b in range(0, len(episodes), batch):
+        runs = [builder.start(k, e) for k, e in episodes[b : b + batch]]
+        for t in range(cfg.max_steps + 1):
+            opts = [builder.options(r) for r in runs]
+            prompts = [builder.prompt(r, o) for r, o in zip(runs, opts)]
+            ds = decide(backend, prompts, opts, cfg.mode, new_tokens)  # all of them, ended or not
+            sent += len(prompts)
+            for r, o, p, d in zip(runs, opts, prompts, ds):
+                if r.done:
+                    continue  # the released code keeps prompting it and ignores the answer
+                if t >= cfg.max_steps:
+                    builder.apply(r, o, None, Decision("", NO_PARSE, "A", "forced_stop"))
+                else:
+                    builder.apply(r, o, p, d)
+                    decisions += 1
+            if all(r.done for r in runs):
+                break
+        trajs.update({r.ep.instr_id: r.trajectory for r in runs})
+    return trajs, decisions, sent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, help="demo run folder with model/ and finetune/")
+    ap.add_argument("--episodes", type=int, default=200)
+    ap.add_argument("--data-dir", type=Path)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+
+    import torch
+
+    from navcot_cli.env import NavGraphs
+    from navcot_cli.models.rollout_backends import TransformersBackend
+    from navcot_cli.stages.rollout import RolloutConfig, StepBuilder, run_rollout, select_episodes
+    from navcot_cli.text.captions import CaptionStore
+
+    torch.set_num_threads(a.threads)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_rollout_"))
+    data = a.data_dir or find_data()
+    if data is None:
+        from navcot_cli.synthetic import make_synthetic_world
+
+        data = tmp / "synthetic"
+        make_synthetic_world(data, val_paths=max(1, a.episodes // 3 + 1))
+        print("no real data found: synthetic world", file=sys.stderr)
+    run = a.run or newest_demo_run()
+    if run is not None:
+        model, adapter = run / "model", run / "finetune"
+        what = f"trained model from {run}"
+    else:
+        from navcot_cli.datasets import load_episodes
+        from navcot_cli.models.tiny import make_tiny_llama
+
+        texts = [e.instruction for e in load_episodes(data, "r2r", "val_unseen")[:500]]
+        model, adapter = make_tiny_llama(tmp / "tiny", texts), None
+        what = "random tiny model (no demo run found: timing only, it writes no CoT)"
+
+    cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64).resolved()
+    ours_be = TransformersBackend(model, adapter, threads=a.threads)
+    naive_be = TransformersBackend(model, adapter, threads=a.threads, early_stop=False, constrain=False)
+
+    t0 = time.perf_counter()
+    res = run_rollout(data, tmp / "ours.json", cfg, ours_be)
+    t_ours = time.perf_counter() - t0
+    import json
+
+    ours = {p["instr_id"]: p["trajectory"] for p in json.loads((tmp / "ours.json").read_text())}
+
+    builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
+    t0 = time.perf_counter()
+    naive, naive_dec, sent = released_loop(builder, naive_be, select_episodes(data, cfg), cfg)
+    t_naive = time.perf_counter() - t0
+
+    same = sum(ours[k] == naive[k] for k in ours)
+    print(f"model: {what}; data: {data}; {len(ours)} val_unseen episodes; torch threads {a.threads}")
+    print(f"{'':22}{'released-style':>16}{'ours':>12}")
+    print(f"{'wall time (s)':22}{t_naive:16.1f}{t_ours:12.1f}")
+    print(f"{'decisions':22}{naive_dec:16d}{res.decisions:12d}")
+    print(f"{'prompts sent':22}{sent:16d}{res.decisions:12d}")
+    print(f"{'decisions / s':22}{naive_dec / t_naive:16.2f}{res.decisions / t_ours:12.2f}")
+    print(f"speed-up: {t_naive / t_ours:.1f}x   identical trajectories: {same}/{len(ours)}")
+    print(f"our resolutions: {res.resolutions}")
+    if same != len(ours):
+        diff = [k for k in ours if ours[k] != naive[k]][:5]
+        print(f"differing episodes (first 5): {diff}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,177 @@
+"""A small synthetic world in the official data layout, for tests and for the demo without data.
+
+`make_synthetic_world(out_dir)` writes, like the real downloads:
+
+    connectivity/{scan}_connectivity.json   one entry per viewpoint: image_id, pose (row-major 4x4,
+                                            camera at pose[3], pose[7], pose[11]), included,
+                                            visible[N], unobstructed[N], height
+    connectivity/scans.txt
+    R2R/R2R_{train,val_seen,val_unseen,test}.json   {scan, path_id, path, heading, distance,
+                                            instructions: [3 strings]}
+    captions/langnav/{scan}.json            {vp: {"0".."35": {"global_cap", "dense_cap": []}}}
+    REVERIE/BBox.tar.gz                     BBox/{scan}_{vp}.json: each viewpoint's object (names only)
+    SYNTHETIC.md                            says what this is
+
+Each scan is a jittered grid of rooms (a random spanning tree of the 4-neighbour grid plus a
+few extra doors, so every viewpoint is reachable). Every viewpoint is a room type with one
+object. The caption of the view that looks at a neighbour names the neighbour's room and
+object; other views show the walls, floor or ceiling of the room itself. Paths are shortest
+paths of 3-6 moves; instructions name the rooms and objects along the path, so an agent that
+reads captions can follow them. Train and val_seen use the first scans, val_unseen the rest.
+Same arguments and seed -> byte-identical files.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import random
+from pathlib import Path
+
+ROOMS = ["kitchen", "bedroom", "bathroom", "hallway", "living room", "dining room", "office", "laundry room",
+         "closet", "staircase", "balcony", "garage"]
+OBJECTS = ["sofa", "table", "bed", "mirror", "plant", "lamp", "painting", "sink", "fireplace", "bookshelf",
+           "piano", "television", "refrigerator", "bathtub", "desk", "chair"]
+
+
+def _vp_id(scan: str, i: int) -> str:
+    return hashlib.md5(f"{scan}/{i}".encode()).hexdigest()  # 32 hex digits, like Matterport ids
+
+
+def _scan_layout(rng: random.Random, rows: int, cols: int, spacing: float = 2.5):
+    n = rows * cols
+    pos = [(c * spacing + rng.uniform(-0.4, 0.4), r * spacing + rng.uniform(-0.4, 0.4), 1.5) for r in range(rows) for c in range(cols)]
+    grid = [(a, b) for a in range(n) for b in range(a + 1, n)
+            if (b == a + 1 and b % cols) or b == a + cols]
+    rng.shuffle(grid)
+    parent = list(range(n))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    edges = set()
+    for a, b in grid:  # Kruskal on random order: a spanning tree
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[ra] = rb
+            edges.add((a, b))
+    for a, b in grid:  # a few extra doors make loops
+        if (a, b) not in edges and rng.random() < 0.3:
+            edges.add((a, b))
+    return pos, sorted(edges)
+
+
+def _caption_views(scan: str, ids, pos, nbrs, rooms, objs):
+    """36 captions per viewpoint: the view that looks at a neighbour describes that neighbour."""
+    from .env.geometry import candidates, start_state
+    from .env.graph import ScanGraph
+    import numpy as np
+
+    g = ScanGraph(scan=scan, ids=ids, positions=np.array(pos), neighbors=nbrs, heights=np.full(len(ids), 1.5))
+    out = {}
+    for i, vp in enumerate(ids):
+        views = {}
+        for v in range(36):
+            row = v // 12
+            part = {0: "the floor of", 1: "a wall of", 2: "the ceiling of"}[row]
+            views[v] = f"{part} a {rooms[i]} with a {objs[i]}" if row == 1 else f"{part} a {rooms[i]}"
+        for c in candidates(g, start_state(scan, vp, 0.0)):
+            j = g.ix(c.viewpoint)
+            views[c.view_index] = f"a {rooms[j]} with a {objs[j]}"
+        out[vp] = {str(v): {"global_cap": views[v], "dense_cap": []} for v in range(36)}
+    return out, g
+
+
+def _instruction(rng: random.Random, g, path, rooms, objs, variant: int) -> str:
+    idx = [g.ix(v) for v in path]
+    mid = idx[len(idx) // 2]
+    last = idx[-1]
+    first = idx[1]
+    verbs = ["walk", "go", "head"]
+    if variant == 0:
+        return (f"{verbs[rng.randrange(3)].capitalize()} into the {rooms[first]}, continue past the {objs[mid]} "
+                f"and stop in the {rooms[last]} next to the {objs[last]}.")
+    if variant == 1:
+        return (f"Leave the {rooms[idx[0]]} towards the {objs[first]}, pass through the {rooms[mid]} "
+                f"and wait by the {objs[last]}.")
+    return f"Find the {rooms[last]} with the {objs[last]}, going by the {objs[mid]} in the {rooms[mid]}. Stop there."
+
+
+def _write_bbox(path: Path, world: dict) -> None:
+    """REVERIE-style object annotations `BBox/{scan}_{vp}.json` = {vp: {objId: {name, visible_pos, bbox2d}}}
+    (the offline landmark extractor reads its object names from here). Byte-stable: mtimes are 0."""
+    import gzip
+    import io
+    import tarfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as gz, \
+            tarfile.open(fileobj=gz, mode="w") as tf:
+        for scan, (g, rooms, objs) in world.items():
+            for i, vp in enumerate(g.ids):
+                data = json.dumps({vp: {str(i): {"name": objs[i], "visible_pos": list(range(12, 24)),
+                                                 "bbox2d": [[100, 100, 50, 50]] * 12}}}).encode()
+                info = tarfile.TarInfo(f"BBox/{scan}_{vp}.json")
+                info.size, info.mtime = len(data), 0
+                tf.addfile(info, io.BytesIO(data))
+
+
+def make_synthetic_world(out_dir: str | Path, scans: int = 6, unseen_scans: int = 2, rows: int = 4, cols: int = 4,
+                         train_paths: int = 40, val_paths: int = 10, seed: int = 0) -> dict:
+    """Write the world under `out_dir`; return counts."""
+    from .jsonl import write_json
+
+    rng = random.Random(seed)
+    out = Path(out_dir)
+    names = [f"synth{k:02d}x{seed:04d}" for k in range(scans)]
+    world = {}
+    for scan in names:
+        pos, edges = _scan_layout(rng, rows, cols)
+        n = len(pos)
+        ids = [_vp_id(scan, i) for i in range(n)]
+        nbrs = [sorted({b for a, b in edges if a == i} | {a for a, b in edges if b == i}) for i in range(n)]
+        rooms = [rng.choice(ROOMS) for _ in range(n)]
+        objs = [rng.choice(OBJECTS) for _ in range(n)]
+        conn = []
+        for i in range(n):
+            x, y, z = pos[i]
+            pose = [1.0, 0.0, 0.0, x, 0.0, 1.0, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0]
+            unob = [j in nbrs[i] for j in range(n)]
+            conn.append({"image_id": ids[i], "pose": pose, "included": True, "visible": unob, "unobstructed": unob,
+                         "height": 1.5})
+        write_json(out / "connectivity" / f"{scan}_connectivity.json", conn)
+        caps, g = _caption_views(scan, ids, pos, nbrs, rooms, objs)
+        write_json(out / "captions" / "langnav" / f"{scan}.json", caps)
+        world[scan] = (g, rooms, objs)
+    (out / "connectivity" / "scans.txt").write_text("\n".join(names) + "\n")
+    _write_bbox(out / "REVERIE" / "BBox.tar.gz", world)
+
+    seen, unseen = names[: scans - unseen_scans], names[scans - unseen_scans :]
+    counts = {}
+    pid = 1000 * (seed + 1)
+    for split, pool, npaths in (("train", seen, train_paths), ("val_seen", seen, val_paths),
+                                ("val_unseen", unseen, val_paths), ("test", unseen, val_paths)):
+        entries = []
+        while len(entries) < npaths:
+            scan = rng.choice(pool)
+            g, rooms, objs = world[scan]
+            a, b = rng.sample(g.ids, 2)
+            path = g.shortest_path(a, b)
+            if not 4 <= len(path) <= 7:
+                continue
+            pid += 1
+            entry = {"distance": round(g.path_length(path), 3), "scan": scan, "path_id": pid,
+                     "path": path if split != "test" else path[:1],
+                     "heading": round(rng.uniform(0, 2 * math.pi), 4),
+                     "instructions": [_instruction(rng, g, path, rooms, objs, v) for v in range(3)]}
+            entries.append(entry)
+        write_json(out / "R2R" / f"R2R_{split}.json", entries)
+        counts[split] = len(entries)
+    (out / "SYNTHETIC.md").write_text(
+        "# A synthetic navcot world\n\nGenerated by `navcot_cli.synthetic.make_synthetic_world` "
+        f"(seed {seed}): {scans} scans of {rows}x{cols} rooms, R2R-format splits {counts}. Not real data.\n")
+    return {"scans": scans, "viewpoints": scans * rows * cols, **{f"{k}_paths": v for k, v in counts.items()}}

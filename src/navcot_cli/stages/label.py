@@ -30,6 +30,7 @@ import numpy as np
 from ..errors import NavcotError
 from ..jsonl import ResumableWriter, read_jsonl
 from .labelling_common import progress
+from .landmarks import read_landmarks
 
 
 @dataclass(frozen=True)
@@ -66,16 +67,6 @@ def expert_steps(graph, episode) -> list[tuple[str, int | None]]:
         out.append((state.viewpoint, cand.view_index))
         state = move_to(state, cand)
     out.append((state.viewpoint, None))
-    return out
-
-
-def _read_landmarks(path: Path) -> dict[str, list[str]]:
-    out = {}
-    for lineno, rec in read_jsonl(path, required=("instr_id", "landmarks")):
-        lms = rec["landmarks"]
-        if not isinstance(lms, list) or not all(isinstance(x, str) for x in lms):
-            raise NavcotError(f"{path}:{lineno}: field 'landmarks' must be a list of strings")
-        out[str(rec["instr_id"])] = lms
     return out
 
 
@@ -140,7 +131,7 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
     from ..env import NavGraphs
 
     data_dir = Path(data_dir)
-    lm_of = _read_landmarks(Path(landmarks_path))
+    lm_of = read_landmarks(Path(landmarks_path))
     episodes = [e for e in load_episodes(data_dir, cfg.dataset, cfg.split) if e.has_ground_truth]
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]

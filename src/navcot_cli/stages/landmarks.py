@@ -30,8 +30,8 @@ import tarfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import NavcotError
-from ..jsonl import ResumableWriter
+from ..errors import NavcotError, where
+from ..jsonl import ResumableWriter, read_jsonl
 from .labelling_common import progress
 
 # -- the LLM prompt (NavCoT's landmark extraction with a task example)
@@ -261,6 +261,17 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
             lm.close()
     return stats
 
+
+
+def read_landmarks(path: Path) -> dict[str, list[str]]:
+    """instr_id -> landmarks from an extract-landmarks JSONL (checked: a list of strings)."""
+    out = {}
+    for lineno, rec in read_jsonl(path, required=("instr_id", "landmarks")):
+        lms = rec["landmarks"]
+        if not isinstance(lms, list) or not all(isinstance(x, str) for x in lms):
+            raise NavcotError(f"{where(path, lineno, 'landmarks')} must be a list of strings")
+        out[str(rec["instr_id"])] = lms
+    return out
 
 def head_word(phrase: str) -> str:
     """The head noun of a landmark phrase: the last word, or the last word before 'of'

@@ -29,6 +29,7 @@ from typing import Callable, Optional
 from ..errors import NavcotError, where
 from ..eval.metrics import SUCCESS_M
 from ..jsonl import atomic_open, read_jsonl, write_json
+from .landmarks import read_landmarks
 
 REASONING_FIELDS = ("instr_id", "step", "viewpoint", "options", "parsed", "action", "action_viewpoint")
 # text/parser.py statuses that are not parse failures: "contradiction" parsed fine, its filtered
@@ -110,16 +111,6 @@ def _load_reasoning(path: Path, keep: set[str]) -> tuple[dict[str, list[dict]], 
         rec["_line"] = line  # for errors found later (viewpoint outside the scan)
         steps[iid][rec["step"]] = (line, rec)
     return {iid: [r for _, (_, r) in sorted(d.items())] for iid, d in steps.items()}, other
-
-
-def _load_landmarks(path: Path) -> dict[str, list[str]]:
-    out = {}
-    for line, rec in read_jsonl(path, required=("instr_id", "landmarks")):
-        lms = rec["landmarks"]
-        if not isinstance(lms, list) or not all(isinstance(x, str) for x in lms):
-            raise NavcotError(f"{where(path, line, 'landmarks')} must be a list of strings")
-        out[str(rec["instr_id"])] = lms
-    return out
 
 
 def select_episodes(ids: list[str], cfg: ReportConfig, source: Path) -> list[str]:
@@ -388,7 +379,7 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
             raise NavcotError(f"{where(predictions, preds[iid][0], 'instr_id')}: {iid!r} has no ground-truth path "
                               f"in split {cfg.split!r}; a report needs one")
     steps, other = _load_reasoning(reasoning, set(chosen))
-    landmarks = _load_landmarks(Path(cfg.landmarks)) if cfg.landmarks else {}
+    landmarks = read_landmarks(Path(cfg.landmarks)) if cfg.landmarks else {}
     for iid in chosen:  # a step recorded on a viewpoint outside the scan means the files do not belong together
         for rec in steps.get(iid, []):
             if rec["viewpoint"] not in graphs[episodes[iid].scan]:

@@ -75,6 +75,8 @@ def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, help="demo run folder with model/ and finetune/")
+    ap.add_argument("--model", type=Path, help="a model folder (instead of --run)")
+    ap.add_argument("--adapter", type=Path, help="a finetune run folder for --model")
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--data-dir", type=Path)
     ap.add_argument("--threads", type=int, default=1)
@@ -96,8 +98,11 @@ def main() -> None:
         data = tmp / "synthetic"
         make_synthetic_world(data, val_paths=max(1, a.episodes // 3 + 1))
         print("no real data found: synthetic world", file=sys.stderr)
-    run = a.run or newest_demo_run()
-    if run is not None:
+    run = None if a.model else (a.run or newest_demo_run())
+    if a.model:
+        model, adapter = a.model, a.adapter
+        what = f"model {a.model} (adapter {a.adapter})"
+    elif run is not None:
         model, adapter = run / "model", run / "finetune"
         what = f"trained model from {run}"
     else:

@@ -10,7 +10,7 @@ the tests use), and the demo says so. The slice is written as a data folder of i
 (`data/`: the real connectivity and captions linked in, R2R split files with only the
 sliced paths), so the scorer scores exactly the episodes rolled out.
 
-Usage: python examples/demo.py [--runs-dir runs] [--train-paths 120] [--val-paths 40] [--steps 60] [--synthetic]
+Usage: python examples/demo.py [--runs-dir runs] [--train-paths 120] [--val-paths 40] [--steps 300] [--synthetic]
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def main() -> None:
     ap.add_argument("--runs-dir", type=Path, default=Path("runs"))
     ap.add_argument("--train-paths", type=int, default=120)
     ap.add_argument("--val-paths", type=int, default=40)
-    ap.add_argument("--steps", type=int, default=60, help="finetune optimizer steps")
+    ap.add_argument("--steps", type=int, default=300, help="finetune optimizer steps (300 x 8 learns the CoT format and to stop)")
     ap.add_argument("--batch", type=int, default=8, help="finetune global batch")
     ap.add_argument("--size", default="small", help="init-model size: tiny or small")
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic world even if real data is found")
@@ -100,7 +100,7 @@ def main() -> None:
     navcot("init-model", "--sft", run / "sft_train.jsonl", "--out", run / "model", "--size", a.size,
            "--bench-steps", 0, log=log)
     navcot("finetune", "--model", run / "model", "--train", run / "sft_train.jsonl", "--eval", run / "sft_val_unseen.jsonl",
-           "--tasks", "cot", "--method", "full", "--max-steps", a.steps, "--global-batch", a.batch, "--eval-limit", 48, "--out", run / "finetune",
+           "--tasks", "cot", "--method", "full", "--max-steps", a.steps, "--global-batch", a.batch, "--lr", "3e-3", "--warmup-frac", "0.1", "--eval-limit", 48, "--out", run / "finetune",
            *q, log=log)
     navcot("rollout", "--split", "val_unseen", *d, "--model", run / "model", "--adapter", run / "finetune",
            "--out", run / "predictions.json", "--reasoning", run / "reasoning.jsonl", "--threads", 1, *q, log=log)

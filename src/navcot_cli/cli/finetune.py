@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .tables import print_fields
 from .options import Json, Quiet, Seed
 
 
@@ -87,15 +88,8 @@ def finetune_cmd(
     if json_out:
         typer.echo(json.dumps(summary))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"finetune {method} -> {out}")
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    for k, v in summary.items():
-        table.add_row(k, f"{v:.4f}" if isinstance(v, float) else str(v))
-    Console().print(table)
+    print_fields(f"finetune {method} -> {out}", summary, header="metric",
+                 value=lambda v: f"{v:.4f}" if isinstance(v, float) else str(v))
 
 
 @app.command("init-model")
@@ -121,13 +115,5 @@ def init_model_cmd(
     if json_out:
         typer.echo(json.dumps(info))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"init-model {size} -> {out}")
-    table.add_column("field")
-    table.add_column("value", justify="right")
     flat = {**{k: v for k, v in info.items() if k != "train_speed"}, **(info["train_speed"] or {})}
-    for k, v in flat.items():
-        table.add_row(k, str(v))
-    Console().print(table)
+    print_fields(f"init-model {size} -> {out}", flat, header="field")

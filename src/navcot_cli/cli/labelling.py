@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .tables import print_fields
 from .options import DataDir, Dataset, Json, Quiet, Split
 
 Out = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists).")]
@@ -21,15 +22,7 @@ def _show(title: str, stats: dict, as_json: bool) -> None:
     if as_json:
         typer.echo(json.dumps(stats, ensure_ascii=False))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title)
-    table.add_column("what")
-    table.add_column("value", justify="right")
-    for k, v in stats.items():
-        table.add_row(k, json.dumps(v, ensure_ascii=False) if isinstance(v, (list, dict)) else str(v))
-    Console().print(table)
+    print_fields(title, stats, value=lambda v: json.dumps(v, ensure_ascii=False) if isinstance(v, (list, dict)) else str(v))
 
 
 @app.command("caption")

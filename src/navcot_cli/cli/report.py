@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .tables import print_metrics
 from .options import DataDir, Dataset, Json, Quiet, Seed, Split
 
 
@@ -64,14 +65,7 @@ def report(
                 "fo_disagree_action_right", "left_gt_episodes", "seconds", "html_bytes")
         print(json.dumps({k: summary[k] for k in keep}))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"navcot report: {summary['episodes']} episodes -> {summary['report']}")
-    for col in ("TL", "NE", "OSR", "SR", "SPL", "CLS", "nDTW", "SDTW"):
-        table.add_column(col, justify="right")
-    table.add_row(*(f"{summary['metrics'][k]:.2f}" for k in ("tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw")))
-    Console().print(table)
+    print_metrics(f"navcot report: {summary['episodes']} episodes -> {summary['report']}", [(None, summary["metrics"])])
     rate = summary["imagination_match_rate"]
     print(f"steps {summary['steps']}, parse failures {summary['parse_failures']}, "
           f"imagination matched {'-' if rate is None else f'{100 * rate:.1f}%'}, "

@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app, data_app
+from .tables import print_metrics
 from .options import DataDir, Dataset, Json, Quiet, Seed, Split
 
 from ..errors import NavcotError
@@ -21,19 +22,6 @@ def _shard(text: str) -> tuple[int, int]:
     except ValueError:
         raise NavcotError(f"--shard {text!r}: expected i/n, e.g. 0/4") from None
     return i, n
-
-
-def _print_table(title: str, rows: list[tuple[str, dict]]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title)
-    table.add_column("agent")
-    for name in ("TL", "NE", "OSR", "SR", "SPL", "CLS", "nDTW", "SDTW"):
-        table.add_column(name, justify="right")
-    for name, s in rows:
-        table.add_row(name, *(f"{s[k]:.2f}" for k in ("tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw")))
-    Console().print(table)
 
 
 @app.command("rollout")
@@ -105,7 +93,7 @@ def rollout(
     if result.failures:
         typer.echo(f"parse failures -> resolution: {json.dumps(result.failures)}", err=True)
     if result.scores:
-        _print_table(f"{dataset} {split}: {result.scores['episodes']} episodes", [(mode, result.scores)])
+        print_metrics(f"{dataset} {split}: {result.scores['episodes']} episodes", [(mode, result.scores)])
 
 
 class _progress:

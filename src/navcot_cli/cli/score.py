@@ -9,6 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .tables import print_metrics
 from .options import Dataset, DataDir, Json, Split
 
 
@@ -52,11 +53,4 @@ def score(
     if json_out:
         typer.echo(json.dumps(summary))
         return
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=f"{dataset} {split}: {summary['episodes']} episodes")
-    for name in ("TL", "NE", "OSR", "SR", "SPL", "CLS", "nDTW", "SDTW"):
-        table.add_column(name, justify="right")
-    table.add_row(*(f"{summary[k]:.2f}" for k in ("tl", "ne", "osr", "sr", "spl", "cls", "ndtw", "sdtw")))
-    Console().print(table)
+    print_metrics(f"{dataset} {split}: {summary['episodes']} episodes", [(None, summary)])

@@ -1,0 +1,38 @@
+"""The rich tables commands print (rich is imported only when a table is shown)."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+METRIC_COLUMNS = (("TL", "tl"), ("NE", "ne"), ("OSR", "osr"), ("SR", "sr"), ("SPL", "spl"), ("CLS", "cls"),
+                  ("nDTW", "ndtw"), ("SDTW", "sdtw"))
+
+
+def print_metrics(title: str, rows: list[tuple[str | None, dict]]) -> None:
+    """One row of TL..SDTW per (agent name, scores); the agent column only when rows are named."""
+    from rich.console import Console
+    from rich.table import Table
+
+    named = any(name is not None for name, _ in rows)
+    table = Table(title=title)
+    if named:
+        table.add_column("agent")
+    for col, _ in METRIC_COLUMNS:
+        table.add_column(col, justify="right")
+    for name, scores in rows:
+        cells = [f"{scores[k]:.2f}" for _, k in METRIC_COLUMNS]
+        table.add_row(*([name] if named else []), *cells)
+    Console().print(table)
+
+
+def print_fields(title: str, fields: dict, header: str = "what", value: Callable[[object], str] = str) -> None:
+    """A two-column table: field name, formatted value."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column(header)
+    table.add_column("value", justify="right")
+    for k, v in fields.items():
+        table.add_row(k, value(v))
+    Console().print(table)

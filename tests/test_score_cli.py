@@ -216,3 +216,19 @@ def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
     r = navcot("score", out, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir, "--json")
     assert short > 0
     assert json.loads(r.stdout)["sr"] == pytest.approx(100.0 * (1423 - short) / 1423)
+
+
+def test_allow_missing_scores_only_the_predicted_episodes(data_dir, tmp_path):
+    """A rollout's --limit/--shard subset: the summary is the mean over those episodes' rows."""
+    from navcot_cli.eval.scorer import ScoreConfig, score_predictions
+    from navcot_cli.stages.oracle import oracle_predictions
+
+    preds = oracle_predictions(data_dir)
+    sub = tmp_path / "sub.json"
+    sub.write_text(json.dumps(preds[::7]))
+    with pytest.raises(Exception, match="have no prediction"):
+        score_predictions(sub, data_dir, ScoreConfig(split="val_unseen"))
+    summary, rows = score_predictions(sub, data_dir, ScoreConfig(split="val_unseen", allow_missing=True))
+    assert summary["episodes"] == len(rows) == len(preds[::7])
+    for k in ("tl", "ne"):
+        assert abs(summary[k] - sum(r[k] for r in rows) / len(rows)) < 1e-9

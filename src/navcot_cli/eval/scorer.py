@@ -31,6 +31,7 @@ class ScoreConfig:
     split: str = "val_unseen"
     allow_teleport: bool = False  # accept jumps between non-adjacent viewpoints (TL then uses graph distance)
     spl_convention: str = "hamt"  # "hamt" (HAMT/DUET) or "anderson" (Matterport3DSimulator eval.py)
+    allow_missing: bool = False  # score only the predicted episodes (a rollout's --limit or --shard)
 
 
 @dataclass
@@ -126,7 +127,7 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
                 f"{where(predictions, p.lineno, 'instr_id')}: unknown instr_id {p.instr_id!r} for {config.dataset} {config.split}"
             )
     missing = sorted(set(episodes) - {p.instr_id for p in preds})
-    if missing:
+    if missing and not config.allow_missing:
         shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
         raise NavcotError(f"{predictions}: {len(missing)} of {len(episodes)} episodes have no prediction ({shown})")
 

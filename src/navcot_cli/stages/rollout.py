@@ -367,26 +367,12 @@ def write_outputs(records: list[dict], out: Path, reasoning: Path | None) -> dic
 
 
 def score_subset(data_dir: Path, cfg: RolloutConfig, predictions: Path, full: bool) -> dict:
-    """The scorer's summary; for a subset (--limit/--shard) the same metrics over those episodes only."""
+    """The scorer's summary; for a subset (--limit/--shard) over those episodes only."""
     from ..eval.scorer import ScoreConfig, score_predictions
 
-    if full:
-        summary, _ = score_predictions(predictions, data_dir, ScoreConfig(dataset=cfg.dataset, split=cfg.split))
-        return summary
-    # The scorer insists on every episode of the split: score a split file of just these.
-    from ..eval.metrics import score_episode, summarize
-    from ..jsonl import load_json
-
-    eps = {e.instr_id: e for e in load_episodes(data_dir, cfg.dataset, cfg.split)}
-    graphs = NavGraphs.from_data_dir(data_dir)
-    scores = []
-    for p in load_json(predictions):
-        ep, g = eps[p["instr_id"]], graphs[eps[p["instr_id"]].scan]
-        vps = [s[0] for s in p["trajectory"]]
-        vps = [v for k, v in enumerate(vps) if k == 0 or v != vps[k - 1]]
-        goals = [g.ix(v) for v in ep.goals] if ep.goals else None
-        scores.append(score_episode(g.distances, [g.ix(v) for v in vps], [g.ix(v) for v in ep.path], goals=goals))
-    return summarize(scores)
+    score_cfg = ScoreConfig(dataset=cfg.dataset, split=cfg.split, allow_missing=not full)
+    summary, _ = score_predictions(predictions, data_dir, score_cfg)
+    return summary
 
 
 def merge_rollouts(parts: Sequence[Path], out: Path, reasoning: Path | None = None) -> dict:

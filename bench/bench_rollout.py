@@ -23,7 +23,6 @@ a random tiny model (timing only: it never writes a CoT).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 import time
@@ -33,11 +32,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def find_data() -> Path | None:
-    env = os.environ.get("NAVCOT_DATA")
-    for c in ([Path(env)] if env else []) + [REPO.parent / "shared" / "data", REPO.parent.parent / "shared" / "data"]:
-        if (c / "connectivity").is_dir():
-            return c
-    return None
+    from navcot_cli.datadir import find_data_dir
+
+    return find_data_dir(REPO)
 
 
 def newest_demo_run() -> Path | None:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import subprocess
 import sys
@@ -29,11 +28,10 @@ NAVCOT = str(Path(sys.executable).parent / "navcot")
 
 
 def find_data() -> Path | None:
-    """$NAVCOT_DATA, else ../shared/data beside the repo (as tests/conftest.py looks), else ./data."""
-    env = os.environ.get("NAVCOT_DATA")
-    cands = ([Path(env)] if env else []) + [REPO.parent / "shared" / "data", REPO.parent.parent / "shared" / "data",
-                                             Path("data")]
-    return next((c for c in cands if (c / "connectivity").is_dir() and (c / "R2R").is_dir()), None)
+    """$NAVCOT_DATA, else ../shared/data beside the repo (as the tests look), else ./data; it needs R2R/."""
+    from navcot_cli.datadir import find_data_dir
+
+    return find_data_dir(REPO, extra=(Path("data"),), need=("connectivity", "R2R"))
 
 
 def slice_real(src: Path, dst: Path, train_paths: int, val_paths: int) -> str:

@@ -2,28 +2,19 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from typing import NamedTuple
 from pathlib import Path
 
 import pytest
 
+from navcot_cli.datadir import find_data_dir
+
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).parent / "fixtures"
 
 
-def _find_data() -> Path | None:
-    env = os.environ.get("NAVCOT_DATA")
-    candidates = [Path(env)] if env else []
-    candidates += [REPO.parent / "shared" / "data", REPO.parent.parent / "shared" / "data"]
-    for c in candidates:
-        if (c / "connectivity").is_dir():
-            return c
-    return None
-
-
-REAL_DATA = _find_data()
+REAL_DATA = find_data_dir(REPO)
 
 
 @pytest.fixture(scope="session")

@@ -23,3 +23,14 @@ def require(path: Path, what: str) -> Path:
     if not path.exists():
         raise NavcotError(f"{what} not found: {path} (set --data-dir or $NAVCOT_DATA)")
     return path
+
+
+def find_data_dir(repo: Path, extra: tuple[Path, ...] = (), need: tuple[str, ...] = ("connectivity",)) -> Path | None:
+    """A data folder for tests, benchmarks and the demo, or None.
+
+    $NAVCOT_DATA, else `shared/data` beside the checkout (CI lays it out so) or one level up, else
+    any of `extra`; the first that has every subfolder in `need`.
+    """
+    env = os.environ.get("NAVCOT_DATA")
+    cands = ([Path(env)] if env else []) + [repo.parent / "shared" / "data", repo.parent.parent / "shared" / "data"]
+    return next((c for c in [*cands, *extra] if all((c / n).is_dir() for n in need)), None)

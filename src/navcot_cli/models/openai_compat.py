@@ -17,6 +17,28 @@ from ..errors import NavcotError
 from .base import cut_at_stop
 
 
+def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120.0, retries: int = 3) -> dict:
+    """POST a JSON body, retrying server errors (5xx, 429) and unreachable servers; client errors fail at once."""
+    headers = {"Content-Type": "application/json"}
+    if key:
+        headers["Authorization"] = f"Bearer {key}"
+    req = urllib.request.Request(url, data=json.dumps(body).encode(), headers=headers, method="POST")
+    last = None
+    for attempt in range(retries):
+        try:
+            with urllib.request.urlopen(req, timeout=timeout) as r:
+                return json.loads(r.read())
+        except urllib.error.HTTPError as e:
+            if e.code < 500 and e.code != 429:  # a client error will not fix itself
+                detail = e.read().decode(errors="replace")[:200]
+                raise NavcotError(f"{url}: HTTP {e.code}: {detail}") from None
+            last = f"HTTP {e.code}"
+        except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as e:
+            last = f"cannot reach the server: {getattr(e, 'reason', e)}"
+        time.sleep(min(2**attempt, 8) * 0.1)
+    raise NavcotError(f"{url}: no answer after {retries} tries ({last})")
+
+
 class OpenAICompatBackend:
     def __init__(self, base_url: str, model: str, chat: bool = True, timeout: float = 120.0, retries: int = 3):
         self.base_url = base_url.rstrip("/")
@@ -28,26 +50,7 @@ class OpenAICompatBackend:
         self.key = os.environ.get("OPENAI_API_KEY", "")
 
     def _post(self, route: str, body: dict) -> dict:
-        req = urllib.request.Request(
-            self.base_url + route,
-            data=json.dumps(body).encode(),
-            headers={"Content-Type": "application/json", "Authorization": f"Bearer {self.key}"},
-            method="POST",
-        )
-        last = None
-        for attempt in range(self.retries):
-            try:
-                with urllib.request.urlopen(req, timeout=self.timeout) as r:
-                    return json.loads(r.read())
-            except urllib.error.HTTPError as e:
-                if e.code < 500 and e.code != 429:  # a client error will not fix itself
-                    detail = e.read().decode(errors="replace")[:200]
-                    raise NavcotError(f"{self.base_url}{route}: HTTP {e.code}: {detail}") from None
-                last = f"HTTP {e.code}"
-            except (urllib.error.URLError, TimeoutError, ConnectionError) as e:
-                last = str(getattr(e, "reason", e))
-            time.sleep(min(2**attempt, 8) * 0.1)
-        raise NavcotError(f"{self.base_url}{route}: no answer after {self.retries} tries ({last})")
+        return post_json(self.base_url + route, body, self.key, self.timeout, self.retries)
 
     def generate(self, prompts: list[str], max_new_tokens: int, stop: list[str] | None = None) -> list[str]:
         out = []

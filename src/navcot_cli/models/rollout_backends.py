@@ -23,10 +23,7 @@ spaces stripped, starts with L and is not followed by a letter or digit ("C", " 
 
 from __future__ import annotations
 
-import json
 import re
-import urllib.error
-import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Protocol, Sequence
@@ -268,17 +265,9 @@ class OpenAIBackend:
         self.timeout, self.top_logprobs = timeout, top_logprobs
 
     def _post(self, body: dict) -> dict:
-        req = urllib.request.Request(self.url, data=json.dumps(body).encode(), method="POST",
-                                     headers={"Content-Type": "application/json"})
-        if self.api_key:
-            req.add_header("Authorization", f"Bearer {self.api_key}")
-        try:
-            with urllib.request.urlopen(req, timeout=self.timeout) as r:
-                return json.loads(r.read())
-        except urllib.error.HTTPError as e:
-            raise NavcotError(f"{self.url}: server answered HTTP {e.code}: {e.read()[:200]!r}") from None
-        except (urllib.error.URLError, OSError) as e:
-            raise NavcotError(f"{self.url}: cannot reach the server ({e})") from None
+        from .openai_compat import post_json
+
+        return post_json(self.url, body, self.api_key, self.timeout)
 
     def _map(self, fn, items):
         from concurrent.futures import ThreadPoolExecutor

@@ -8,12 +8,15 @@ The released loop (finetune_src/r2r + LLaMA2-Accessory `MetaModel.generate`):
   * a random action on a parse failure -- replaced here by our resolution (score the letters
     after "Action:") so that the two loops' trajectories are comparable.
 Ours: episodes in flight step together, finished ones leave and new ones join (batch 64),
-each sequence stops at its own `Action: X`, the letter after "Action:" is constrained.
+each sequence stops at its own `Action: X` and leaves the decoding batch, the letter after
+"Action:" is constrained, and a prompt reuses the key/value states of the prefix it shares
+with earlier prompts (the in-context example, the episode's instruction; `--prefix-cache-mb`).
 
 Under greedy decoding the trajectories should be the same; a difference can come from
-(1) floating-point: the same prompt padded to another batch width gives logits that differ
-in the last bits, which can flip a near-tie; (2) a parse failure resolved from a re-tokenized
-prefix (released loop) vs the constrained letter at the same position (ours).
+(1) floating-point: the same prompt padded to another batch width, or its prefix's keys and
+values computed in another batch, gives logits that differ in the last bits, which can flip a
+near-tie; (2) a parse failure resolved from a re-tokenized prefix (released loop) vs the
+constrained letter at the same position (ours).
 
 Usage: python bench/bench_rollout.py [--run runs/demo-...] [--episodes 200] [--data-dir DIR]
 Uses the newest demo run folder (model/ + finetune/) under runs/ or /work/runs; without one,
@@ -69,6 +72,33 @@ def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: 
     return trajs, decisions, sent
 
 
+class ReleasedStyleGenerate:
+    """LLaMA2-Accessory's way: `model.generate` over the whole batch, always `new_tokens` tokens
+    (eos does not stop it; the text is cut at eos afterwards), no letter constraint."""
+
+    def __init__(self, ours):
+        self.model, self.tok, self.pick_letter = ours.model, ours.tok, ours.pick_letter
+        self.name = "released-style"
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None):
+        import torch
+
+        from navcot_cli.models.base import Generation, finish_text
+
+        self.tok.padding_side = "left"
+        enc = self.tok(list(prompts), return_tensors="pt", padding=True)
+        never = self.tok.pad_token_id  # an id that is never generated stands in for eos
+        with torch.inference_mode():
+            out = self.model.generate(**enc, max_new_tokens=max_new_tokens, min_new_tokens=max_new_tokens,
+                                      do_sample=False, eos_token_id=never, pad_token_id=never)
+        gens = []
+        for row in out[:, enc["input_ids"].shape[1]:].tolist():
+            if self.tok.eos_token_id in row:
+                row = row[: row.index(self.tok.eos_token_id)]
+            gens.append(Generation(finish_text(self.tok.decode(row, skip_special_tokens=True), stop, letters)))
+        return gens
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", type=Path, help="demo run folder with model/ and finetune/")
@@ -82,7 +112,7 @@ def main() -> None:
     import torch
 
     from navcot_cli.env import NavGraphs
-    from navcot_cli.models.rollout_backends import TransformersBackend
+    from navcot_cli.models.hf_local import TransformersBackend
     from navcot_cli.stages.rollout import RolloutConfig, StepBuilder, run_rollout, select_episodes
     from navcot_cli.text.captions import CaptionStore
 
@@ -112,7 +142,7 @@ def main() -> None:
 
     cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64).resolved()
     ours_be = TransformersBackend(model, adapter, threads=a.threads)
-    naive_be = TransformersBackend(model, adapter, threads=a.threads, early_stop=False, constrain=False)
+    naive_be = ReleasedStyleGenerate(TransformersBackend(model, adapter, threads=a.threads, prefix_cache_mb=0))
 
     t0 = time.perf_counter()
     res = run_rollout(data, tmp / "ours.json", cfg, ours_be)
@@ -134,6 +164,9 @@ def main() -> None:
     print(f"{'prompts sent':22}{sent:16d}{res.decisions:12d}")
     print(f"{'decisions / s':22}{naive_dec / t_naive:16.2f}{res.decisions / t_ours:12.2f}")
     print(f"speed-up: {t_naive / t_ours:.1f}x   identical trajectories: {same}/{len(ours)}")
+    st = ours_be.store
+    print(f"prompt tokens: {st.hit_tokens + st.miss_tokens} ({st.hit_tokens / max(1, st.hit_tokens + st.miss_tokens):.0%} "
+          f"reused from the prefix cache, {st.bytes / 2**20:.0f} MB held at the end)")
     print(f"our resolutions: {res.resolutions}")
     if same != len(ours):
         diff = [k for k in ours if ours[k] != naive[k]][:5]

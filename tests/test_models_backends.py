@@ -31,13 +31,17 @@ def test_cut_at_stop_takes_earliest():
     assert cut_at_stop("abc", ["zz"]) == "abc"
 
 
+def texts(gens):
+    return [g.text for g in gens]
+
+
 def test_fake_is_deterministic_and_honours_responses():
     a, b = FakeBackend(), FakeBackend()
     assert a.generate(["p1", "p2"], 8) == b.generate(["p1", "p2"], 8)
     assert a.generate(["p1"], 8) != a.generate(["p2"], 8)
     f = FakeBackend(responses={"kitchen": "kitchen, fridge\nmore"})
-    assert f.generate(["go to the kitchen"], 10, stop=["\n"]) == ["kitchen, fridge"]
-    assert f.generate(["x"], 3)[0].count(" ") == 2  # max_new_tokens words
+    assert texts(f.generate(["go to the kitchen"], 10, stop=["\n"])) == ["kitchen, fridge"]
+    assert f.generate(["x"], 3)[0].text.count(" ") == 2  # max_new_tokens words
 
 
 def test_cache_hit_builds_no_model(tmp_path):
@@ -111,20 +115,20 @@ def server():
 
 def test_openai_chat_and_completions(server, monkeypatch):
     monkeypatch.setenv("OPENAI_API_KEY", "sk-test")
-    chat = get_backend("openai", base_url=server, model="m")
-    assert chat.generate(["hi", "yo"], 16, stop=["\n"]) == ["echo: hi", "echo: yo"]
+    chat = get_backend("openai", base_url=server, model="m", chat=True)
+    assert texts(chat.generate(["hi", "yo"], 16, stop=["\n"])) == ["echo: hi", "echo: yo"]
     path, auth, body = _Handler.seen[0]
     assert path == "/v1/chat/completions" and auth == "Bearer sk-test"
     assert body["stop"] == ["\n"] and body["max_tokens"] == 16 and body["temperature"] == 0
-    comp = get_backend("openai", base_url=server + "/", model="m", chat=False)
-    assert comp.generate(["x"], 4, stop=["\n"]) == ["completed x"]
+    comp = get_backend("openai", base_url=server + "/", model="m")  # completions by default
+    assert texts(comp.generate(["x"], 4, stop=["\n"])) == ["completed x"]
     assert _Handler.seen[-1][0] == "/v1/completions"
 
 
 def test_openai_retries_server_errors_and_reports_client_errors(server):
     _Handler.fail_first = 2
-    lm = get_backend("openai", base_url=server, model="m", retries=3)
-    assert lm.generate(["a"], 4) == ["echo: a\nsecond line"]
+    lm = get_backend("openai", base_url=server, model="m", retries=3, chat=True)
+    assert texts(lm.generate(["a"], 4)) == ["echo: a\nsecond line"]
     assert len(_Handler.seen) == 3
     with pytest.raises(NavcotError, match="HTTP 400"):
         get_backend("openai", base_url=server, model="bad").generate(["a"], 4)
@@ -152,6 +156,73 @@ def test_hf_local_batched_left_padding_equals_one_by_one(tmp_path):
     batched = lm.generate(prompts, max_new_tokens=6)
     single = [lm.generate([p], max_new_tokens=6)[0] for p in prompts]
     assert batched == single
-    assert all(isinstance(t, str) for t in batched) and any(batched)
+    assert all(isinstance(g.text, str) for g in batched) and any(g.text for g in batched)
     with pytest.raises(NavcotError, match="no config.json"):
         get_backend("hf", model_path=tmp_path)
+
+
+# ------------------------------------------------------------------ our decoding loop and its prefix cache
+@pytest.fixture(scope="module")
+def llama(tmp_path_factory):
+    from navcot_cli.models.tiny import make_tiny_llama
+
+    texts = ["Input: Instruction: walk to the kitchen and stop. Observation: [A. stop, B. go forward to <a door>]."
+             " Output: Imagination: door. Filtered observation: B matches the imagination. Action: B."] * 30
+    return make_tiny_llama(tmp_path_factory.mktemp("llama") / "m", texts, vocab_size=160, hidden_size=32,
+                           num_layers=2, seed=1)
+
+
+def _reference_greedy(lm, prompts, n):
+    """transformers' own generate(), one prompt at a time: the definition we must match."""
+    import torch
+
+    out = []
+    for p in prompts:
+        enc = lm.tok(p, return_tensors="pt")
+        with torch.no_grad():
+            ids = lm.model.generate(**enc, max_new_tokens=n, do_sample=False, pad_token_id=lm.tok.pad_token_id)
+        new = ids[0, enc["input_ids"].shape[1]:].tolist()
+        if lm.tok.eos_token_id in new:
+            new = new[: new.index(lm.tok.eos_token_id)]
+        out.append(lm.tok.decode(new, skip_special_tokens=True))
+    return out
+
+
+def test_our_greedy_loop_equals_transformers_generate_with_and_without_the_prefix_cache(llama):
+    shared = "Input: Instruction: walk to the kitchen and stop. Observation: [A. stop, B. go forward to <a door>]. "
+    prompts = [shared + tail for tail in ("Output:", "Output: Imagination:", "History: None. Output:")] + ["walk", "door"]
+    want = _reference_greedy(get_backend("hf", model_path=llama, prefix_cache_mb=0), prompts, 12)
+    assert len(set(want)) > 1  # the prompts give different answers: the comparison can fail
+    cold = get_backend("hf", model_path=llama, prefix_cache_mb=0)
+    assert texts(cold.generate(prompts, 12)) == want and cold.store is None
+    warm = get_backend("hf", model_path=llama, block=4)
+    assert texts(warm.generate(prompts, 12)) == want  # first call: prefixes stored, nothing reused yet
+    assert warm.store.hit_tokens == 0 and len(warm.store) > 0
+    missed = warm.store.miss_tokens
+    assert texts(warm.generate(prompts[::-1], 12)) == want[::-1]  # second call: prefixes reused
+    assert warm.store.hit_tokens > 2 * (warm.store.miss_tokens - missed)
+
+
+def test_block_store_matches_only_the_same_tokens_in_order_and_evicts_lru():
+    import torch
+
+    from navcot_cli.models.prefix_cache import BlockStore
+
+    kv = lambda: torch.zeros(1, 2, 1, 2, 1)  # (layers, 2, heads, block, dim): 16 bytes
+    s = BlockStore(block=2, capacity_mb=48 / 2**20)  # room for three blocks
+    s.add([1, 2, 3, 4, 5], 0, [kv(), kv()])  # blocks (1,2) and (3,4); 5 is not a full block
+    assert len(s.match([1, 2, 3, 4, 9])) == 2
+    assert len(s.match([1, 2, 3, 9])) == 1
+    assert len(s.match([3, 4, 1, 2])) == 0  # (3,4) is stored only after (1,2)
+    s.add([7, 8, 1, 2], 0, [kv(), kv()])  # four blocks > capacity: the least recently used goes
+    assert len(s) == 3 and s.bytes == 48
+    assert len(s.match([1, 2, 3, 4])) == 0 or len(s.match([7, 8, 1, 2])) == 2
+
+
+def test_rows_leave_the_batch_when_done(llama):
+    """A row that hits its stop string is not decoded further, and the others are unaffected."""
+    lm = get_backend("hf", model_path=llama)
+    prompts = ["Input: Instruction: walk to the kitchen", "Output: Imagination:"]
+    alone = [lm.generate([p], 10, stop=["door"])[0] for p in prompts]
+    both = lm.generate(prompts, 10, stop=["door"])
+    assert both == alone

@@ -278,7 +278,7 @@ def test_help_says_what_it_reads_and_writes(navcot):
 def test_report_reads_a_real_rollout(tmp_path, data_dir):
     """End to end with `navcot rollout`'s own files (a scripted model): the report's metrics are the
     rollout's scores, its parse failures are the rollout's non-ok parses, forced stops excluded."""
-    from navcot_cli.models.rollout_backends import ScriptedBackend
+    from navcot_cli.models.fake import FakeBackend
     from navcot_cli.stages.rollout import RolloutConfig, run_rollout
 
     answers = iter(range(10**6))
@@ -289,7 +289,7 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
 
     pred, reas = tmp_path / "preds.json", tmp_path / "steps.jsonl"
     res = run_rollout(data_dir, pred, RolloutConfig(limit=4, quiet=True, max_steps=6),
-                      ScriptedBackend(respond, pick=lambda p, ls: ls[-1]), reasoning=reas)
+                      FakeBackend(respond=respond, pick=lambda p, ls: ls[-1]), reasoning=reas)
     s = run(pred, reas, tmp_path / "rep", data_dir)
     for k in ("tl", "ne", "sr", "spl", "ndtw", "cls"):
         assert s["metrics"][k] == pytest.approx(res.scores[k]), k

@@ -16,7 +16,9 @@ import pytest
 from navcot_cli.datasets import load_episodes
 from navcot_cli.env import NavGraphs
 from navcot_cli.errors import NavcotError
-from navcot_cli.models.rollout_backends import OpenAIBackend, ScriptedBackend, TransformersBackend
+from navcot_cli.models.fake import FakeBackend
+from navcot_cli.models.hf_local import TransformersBackend
+from navcot_cli.models.openai_compat import OpenAIBackend
 from navcot_cli.stages.rollout import RolloutConfig, merge_rollouts, run_rollout, work_path
 from navcot_cli.synthetic import make_synthetic_world
 
@@ -82,7 +84,7 @@ def test_actions_are_offered_options_and_moves_are_edges(world, backend, tmp_pat
 
 def test_forced_stop_at_the_step_limit(world, tmp_path):
     # always take the first candidate: never stops on its own
-    be = ScriptedBackend(lambda p: "Imagination: door. Filtered observation: B matches the imagination. Action: B.")
+    be = FakeBackend(respond=lambda p: "Imagination: door. Filtered observation: B matches the imagination. Action: B.")
     res = _run(world, tmp_path / "p.json", be, max_steps=3)
     preds, steps = _read(tmp_path / "p.json")
     assert all(len(p["trajectory"]) == 4 for p in preds)  # start + 3 moves
@@ -103,7 +105,7 @@ def test_parse_failures_resolved_by_scoring_never_random(world, tmp_path):
         prefixes.append(prefix)
         return letters[-1]
 
-    be = ScriptedBackend(lambda p: "I am not sure where to go", pick=pick)
+    be = FakeBackend(respond=lambda p: "I am not sure where to go", pick=pick)
     res = _run(world, tmp_path / "p.json", be, max_steps=2)
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     asked = [r for r in recs if r["resolution"] != "forced_stop"]
@@ -118,12 +120,12 @@ def test_batching_fills_freed_slots(world, tmp_path):
     # stop at once on odd episodes, walk 2 steps on even ones: slots must be refilled
     calls = []
 
-    class Counting(ScriptedBackend):
-        def generate(self, prompts, letters, max_new_tokens):
+    class Counting(FakeBackend):
+        def generate(self, prompts, max_new_tokens, stop=None, letters=None):
             calls.append(len(prompts))
-            return super().generate(prompts, letters, max_new_tokens)
+            return super().generate(prompts, max_new_tokens, stop, letters)
 
-    be = Counting(lambda p: "Imagination: x. Filtered observation: A matches the imagination. Action: A."
+    be = Counting(respond=lambda p: "Imagination: x. Filtered observation: A matches the imagination. Action: A."
                   if "History: None" not in p else "Imagination: x. Filtered observation: B matches the imagination. Action: B.")
     _run(world, tmp_path / "p.json", be, batch_size=4, max_steps=10)
     assert max(calls) == 4 and sum(calls) == 16  # 8 episodes x (1 move + 1 stop), always 4 in flight
@@ -145,9 +147,9 @@ def test_kill_halfway_then_rerun_equals_unbroken(world, backend, tmp_path):
         name = backend.name
         calls = 0
 
-        def generate(self, *a):
+        def generate(self, *a, **kw):
             Counting.calls += 1
-            return backend.generate(*a)
+            return backend.generate(*a, **kw)
 
         def pick_letter(self, *a):
             return backend.pick_letter(*a)
@@ -161,11 +163,11 @@ def test_kill_halfway_then_rerun_equals_unbroken(world, backend, tmp_path):
         def __init__(self, after):
             self.left = after
 
-        def generate(self, *a):
+        def generate(self, *a, **kw):
             self.left -= 1
             if self.left < 0:
                 raise _Kill
-            return backend.generate(*a)
+            return backend.generate(*a, **kw)
 
         def pick_letter(self, *a):
             return backend.pick_letter(*a)
@@ -202,7 +204,7 @@ def test_shards_merge_to_the_unsharded_run(world, backend, tmp_path):
 
 
 def test_other_settings_do_not_silently_resume(world, tmp_path):
-    be = ScriptedBackend(lambda p: "Action: A.")
+    be = FakeBackend(respond=lambda p: "Action: A.")
     _run(world, tmp_path / "p.json", be)
     with pytest.raises(NavcotError, match="fingerprint"):
         _run(world, tmp_path / "p.json", be, mode="dap")
@@ -212,21 +214,20 @@ def test_letter_constraint_after_action(backend):
     # a random model continues "Action:" with arbitrary tokens; the processor allows only offered letters
     prompts = ["Imagination: kitchen. Filtered observation: B matches the imagination. Action:"] * 2 + ["Action:"]
     letters = [["A", "B"], ["A", "C", "D"], ["A"]]
-    gens = backend.generate(prompts, letters, 3)
+    gens = backend.generate(prompts, 3, letters=letters)
     for g, ls in zip(gens, letters):
         m = re.match(r"\s*([A-Z])", g.text)
         assert m and m.group(1) in ls, g.text
     # scoring picks among the offered letters only
     picks = backend.pick_letter(prompts, letters)
     assert all(p in ls for p, ls in zip(picks, letters))
-    unconstrained = TransformersBackend(backend.model.name_or_path, threads=1, constrain=False)
-    free = unconstrained.generate(prompts, letters, 3)
+    free = backend.generate(prompts, 3)  # no letters: no constraint
     assert any(not re.match(r"\s*[A-D](?![A-Za-z])", g.text) for g in free)  # the constraint did something
 
 
 def test_early_stop_per_sequence(backend):
     """A sequence that has written `Action: X` stops; the generation budget is not spent."""
-    gens = backend.generate(["Action:", "Imagination:"], [["A", "B"], ["A", "B"]], 30)
+    gens = backend.generate(["Action:", "Imagination:"], 30, letters=[["A", "B"], ["A", "B"]])
     assert re.fullmatch(r"\s*[AB]\.?", gens[0].text), gens[0].text
 
 
@@ -292,7 +293,7 @@ def test_openai_backend_concurrent_and_scored(world, tmp_path):
 
 def test_openai_backend_unreachable_is_a_clear_error():
     with pytest.raises(NavcotError, match="cannot reach"):
-        OpenAIBackend("http://127.0.0.1:9/v1", timeout=2).generate(["x"], [["A"]], 4)
+        OpenAIBackend("http://127.0.0.1:9/v1", timeout=2).generate(["x"], 4, letters=[["A"]])
 
 
 # --------------------------------------------------------------------------- the command line
@@ -352,7 +353,7 @@ def test_llm_clip_picks_the_option_nearest_the_imagination(world, tmp_path):
         _, cap = _last_option_caption(p)
         return f"Imagination: {cap}. Filtered observation: B matches the imagination. Action: B."
 
-    _run(world, tmp_path / "p.json", ScriptedBackend(respond), mode="llm-clip", max_steps=2)
+    _run(world, tmp_path / "p.json", FakeBackend(respond=respond), mode="llm-clip", max_steps=2)
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     asked = [r for r in recs if r["resolution"] != "forced_stop"]
     assert asked and all(r["resolution"] == "similarity" for r in asked)
@@ -365,7 +366,7 @@ def test_llm_clip_picks_the_option_nearest_the_imagination(world, tmp_path):
 
 
 def test_dap_mode_reads_the_bare_action(world, tmp_path):
-    res = _run(world, tmp_path / "p.json", ScriptedBackend(lambda p: "Action: B."), mode="dap", max_steps=2)
+    res = _run(world, tmp_path / "p.json", FakeBackend(respond=lambda p: "Action: B."), mode="dap", max_steps=2)
     assert res.resolutions == {"parsed": 16, "forced_stop": 8}
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     assert "Output: Action: " in recs[0]["prompt"]  # the DAP in-context example

@@ -50,6 +50,7 @@ def rollout(
     dtype: Annotated[str, typer.Option("--dtype", help="float32, bfloat16 or float16 (transformers backend).")] = "float32",
     device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:1 ...")] = "cpu",
     threads: Annotated[Optional[int], typer.Option("--threads", help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).")] = None,
+    prefix_cache_mb: Annotated[float, typer.Option("--prefix-cache-mb", help="Memory for reusing the key/value states of prompt prefixes seen before (transformers backend); 0 turns it off.")] = 1024,
     sim_model: Annotated[Optional[Path], typer.Option("--sim-model", help="llm-clip: sentence-embedding model folder (default: the installed MiniLM).")] = None,
     seed: Seed = 0,
     json_out: Json = False,
@@ -69,8 +70,7 @@ def rollout(
     import torch
 
     from ..datadir import resolve_data_dir
-    from ..models.rollout_backends import make_backend
-    from ..stages.rollout import RolloutConfig, run_rollout
+    from ..stages.rollout import RolloutConfig, make_rollout_backend, run_rollout
 
     torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
     cfg = RolloutConfig(split=split, dataset=dataset, mode=mode, template=template, captions=captions, style=style,
@@ -78,9 +78,9 @@ def rollout(
                         shard=_shard(shard), limit=limit, quiet=quiet,
                         sim_model=str(sim_model) if sim_model else None)
     cfg.resolved()  # check options before loading a model
-    be = make_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, base_url=base_url,
-                      model_name=model_name, api_key=os.environ.get("OPENAI_API_KEY"), concurrency=concurrency,
-                      threads=threads)
+    be = make_rollout_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, threads=threads,
+                              prefix_cache_mb=prefix_cache_mb, base_url=base_url, model_name=model_name,
+                              api_key=os.environ.get("OPENAI_API_KEY"), concurrency=concurrency)
     with _progress(quiet) as bar:
         result = run_rollout(resolve_data_dir(data_dir), out, cfg, be, reasoning=reasoning, progress=bar)
     if json_out:

@@ -1,32 +1,61 @@
 """The one protocol every text-generation backend follows, and a lazy registry.
 
-Like lm-evaluation-harness: a backend is a class with `generate`; it is looked
-up by a short name and its module is imported only when first asked for, so
-listing the names costs nothing and torch loads only for "hf".
+Like lm-evaluation-harness: a backend is a class looked up by a short name; its module is
+imported only when first asked for, so listing the names costs nothing and torch loads only
+for "hf". Every stage that asks a model for text (extract-landmarks, rollout) uses it:
+
+    generate(prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]
+        one greedy continuation per prompt, cut at the first `stop` string (dropped).
+        With `letters` (per prompt, the offered option letters) the token after "Action:"
+        is constrained to them where the backend can, and the continuation ends at its
+        `Action: X` (kept) -- the end of a NavCoT chain of thought.
+    pick_letter(prefixes, letters) -> list[str | None]
+        for text that ends with "Action:", the offered letter the model rates highest
+        (None: the backend could not rate any, e.g. a server's top logprobs lack them).
+
+Backends: "hf" (alias "transformers": a local causal LM, `hf_local`), "openai" (any
+OpenAI-compatible server: vLLM, llama.cpp, `openai_compat`), "fake" (deterministic, tests).
+Letters are matched the same way everywhere: a token "is" letter L when its text, leading
+spaces stripped, starts with L and is not followed by a letter or digit ("C", " C", " C.").
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Protocol, runtime_checkable
+import re
+from dataclasses import dataclass
+from typing import Protocol, Sequence, runtime_checkable
 
 from ..errors import NavcotError
+
+# The end of a CoT: "Action:" then a capital letter that is not the start of a word.
+ACTION_DONE = re.compile(r"Action:\s*[A-Z](?![a-z0-9])")
+ACTION_OPEN = re.compile(r"Action:\s*$")
+LETTER_TOKEN = re.compile(r"^\s*([A-Z])(?![A-Za-z0-9])")
+
+
+@dataclass
+class Generation:
+    text: str  # the continuation, cut at a stop string or after the CoT's `Action: X`
+    constrained: bool = False  # the letter after "Action:" was forced among the offered letters
 
 
 @runtime_checkable
 class Backend(Protocol):
-    #: a string that identifies the model and its decoding settings (cache key part)
+    #: identifies the model and its decoding settings (cache keys, rollout fingerprints)
     name: str
 
-    def generate(self, prompts: list[str], max_new_tokens: int, stop: list[str] | None = None) -> list[str]:
-        """One greedy completion per prompt, cut at the first stop string (not included)."""
-        ...
+    def generate(self, prompts: Sequence[str], max_new_tokens: int, stop: list[str] | None = None,
+                 letters: Sequence[Sequence[str]] | None = None) -> list[Generation]: ...
+
+    def pick_letter(self, prefixes: Sequence[str], letters: Sequence[Sequence[str]]) -> list[str | None]: ...
 
 
 # name -> "module:Class", imported on first use
 BACKENDS: dict[str, str] = {
-    "hf": "navcot_cli.models.hf_local:HFLocalBackend",
-    "openai": "navcot_cli.models.openai_compat:OpenAICompatBackend",
+    "hf": "navcot_cli.models.hf_local:TransformersBackend",
+    "transformers": "navcot_cli.models.hf_local:TransformersBackend",
+    "openai": "navcot_cli.models.openai_compat:OpenAIBackend",
     "fake": "navcot_cli.models.fake:FakeBackend",
 }
 
@@ -54,3 +83,20 @@ def cut_at_stop(text: str, stop: list[str] | None) -> str:
         if s and i != -1:
             cut = min(cut, i)
     return text[:cut]
+
+
+def cut_at_action(text: str) -> str:
+    """Keep text up to and including the first `Action: X` (and a directly following '.')."""
+    m = ACTION_DONE.search(text)
+    if not m:
+        return text
+    end = m.end()
+    if text[end : end + 1] == ".":
+        end += 1
+    return text[:end]
+
+
+def finish_text(text: str, stop: list[str] | None, letters) -> str:
+    """A backend's raw continuation -> what `generate` returns (same rule for every backend)."""
+    text = cut_at_stop(text, stop)
+    return cut_at_action(text) if letters is not None else text

@@ -14,11 +14,12 @@ from pathlib import Path
 from typing import Callable
 
 from ..jsonl import ResumableWriter
-from .base import Backend
+from .base import Backend, Generation
 
 
-def request_key(name: str, prompt: str, max_new_tokens: int, stop: list[str] | None) -> str:
-    blob = json.dumps([name, prompt, max_new_tokens, list(stop or [])], ensure_ascii=False)
+def request_key(name: str, prompt: str, max_new_tokens: int, stop: list[str] | None, letters=None) -> str:
+    parts = [name, prompt, max_new_tokens, list(stop or [])] + ([list(letters)] if letters is not None else [])
+    blob = json.dumps(parts, ensure_ascii=False)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -39,8 +40,14 @@ class CachingBackend:
     def loaded(self) -> bool:
         return self._inner is not None
 
-    def generate(self, prompts: list[str], max_new_tokens: int, stop: list[str] | None = None) -> list[str]:
-        keys = [request_key(self.name, p, max_new_tokens, stop) for p in prompts]
+    def _load(self) -> Backend:
+        if self._inner is None:
+            self._inner = self._factory()
+        return self._inner
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]:
+        keys = [request_key(self.name, p, max_new_tokens, stop, letters[i] if letters is not None else None)
+                for i, p in enumerate(prompts)]
         todo = [i for i, k in enumerate(keys) if k not in self._answers]
         # duplicates inside one batch are asked once
         uniq: dict[str, int] = {}
@@ -49,14 +56,16 @@ class CachingBackend:
         self.hits += len(prompts) - len(todo)
         self.misses += len(uniq)
         if uniq:
-            if self._inner is None:
-                self._inner = self._factory()
             idx = list(uniq.values())
-            outs = self._inner.generate([prompts[i] for i in idx], max_new_tokens, stop)
+            outs = self._load().generate([prompts[i] for i in idx], max_new_tokens, stop,
+                                         [letters[i] for i in idx] if letters is not None else None)
             for i, out in zip(idx, outs):
-                self._answers[keys[i]] = out
-                self._writer.write({"key": keys[i], "prompt": prompts[i], "output": out})
-        return [self._answers[k] for k in keys]
+                self._answers[keys[i]] = out.text
+                self._writer.write({"key": keys[i], "prompt": prompts[i], "output": out.text})
+        return [Generation(self._answers[k]) for k in keys]
+
+    def pick_letter(self, prefixes, letters):
+        return self._load().pick_letter(prefixes, letters)  # not cached: only rollout asks, and it has no cache
 
     def close(self) -> None:
         self._writer.close()

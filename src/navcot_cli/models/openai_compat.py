@@ -1,8 +1,8 @@
 """Any OpenAI-compatible server: vLLM, llama.cpp's server, or OpenAI itself.
 
-Standard library only (urllib). `/chat/completions` by default (one user
-message per prompt, temperature 0), or `/completions` with chat=False. The
-key comes from $OPENAI_API_KEY (servers that need none accept any value).
+Standard library only (urllib). `/completions` by default, or `/chat/completions`
+with chat=True (one user message per prompt); temperature 0. The key comes from
+`api_key` or $OPENAI_API_KEY (servers that need none accept any value).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import urllib.error
 import urllib.request
 
 from ..errors import NavcotError
-from .base import cut_at_stop
+from .base import LETTER_TOKEN, Generation, finish_text
 
 
 def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120.0, retries: int = 3) -> dict:
@@ -39,38 +39,73 @@ def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120
     raise NavcotError(f"{url}: no answer after {retries} tries ({last})")
 
 
-class OpenAICompatBackend:
-    def __init__(self, base_url: str, model: str, chat: bool = True, timeout: float = 120.0, retries: int = 3):
+class OpenAIBackend:
+    """Completions (rollout: the prompt is a text to continue) or chat (landmarks: one user message).
+
+    Requests go out in parallel (`concurrency` threads; the server batches them); the order of
+    the answers follows the prompts. The letter constraint needs logits, so with `letters` the
+    continuation is only cut at `Action: X`; a letter that is not offered is resolved by the
+    caller with `pick_letter`, which reads the top logprobs of one token.
+    """
+
+    def __init__(self, base_url: str, model: str = "default", chat: bool = False, api_key: str | None = None,
+                 concurrency: int = 8, timeout: float = 120.0, retries: int = 3, top_logprobs: int = 20):
         self.base_url = base_url.rstrip("/")
-        self.model = model
-        self.chat = chat
-        self.timeout = timeout
-        self.retries = retries
-        self.name = f"openai:{self.base_url}:{model}:{'chat' if chat else 'completions'}"
-        self.key = os.environ.get("OPENAI_API_KEY", "")
+        if not self.base_url.endswith("/v1"):
+            self.base_url += "/v1"
+        self.model, self.chat, self.concurrency = model, chat, concurrency
+        self.timeout, self.retries, self.top_logprobs = timeout, retries, top_logprobs
+        self.key = api_key if api_key is not None else os.environ.get("OPENAI_API_KEY", "")
+        self.name = f"openai:{base_url.rstrip('/')}:{model}:{'chat' if chat else 'completions'}"
 
     def _post(self, route: str, body: dict) -> dict:
         return post_json(self.base_url + route, body, self.key, self.timeout, self.retries)
 
-    def generate(self, prompts: list[str], max_new_tokens: int, stop: list[str] | None = None) -> list[str]:
-        out = []
-        for p in prompts:
-            body = {"model": self.model, "max_tokens": max_new_tokens, "temperature": 0}
-            if stop:
-                body["stop"] = stop[:4]  # the API accepts at most four
-            if self.chat:
-                body["messages"] = [{"role": "user", "content": p}]
-                resp = self._post("/chat/completions", body)
-                try:
-                    text = resp["choices"][0]["message"]["content"] or ""
-                except (KeyError, IndexError, TypeError):
-                    raise NavcotError(f"{self.base_url}: unexpected chat response {str(resp)[:200]}") from None
-            else:
-                body["prompt"] = p
-                resp = self._post("/completions", body)
-                try:
-                    text = resp["choices"][0]["text"]
-                except (KeyError, IndexError, TypeError):
-                    raise NavcotError(f"{self.base_url}: unexpected completions response {str(resp)[:200]}") from None
-            out.append(cut_at_stop(text, stop))
-        return out
+    def _map(self, fn, items):
+        from concurrent.futures import ThreadPoolExecutor
+
+        if self.concurrency <= 1 or len(items) <= 1:
+            return [fn(x) for x in items]
+        with ThreadPoolExecutor(max_workers=self.concurrency) as pool:
+            return list(pool.map(fn, items))  # order kept: results line up with prompts
+
+    def _complete(self, prompt: str, max_new_tokens: int, stop: list[str] | None) -> str:
+        body = {"model": self.model, "max_tokens": max_new_tokens, "temperature": 0}
+        if stop:
+            body["stop"] = stop[:4]  # the API accepts at most four
+        route, path = ("/chat/completions", ("message", "content")) if self.chat else ("/completions", ("text",))
+        if self.chat:
+            body["messages"] = [{"role": "user", "content": prompt}]
+        else:
+            body["prompt"] = prompt
+        resp = self._post(route, body)
+        try:
+            out = resp["choices"][0]
+            for k in path:
+                out = out[k]
+            return out or ""
+        except (KeyError, IndexError, TypeError):
+            raise NavcotError(f"{self.base_url}{route}: unexpected response {str(resp)[:200]}") from None
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]:
+        texts = self._map(lambda p: self._complete(p, max_new_tokens, stop), list(prompts))
+        return [Generation(finish_text(t, stop, letters)) for t in texts]
+
+    def pick_letter(self, prefixes, letters) -> list[str | None]:
+        def one(args):
+            prefix, ls = args
+            body = {"model": self.model, "prompt": prefix, "max_tokens": 1, "temperature": 0,
+                    "logprobs": self.top_logprobs}
+            res = self._post("/completions", body)
+            try:
+                top = res["choices"][0]["logprobs"]["top_logprobs"][0] or {}
+            except (KeyError, IndexError, TypeError):
+                top = {}
+            best, best_lp = None, float("-inf")
+            for tok, lp in top.items():
+                m = LETTER_TOKEN.match(tok)
+                if m and m.group(1) in ls and lp > best_lp:
+                    best, best_lp = m.group(1), lp
+            return best  # None: no offered letter among the top logprobs
+
+        return self._map(one, list(zip(prefixes, letters)))

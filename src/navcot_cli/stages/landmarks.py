@@ -206,7 +206,7 @@ def _make_backend(cfg: LandmarkConfig, cache_path: Path):
     elif cfg.backend == "openai":
         if not cfg.base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
-        kw = dict(base_url=cfg.base_url, model=cfg.model_name)
+        kw = dict(base_url=cfg.base_url, model=cfg.model_name, chat=True)
         name = f"openai:{cfg.base_url.rstrip('/')}:{cfg.model_name}:chat"
     elif cfg.backend == "fake":
         kw, name = {}, "fake"
@@ -249,7 +249,7 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
                     lists = [extractor.extract(e.instruction) for e in batch]
                 else:
                     prompts = [PROMPT.format(instruction=" ".join(e.instruction.split())) for e in batch]
-                    lists = [parse_landmarks(t) for t in lm.generate(prompts, cfg.max_new_tokens, STOP)]
+                    lists = [parse_landmarks(g.text) for g in lm.generate(prompts, cfg.max_new_tokens, STOP)]
                 for e, lms in zip(batch, lists):
                     writer.write({"instr_id": e.instr_id, "instruction": e.instruction, "landmarks": lms})
                     stats["written"] += 1

@@ -108,7 +108,7 @@ def decide(backend, prompts: Sequence[str], options: Sequence[Sequence], mode: s
 
     letters = [[o.letter for o in opts] for opts in options]
     if gens is None:
-        gens = backend.generate(list(prompts), letters, max_new_tokens)
+        gens = backend.generate(list(prompts), max_new_tokens, letters=letters)
     out: list[Decision | None] = [None] * len(prompts)
     to_score = []
     for i, (g, ls) in enumerate(zip(gens, letters)):
@@ -332,6 +332,25 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
     return RolloutResult(episodes=len(selected), ran=ran, decisions=decisions, seconds=seconds, scores=scores,
                          predictions=str(out), reasoning=str(reasoning) if reasoning else None, work_file=str(wpath),
                          truncated_prompts=getattr(backend, "truncated", 0), **stats)
+
+
+def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "float32", device: str = "cpu",
+                         threads: int | None = None, prefix_cache_mb: float = 1024, base_url: str | None = None,
+                         model_name: str | None = None, api_key: str | None = None, concurrency: int = 8):
+    """The backend `navcot rollout` asked for, with its options checked."""
+    from ..models import get_backend
+
+    if name in ("transformers", "hf"):
+        if not model_path:
+            raise NavcotError("--model is required for the transformers backend")
+        return get_backend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
+                           prefix_cache_mb=prefix_cache_mb)
+    if name == "openai":
+        if not base_url:
+            raise NavcotError("--base-url is required for the openai backend")
+        return get_backend("openai", base_url=base_url, model=model_name or "default", api_key=api_key,
+                           concurrency=concurrency)
+    raise NavcotError(f"unknown backend {name!r} (choose transformers or openai)")
 
 
 def _check_fingerprint(wpath: Path, fp: str) -> None:

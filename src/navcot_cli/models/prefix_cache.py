@@ -1,0 +1,269 @@
+"""Greedy batched decoding for a local causal LM, with automatic prefix caching.
+
+Why: every NavCoT step prompt begins with the same in-context example, and the prompts of
+one episode share its instruction, so most of each prompt was already read by the model
+at an earlier step. The released loop reads every prompt whole; here a prompt's key/value
+states are reused wherever an earlier prompt had the same tokens, and only the rest
+(the options and the history) is prefilled.
+
+As vLLM's automatic prefix caching: a prompt's token ids are cut into blocks of `block`
+tokens; a block's KV (all layers) is stored under (its parent block, its tokens), so a block
+is found only after the same tokens in the same order — a trie, exact, no hash collisions.
+A prompt reuses its longest run of stored blocks, whichever earlier prompt left them;
+least-recently-used blocks go first once the store passes `capacity_mb`.
+
+One call of `generate_greedy` lays a batch out as
+
+    row i:  [pad ... | cached_i (reused KV) | pad ... | new_i (prefilled now)] -> generated tokens
+
+with position ids that continue each row's own count, so every token sees exactly the
+keys it would see alone (padding is masked out). Rows leave the batch as soon as they
+finish, so a long answer does not make short ones wait. `control` decides, per row and
+step, which tokens are allowed (None: any) and whether the row is done.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Protocol, Sequence
+
+
+class DecodeControl(Protocol):
+    def allowed(self, row: int, generated: list[int]) -> list[int] | None:
+        """Token ids row `row` may write next (None: any token)."""
+        ...
+
+    def finished(self, row: int, generated: list[int]) -> bool:
+        """Whether the row's continuation is complete (after its last token)."""
+        ...
+
+
+class BlockStore:
+    """KV blocks keyed by (parent block id, token ids); LRU past a byte budget."""
+
+    def __init__(self, block: int = 16, capacity_mb: float = 1024):
+        self.block = block
+        self.capacity = int(capacity_mb * 2**20)
+        self._ids: dict[tuple, int] = {}  # (parent id, tokens) -> block id
+        self._kv: OrderedDict[int, object] = OrderedDict()  # block id -> tensor (layers, 2, heads, block, dim)
+        self._key_of: dict[int, tuple] = {}
+        self._next = 1  # 0 is the root
+        self.bytes = 0
+        self.hit_tokens = self.miss_tokens = 0  # prompt tokens reused / prefilled
+
+    def chain(self, ids: Sequence[int]) -> list[tuple]:
+        """The keys of the prompt's full blocks, as far as their parents are known (None after a miss)."""
+        keys, parent = [], 0
+        for s in range(0, len(ids) - self.block + 1, self.block):
+            key = (parent, tuple(ids[s : s + self.block]))
+            keys.append(key)
+            parent = self._ids.get(key)
+            if parent is None:
+                break
+        return keys
+
+    def match(self, ids: Sequence[int]) -> list:
+        """Stored KV tensors of the longest run of leading blocks of `ids` (most recent use refreshed)."""
+        out = []
+        for key in self.chain(ids):
+            bid = self._ids.get(key)
+            if bid is None or bid not in self._kv:
+                break
+            self._kv.move_to_end(bid)
+            out.append(self._kv[bid])
+        return out
+
+    def add(self, ids: Sequence[int], start_block: int, blocks: list) -> None:
+        """Store `blocks` as the prompt's blocks start_block, start_block+1, ..."""
+        parent = 0
+        for j in range(start_block + len(blocks)):
+            key = (parent, tuple(ids[j * self.block : (j + 1) * self.block]))
+            bid = self._ids.get(key)
+            if bid is None or bid not in self._kv:
+                if j < start_block:  # a parent vanished meanwhile: the rest cannot be chained
+                    return
+                bid = self._next
+                self._next += 1
+                self._ids[key], self._key_of[bid] = bid, key
+                t = blocks[j - start_block]
+                self._kv[bid] = t
+                self.bytes += t.numel() * t.element_size()
+            parent = bid
+        self._evict()
+
+    def _evict(self) -> None:
+        while self.bytes > self.capacity and self._kv:
+            bid, t = self._kv.popitem(last=False)
+            self.bytes -= t.numel() * t.element_size()
+            self._ids.pop(self._key_of.pop(bid), None)  # its children become unreachable and age out too
+
+    def __len__(self) -> int:
+        return len(self._kv)
+
+
+@dataclass
+class GreedyResult:
+    tokens: list[list[int]]  # generated ids per row
+    last_logits: object | None = None  # (rows, vocab) after the prompt, when max_new_tokens == 0
+    forced: set = field(default_factory=set)  # rows where `allowed` overrode the model's first choice
+
+
+def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int, store: BlockStore | None,
+                    control: DecodeControl | None = None, eos_id: int | None = None, pad_id: int = 0) -> GreedyResult:
+    """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt."""
+    import torch
+    from transformers import DynamicCache
+
+    dev, cfg = model.device, model.config
+    n = len(prompts)
+    B = store.block if store is not None else 1
+    # 1. reuse: the longest stored run of blocks, leaving at least one token to prefill
+    reused = []
+    for ids in prompts:
+        blocks = store.match(ids) if store is not None else []
+        reused.append(blocks[: (len(ids) - 1) // B])
+    stored = [len(b) * B for b in reused]  # leading tokens whose KV is in the store
+
+    # 2. one cache for the batch, each row's tokens right-aligned at column W; rows sorted by
+    # uncached tail and prefilled in groups whose tails are within 2x of each other, so a fresh
+    # prompt (all tail) does not make the rows that are mostly cached prefill as wide as it
+    order = sorted(range(n), key=lambda i: len(prompts[i]) - stored[i], reverse=True)
+    groups, start = [], 0
+    for k in range(1, n + 1):
+        if k == n or 2 * (len(prompts[order[k]]) - stored[order[k]]) < len(prompts[order[start]]) - stored[order[start]]:
+            groups.append((start, k))
+            start = k
+    W = max(len(p) for p in prompts)
+    heads = getattr(cfg, "num_key_value_heads", None) or cfg.num_attention_heads
+    dim = getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
+    shape = (n, heads, W + max_new_tokens, dim)
+    bufs = [(torch.zeros(shape, dtype=model.dtype, device=dev), torch.zeros(shape, dtype=model.dtype, device=dev))
+            for _ in range(cfg.num_hidden_layers)]
+    mask = torch.zeros((n, W + max_new_tokens), dtype=torch.long, device=dev)
+    last_logits = [None] * len(groups)
+    hit = miss = 0
+    with torch.inference_mode():
+        for g, (a, b) in enumerate(groups):
+            rows = order[a:b]
+            wn = len(prompts[rows[0]]) - stored[rows[0]]  # every row of the group prefills wn tokens (or all it has)
+            input_ids = torch.full((b - a, wn), pad_id, dtype=torch.long)
+            pos = torch.zeros((b - a, wn), dtype=torch.long)
+            for r, i in enumerate(rows):
+                ids = prompts[i]
+                c = max(0, len(ids) - wn)  # cached tokens used; a shorter tail re-reads some instead of padding
+                if c:
+                    kv = torch.cat(reused[i], dim=3)[..., :c, :]  # (L, 2, H, c, D)
+                    for layer, (kb, vb) in enumerate(bufs):
+                        kb[a + r, :, W - len(ids) : W - len(ids) + c] = kv[layer, 0]
+                        vb[a + r, :, W - len(ids) : W - len(ids) + c] = kv[layer, 1]
+                input_ids[r, wn - (len(ids) - c) :] = torch.tensor(ids[c:])
+                pos[r, wn - (len(ids) - c) :] = torch.arange(c, len(ids))
+                mask[a + r, W - len(ids) : W] = 1
+                hit, miss = hit + c, miss + len(ids) - c
+            cache = DynamicCache(config=cfg)
+            cache.layers = [_BufferLayer(kb[a:b], vb[a:b], W - wn) for kb, vb in bufs]  # views: writes land in bufs
+            out = model(input_ids=input_ids.to(dev), attention_mask=mask[a:b, :W], position_ids=pos.to(dev),
+                        cache=cache, use_cache=True, logits_to_keep=1)
+            last_logits[g] = out.logits[:, -1, :]
+        if store is not None:
+            store.hit_tokens, store.miss_tokens = store.hit_tokens + hit, store.miss_tokens + miss
+            _store_prompt_blocks(store, bufs, [prompts[i] for i in order], [stored[i] for i in order], W)
+        logits = torch.cat(last_logits)  # (n, V), rows in `order`
+        if max_new_tokens == 0:
+            back = torch.empty(n, dtype=torch.long)
+            back[torch.tensor(order)] = torch.arange(n)
+            return GreedyResult([[] for _ in range(n)], logits[back.to(dev)].float())
+
+        # 3. decode the whole batch together; finished rows leave it
+        cache = DynamicCache(config=cfg)
+        cache.layers = [_BufferLayer(kb, vb, W) for kb, vb in bufs]
+        gen: list[list[int]] = [[] for _ in range(n)]
+        forced: set[int] = set()
+        rows = list(order)  # batch position -> prompt index
+        nxt_pos = torch.tensor([len(prompts[i]) for i in rows], device=dev)
+        width = W
+        for step in range(max_new_tokens):
+            choice = logits.argmax(-1).tolist()
+            for b, i in enumerate(rows):
+                allowed = control.allowed(i, gen[i]) if control else None
+                if allowed and choice[b] not in allowed:
+                    forced.add(i)
+                    choice[b] = allowed[int(logits[b, allowed].argmax())]
+                gen[i].append(choice[b])
+            keep = [b for b, i in enumerate(rows)
+                    if not (choice[b] == eos_id or (control and control.finished(i, gen[i])))]
+            if not keep or step == max_new_tokens - 1:
+                break
+            if len(keep) < len(rows):  # finished rows leave the batch
+                idx = torch.tensor(keep, device=dev)
+                cache.batch_select_indices(idx)
+                mask, nxt_pos = mask[idx], nxt_pos[idx]
+                choice = [choice[b] for b in keep]
+                rows = [rows[b] for b in keep]
+            mask[:, width] = 1
+            width += 1
+            tok = torch.tensor(choice, device=dev).unsqueeze(1)
+            out = model(input_ids=tok, attention_mask=mask[:, :width], position_ids=nxt_pos.unsqueeze(1),
+                        cache=cache, use_cache=True, logits_to_keep=1)
+            logits = out.logits[:, -1, :]
+            nxt_pos = nxt_pos + 1
+    return GreedyResult(gen, forced=forced)
+
+
+def _buffer_layer_class():
+    from transformers.cache_utils import DynamicLayer
+
+    class BufferLayer(DynamicLayer):
+        """A DynamicLayer over buffers allocated once for the whole call: `update` writes the new
+        keys in place (DynamicLayer's `torch.cat` copies the whole cache at every decoding step)."""
+
+        def __init__(self, kbuf, vbuf, filled: int):
+            super().__init__()
+            self.kbuf, self.vbuf, self.n = kbuf, vbuf, filled
+            self.dtype, self.device, self.is_initialized = kbuf.dtype, kbuf.device, True
+            self.keys, self.values = kbuf[:, :, :filled], vbuf[:, :, :filled]
+
+        def update(self, key_states, value_states, *args, **kwargs):
+            t = key_states.shape[-2]
+            self.kbuf[:, :, self.n : self.n + t] = key_states
+            self.vbuf[:, :, self.n : self.n + t] = value_states
+            self.n += t
+            self.keys, self.values = self.kbuf[:, :, : self.n], self.vbuf[:, :, : self.n]
+            return self.keys, self.values
+
+        def get_seq_length(self) -> int:
+            return self.n
+
+        def batch_select_indices(self, indices) -> None:
+            self.kbuf, self.vbuf = self.kbuf[indices], self.vbuf[indices]
+            self.keys, self.values = self.kbuf[:, :, : self.n], self.vbuf[:, :, : self.n]
+
+    return BufferLayer
+
+
+def _BufferLayer(kbuf, vbuf, filled: int):
+    global _BUFFER_LAYER
+    if _BUFFER_LAYER is None:
+        _BUFFER_LAYER = _buffer_layer_class()  # defined on first use: importing this module loads no torch
+    return _BUFFER_LAYER(kbuf, vbuf, filled)
+
+
+_BUFFER_LAYER = None
+
+
+def _store_prompt_blocks(store: BlockStore, bufs, prompts, stored, width: int) -> None:
+    """Copy each prompt's full blocks that the store lacks out of the batch's buffers (row r = prompts[r])."""
+    import torch
+
+    B = store.block
+    for r, ids in enumerate(prompts):
+        first, last = stored[r] // B, len(ids) // B
+        if last <= first:
+            continue
+        start = width - len(ids)  # the cache column of the row's token 0 (its tokens end at `width`)
+        blocks = []
+        for j in range(first, last):
+            s = start + j * B
+            blocks.append(torch.stack([torch.stack([kb[r, :, s : s + B], vb[r, :, s : s + B]]) for kb, vb in bufs]))
+        store.add(ids, first, blocks)

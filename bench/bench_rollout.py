@@ -146,7 +146,8 @@ def main() -> None:
 
     t0 = time.perf_counter()
     res = run_rollout(data, tmp / "ours.json", cfg, ours_be)
-    t_ours = time.perf_counter() - t0
+    t_ours_all = time.perf_counter() - t0
+    t_ours = res.seconds  # the episode loop alone, like the released loop's timing below (no loading, no scoring)
     import json
 
     ours = {p["instr_id"]: p["trajectory"] for p in json.loads((tmp / "ours.json").read_text())}
@@ -159,7 +160,7 @@ def main() -> None:
     same = sum(ours[k] == naive[k] for k in ours)
     print(f"model: {what}; data: {data}; {len(ours)} val_unseen episodes; torch threads {a.threads}")
     print(f"{'':22}{'released-style':>16}{'ours':>12}")
-    print(f"{'wall time (s)':22}{t_naive:16.1f}{t_ours:12.1f}")
+    print(f"{'episode loop (s)':22}{t_naive:16.1f}{t_ours:12.1f}   (ours with loading + scoring: {t_ours_all:.1f})")
     print(f"{'decisions':22}{naive_dec:16d}{res.decisions:12d}")
     print(f"{'prompts sent':22}{sent:16d}{res.decisions:12d}")
     print(f"{'decisions / s':22}{naive_dec / t_naive:16.2f}{res.decisions / t_ours:12.2f}")

@@ -19,11 +19,11 @@ from .base import ACTION_DONE, ACTION_OPEN, LETTER_TOKEN, Generation, finish_tex
 class TransformersBackend:
     def __init__(self, model_path: str | Path, adapter: str | Path | None = None, dtype: str = "float32",
                  device: str = "cpu", threads: int | None = None, batch_size: int | None = None,
-                 prefix_cache_mb: float = 1024, block: int = 16):
+                 prefix_cache_mb: float = 1024, block: int = 16, lookahead: int = 8):
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
 
-        from .prefix_cache import BlockStore
+        from .prefix_cache import BlockStore, NgramPool
 
         model_path = Path(model_path)
         if not (model_path / "config.json").exists():
@@ -45,13 +45,15 @@ class TransformersBackend:
         self.model = model.to(device).eval()
         self.name = f"hf:{model_path.resolve()}" + (f"+{Path(adapter).resolve()}" if adapter else "")
         self.batch_size = batch_size
+        self.lookahead = lookahead  # prompt-lookup draft tokens checked per decoding step (0: one token a step)
         self.max_len = getattr(self.model.config, "max_position_embeddings", 4096)
         self.truncated = 0  # prompts cut from the left to fit the context
         self.store = BlockStore(block, prefix_cache_mb) if prefix_cache_mb > 0 else None
+        self.pool = NgramPool()  # earlier answers, for draft tokens
         self._letter_ids = _letter_token_table(self.tok)
 
     def _encode(self, texts: Sequence[str], room: int) -> list[list[int]]:
-        ids = [self.tok(t)["input_ids"] for t in texts]
+        ids = self.tok(list(texts))["input_ids"] if texts else []  # one batched call: the Rust tokenizer in parallel
         keep = self.max_len - room
         for i, seq in enumerate(ids):
             if len(seq) > keep:
@@ -72,7 +74,7 @@ class TransformersBackend:
             ls = [letters[i] for i in chunk] if letters is not None else None
             control = _Control(self.tok, ps, ls, stop, self._letter_ids)
             res = generate_greedy(self.model, self._encode(ps, max_new_tokens), max_new_tokens, self.store, control,
-                                  self.tok.eos_token_id, self.tok.pad_token_id)
+                                  self.tok.eos_token_id, self.tok.pad_token_id, self.lookahead, self.pool)
             for r, ids in enumerate(res.tokens):
                 if self.tok.eos_token_id in ids:
                     ids = ids[: ids.index(self.tok.eos_token_id)]

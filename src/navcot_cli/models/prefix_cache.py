@@ -110,7 +110,8 @@ class GreedyResult:
 
 
 def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int, store: BlockStore | None,
-                    control: DecodeControl | None = None, eos_id: int | None = None, pad_id: int = 0) -> GreedyResult:
+                    control: DecodeControl | None = None, eos_id: int | None = None, pad_id: int = 0,
+                    lookahead: int = 8, pool: NgramPool | None = None) -> GreedyResult:
     """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt."""
     import torch
     from transformers import DynamicCache
@@ -131,7 +132,7 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
     order = sorted(range(n), key=lambda i: len(prompts[i]) - stored[i], reverse=True)
     groups, start = [], 0
     for k in range(1, n + 1):
-        if k == n or 2 * (len(prompts[order[k]]) - stored[order[k]]) < len(prompts[order[start]]) - stored[order[start]]:
+        if k == n or 1.25 * (len(prompts[order[k]]) - stored[order[k]]) < len(prompts[order[start]]) - stored[order[start]]:
             groups.append((start, k))
             start = k
     W = max(len(p) for p in prompts)
@@ -180,38 +181,143 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
         cache.layers = [_BufferLayer(kb, vb, W) for kb, vb in bufs]
         gen: list[list[int]] = [[] for _ in range(n)]
         forced: set[int] = set()
+
+        def pick(i: int, row_logits) -> tuple[int, bool]:
+            """The greedy token for prompt i now (among the allowed ones), and whether the constraint changed it."""
+            tok = int(row_logits.argmax())
+            allowed = control.allowed(i, gen[i]) if control else None
+            if allowed and tok not in allowed:
+                return allowed[int(row_logits[allowed].argmax())], True
+            return tok, False
+
+        def done(i: int, tok: int) -> bool:
+            return tok == eos_id or len(gen[i]) >= max_new_tokens or bool(control and control.finished(i, gen[i]))
+
         rows = list(order)  # batch position -> prompt index
+        pending: list = [pick(i, logits[b]) for b, i in enumerate(rows)]  # each row's next token, not yet appended
+        lookups = {i: _PromptLookup(prompts[i], pool) for i in rows} if lookahead else {}
         nxt_pos = torch.tensor([len(prompts[i]) for i in rows], device=dev)
         width = W
-        for step in range(max_new_tokens):
-            choice = logits.argmax(-1).tolist()
+        alive = [True] * len(rows)
+        while True:
             for b, i in enumerate(rows):
-                allowed = control.allowed(i, gen[i]) if control else None
-                if allowed and choice[b] not in allowed:
+                if not alive[b]:
+                    continue
+                if pending[b] is None:  # finished while its drafts were verified
+                    alive[b] = False
+                    continue
+                tok, f = pending[b]
+                gen[i].append(tok)
+                if f:
                     forced.add(i)
-                    choice[b] = allowed[int(logits[b, allowed].argmax())]
-                gen[i].append(choice[b])
-            keep = [b for b, i in enumerate(rows)
-                    if not (choice[b] == eos_id or (control and control.finished(i, gen[i])))]
-            if not keep or step == max_new_tokens - 1:
+                alive[b] = not done(i, tok)
+            if not any(alive):
                 break
-            if len(keep) < len(rows):  # finished rows leave the batch
+            if sum(alive) <= 0.75 * len(rows):  # finished rows leave the batch (a copy: not for every one)
+                keep = [b for b in range(len(rows)) if alive[b]]
                 idx = torch.tensor(keep, device=dev)
                 cache.batch_select_indices(idx)
                 mask, nxt_pos = mask[idx], nxt_pos[idx]
-                choice = [choice[b] for b in keep]
-                rows = [rows[b] for b in keep]
-            mask[:, width] = 1
-            width += 1
-            tok = torch.tensor(choice, device=dev).unsqueeze(1)
-            out = model(input_ids=tok, attention_mask=mask[:, :width], position_ids=nxt_pos.unsqueeze(1),
-                        cache=cache, use_cache=True, logits_to_keep=1)
-            logits = out.logits[:, -1, :]
-            nxt_pos = nxt_pos + 1
+                rows, alive = [rows[b] for b in keep], [True] * len(keep)
+            # prompt lookup: guess the next tokens from where the text so far last occurred (the CoT
+            # repeats the in-context example's wording); one forward checks them all, and only those
+            # the model itself would have chosen are kept, so the output is plain greedy decoding's
+            drafts = [lookups[i].propose(gen[i], min(lookahead, max_new_tokens - len(gen[i]) - 1))
+                      if lookahead and alive[b] else [] for b, i in enumerate(rows)]
+            q = 1 + max(len(d) for d in drafts)
+            if width + q > mask.shape[1]:
+                extra = max(q, mask.shape[1] // 2)
+                mask = torch.cat([mask, mask.new_zeros((mask.shape[0], extra))], dim=1)
+                for layer in cache.layers:
+                    layer.grow(extra)
+            tok = torch.full((len(rows), q), pad_id, dtype=torch.long)
+            for b, (i, d) in enumerate(zip(rows, drafts)):
+                if alive[b]:  # a finished row still in the batch reads a masked pad
+                    tok[b, : 1 + len(d)] = torch.tensor([gen[i][-1], *d])
+                    mask[b, width : width + 1 + len(d)] = 1
+            pos = nxt_pos.unsqueeze(1) + torch.arange(q, device=dev)
+            out = model(input_ids=tok.to(dev), attention_mask=mask[:, : width + q], position_ids=pos, cache=cache,
+                        use_cache=True, logits_to_keep=q)
+            verify = out.logits  # (rows, q, V): position j predicts the token after the row's j-th input
+            pending = [None] * len(rows)
+            accepted = []
+            for b, (i, d) in enumerate(zip(rows, drafts)):
+                m = 0
+                for j in range(len(d) + 1 if alive[b] else 0):
+                    t, f = pick(i, verify[b, j])
+                    if j == len(d) or t != d[j]:
+                        pending[b] = (t, f)  # the model's own choice where the guess went wrong
+                        break
+                    gen[i].append(t)  # a guessed token the model agrees with
+                    m += 1
+                    if f:
+                        forced.add(i)
+                    if done(i, t):
+                        break
+                accepted.append(m)
+                mask[b, width + 1 + m : width + q] = 0  # rejected guesses stay in the cache, masked out
+            nxt_pos = nxt_pos + 1 + torch.tensor(accepted, device=dev)
+            width += q
+    if pool is not None:
+        for g in gen:
+            pool.add(g)
     return GreedyResult(gen, forced=forced)
 
 
+class NgramPool:
+    """The answers written so far, indexed by n-gram: where a text's last tokens occurred in an earlier
+    answer, what followed there is a good guess (LADE's n-gram pool; the CoT answers share a template)."""
+
+    def __init__(self, max_ngram: int = 3, keep: int = 4096):
+        self.max_ngram, self.keep = max_ngram, keep
+        self.index: dict[tuple, tuple[tuple, int]] = {}  # n-gram -> (answer, end of its latest occurrence)
+
+    def add(self, seq: Sequence[int]) -> None:
+        seq = tuple(seq)
+        for e in range(1, len(seq)):
+            for n in range(1, min(self.max_ngram, e) + 1):
+                self.index[seq[e - n : e]] = (seq, e)
+        if len(self.index) > self.keep:  # dicts keep insertion order: drop the oldest n-grams
+            for key in list(self.index)[: len(self.index) - self.keep]:
+                del self.index[key]
+
+    def lookup(self, tail: tuple, k: int) -> list[int]:
+        hit = self.index.get(tail)
+        return list(hit[0][hit[1] : hit[1] + k]) if hit else []
+
+
+class _PromptLookup:
+    """Draft tokens (as transformers' prompt lookup decoding): what followed the latest earlier
+    occurrence of the text's last 3, else 2, else 1 tokens -- in earlier answers (the pool) first,
+    then in this prompt (the in-context example's wording) or this answer."""
+
+    def __init__(self, prompt: Sequence[int], pool: NgramPool | None, max_ngram: int = 3):
+        self.prompt, self.pool, self.max_ngram = list(prompt), pool, max_ngram
+        self.index: dict[tuple, int] = {}  # n-gram -> where its latest earlier occurrence ends
+        self.indexed = 0  # n-grams ending before this position are indexed
+
+    def propose(self, gen: list[int], k: int) -> list[int]:
+        if k <= 0:
+            return []
+        ctx = self.prompt + gen
+        for e in range(max(1, self.indexed), len(ctx)):  # index n-grams whose continuation is known
+            for n in range(1, min(self.max_ngram, e) + 1):
+                self.index[tuple(ctx[e - n : e])] = e
+        self.indexed = len(ctx)
+        for n in range(min(self.max_ngram, len(ctx)), 0, -1):
+            tail = tuple(ctx[-n:])
+            if n <= len(gen) and self.pool is not None:  # the pool knows answers, not prompts
+                d = self.pool.lookup(tail, k)
+                if d:
+                    return d
+            e = self.index.get(tail)
+            if e is not None:
+                return ctx[e : e + k]
+        return []
+
+
 def _buffer_layer_class():
+    import torch
     from transformers.cache_utils import DynamicLayer
 
     class BufferLayer(DynamicLayer):
@@ -239,6 +345,11 @@ def _buffer_layer_class():
             self.kbuf, self.vbuf = self.kbuf[indices], self.vbuf[indices]
             self.keys, self.values = self.kbuf[:, :, : self.n], self.vbuf[:, :, : self.n]
 
+        def grow(self, extra: int) -> None:
+            pad = self.kbuf.new_zeros((*self.kbuf.shape[:2], extra, self.kbuf.shape[3]))
+            self.kbuf, self.vbuf = torch.cat([self.kbuf, pad], dim=2), torch.cat([self.vbuf, pad], dim=2)
+            self.keys, self.values = self.kbuf[:, :, : self.n], self.vbuf[:, :, : self.n]
+
     return BufferLayer
 
 
@@ -261,9 +372,7 @@ def _store_prompt_blocks(store: BlockStore, bufs, prompts, stored, width: int) -
         first, last = stored[r] // B, len(ids) // B
         if last <= first:
             continue
-        start = width - len(ids)  # the cache column of the row's token 0 (its tokens end at `width`)
-        blocks = []
-        for j in range(first, last):
-            s = start + j * B
-            blocks.append(torch.stack([torch.stack([kb[r, :, s : s + B], vb[r, :, s : s + B]]) for kb, vb in bufs]))
-        store.add(ids, first, blocks)
+        s = width - len(ids) + first * B  # the cache column of the row's first new block
+        e = s + (last - first) * B
+        kv = torch.stack([torch.stack([kb[r, :, s:e], vb[r, :, s:e]]) for kb, vb in bufs])  # (L, 2, H, T, D): one copy
+        store.add(ids, first, list(kv.split(B, dim=3)))  # views of that copy, freed when all of them are evicted

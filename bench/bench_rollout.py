@@ -18,7 +18,7 @@ values computed in another batch, gives logits that differ in the last bits, whi
 near-tie; (2) a parse failure resolved from a re-tokenized prefix (released loop) vs the
 constrained letter at the same position (ours).
 
-Usage: python bench/bench_rollout.py [--run runs/demo-...] [--episodes 200] [--data-dir DIR]
+Usage: python bench/bench_rollout.py [--run runs/demo-...] [--episodes 200] [--data-dir DIR] [--ablate]
 Uses the newest demo run folder (model/ + finetune/) under runs/ or /work/runs; without one,
 a random tiny model (timing only: it never writes a CoT).
 """
@@ -26,6 +26,8 @@ a random tiny model (timing only: it never writes a CoT).
 from __future__ import annotations
 
 import argparse
+import json
+import statistics
 import sys
 import tempfile
 import time
@@ -107,6 +109,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--data-dir", type=Path)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--ablate", action="store_true", help="also time ours without the prefix cache and/or the drafts")
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved runs of each loop; medians are reported")
     a = ap.parse_args()
 
     import torch
@@ -141,26 +145,35 @@ def main() -> None:
         what = "random tiny model (no demo run found: timing only, it writes no CoT)"
 
     cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64).resolved()
-    ours_be = TransformersBackend(model, adapter, threads=a.threads)
-    naive_be = ReleasedStyleGenerate(TransformersBackend(model, adapter, threads=a.threads, prefix_cache_mb=0))
-
-    t0 = time.perf_counter()
-    res = run_rollout(data, tmp / "ours.json", cfg, ours_be)
-    t_ours_all = time.perf_counter() - t0
-    t_ours = res.seconds  # the episode loop alone, like the released loop's timing below (no loading, no scoring)
-    import json
-
-    ours = {p["instr_id"]: p["trajectory"] for p in json.loads((tmp / "ours.json").read_text())}
-
     builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
-    t0 = time.perf_counter()
-    naive, naive_dec, sent = released_loop(builder, naive_be, select_episodes(data, cfg), cfg)
-    t_naive = time.perf_counter() - t0
+    episodes = select_episodes(data, cfg)
+    naive_be = ReleasedStyleGenerate(TransformersBackend(model, adapter, threads=a.threads, prefix_cache_mb=0))
+    variants = [("ours", {})]
+    if a.ablate:  # what each part of ours is worth
+        variants += [("ours, no prefix cache", dict(prefix_cache_mb=0)), ("ours, no drafts", dict(lookahead=0)),
+                     ("ours, neither", dict(prefix_cache_mb=0, lookahead=0))]
+    times: dict[str, list[float]] = {name: [] for name, _ in [("released-style", {})] + variants}
+    runs = {}
+    # Interleaved repeats, medians reported: this shared machine's speed drifts by +-20% over minutes.
+    for rep in range(a.repeat):
+        t0 = time.perf_counter()
+        naive, naive_dec, sent = released_loop(builder, naive_be, episodes, cfg)
+        times["released-style"].append(time.perf_counter() - t0)
+        for v, (name, kw) in enumerate(variants):
+            be = TransformersBackend(model, adapter, threads=a.threads, **kw)  # fresh: nothing cached from before
+            out = tmp / f"run{rep}_{v}.json"  # a new file: a rerun into the same one would resume it
+            res = run_rollout(data, out, cfg, be)
+            times[name].append(res.seconds)  # the episode loop alone, as the released loop's (no loading, no scoring)
+            runs[name] = (res, be, {p["instr_id"]: p["trajectory"] for p in json.loads(out.read_text())})
+    med = {k: statistics.median(v) for k, v in times.items()}
+    res, ours_be, ours = runs["ours"]
+    t_naive, t_ours = med["released-style"], med["ours"]
 
     same = sum(ours[k] == naive[k] for k in ours)
-    print(f"model: {what}; data: {data}; {len(ours)} val_unseen episodes; torch threads {a.threads}")
+    print(f"model: {what}; data: {data}; {len(ours)} val_unseen episodes; torch threads {a.threads}; "
+          f"median of {a.repeat} interleaved runs")
     print(f"{'':22}{'released-style':>16}{'ours':>12}")
-    print(f"{'episode loop (s)':22}{t_naive:16.1f}{t_ours:12.1f}   (ours with loading + scoring: {t_ours_all:.1f})")
+    print(f"{'episode loop (s)':22}{t_naive:16.1f}{t_ours:12.1f}")
     print(f"{'decisions':22}{naive_dec:16d}{res.decisions:12d}")
     print(f"{'prompts sent':22}{sent:16d}{res.decisions:12d}")
     print(f"{'decisions / s':22}{naive_dec / t_naive:16.2f}{res.decisions / t_ours:12.2f}")
@@ -169,6 +182,9 @@ def main() -> None:
     print(f"prompt tokens: {st.hit_tokens + st.miss_tokens} ({st.hit_tokens / max(1, st.hit_tokens + st.miss_tokens):.0%} "
           f"reused from the prefix cache, {st.bytes / 2**20:.0f} MB held at the end)")
     print(f"our resolutions: {res.resolutions}")
+    for name, v in times.items():
+        print(f"{name:24}{med[name]:7.1f} s  speed-up {t_naive / med[name]:4.1f}x   runs: "
+              + ", ".join(f"{x:.1f}" for x in v))
     if same != len(ours):
         diff = [k for k in ours if ours[k] != naive[k]][:5]
         print(f"differing episodes (first 5): {diff}")

@@ -131,6 +131,23 @@ def test_method_trains_saves_and_reloads(assets, method):
     model2, _ = load_trained(out)
     assert torch.equal(trained_logits, model2(input_ids=x).logits)
 
+    # rollout's decoding loop (prefix cache, draft tokens) on this run answers as transformers' generate
+    from navcot_cli.models.hf_local import TransformersBackend
+
+    prompts = [r["prompt"] for r in _records(4, 2) if r["task"] == "cot"]
+    want = []
+    for p in prompts:
+        enc = tok(p, return_tensors="pt")
+        with torch.no_grad():
+            ids = model.generate(**enc, max_new_tokens=10, do_sample=False, pad_token_id=tok.eos_token_id)
+        new = ids[0, enc["input_ids"].shape[1]:].tolist()
+        want.append(tok.decode(new[: new.index(tok.eos_token_id)] if tok.eos_token_id in new else new,
+                               skip_special_tokens=True))
+    be = TransformersBackend(base, out, block=4)
+    for _ in range(2):  # the second time the prompts' prefixes come from the cache
+        assert [g.text for g in be.generate(prompts, 10)] == want
+    assert be.store.hit_tokens > 0
+
 
 def test_bias_tuning_freezes_everything_else(assets):
     from transformers import AutoModelForCausalLM

@@ -220,9 +220,31 @@ def test_block_store_matches_only_the_same_tokens_in_order_and_evicts_lru():
 
 
 def test_rows_leave_the_batch_when_done(llama):
-    """A row that hits its stop string is not decoded further, and the others are unaffected."""
+    """Rows that hit a stop string at different steps are not decoded further; the others are unaffected."""
     lm = get_backend("hf", model_path=llama)
-    prompts = ["Input: Instruction: walk to the kitchen", "Output: Imagination:"]
-    alone = [lm.generate([p], 10, stop=["door"])[0] for p in prompts]
-    both = lm.generate(prompts, 10, stop=["door"])
-    assert both == alone
+    prompts = ["Input: Instruction: walk to the kitchen", "Output: Imagination:", "walk", "B. go forward",
+               "Observation: [A. stop", "the imagination. Action:"]
+    alone = [lm.generate([p], 20, stop=["door", "B"])[0] for p in prompts]
+    together = lm.generate(prompts, 20, stop=["door", "B"])
+    assert together == alone
+    assert len({len(g.text) for g in alone}) > 2  # they did stop at different points
+
+
+def test_draft_tokens_change_the_number_of_forwards_not_the_answer(llama):
+    """Prompt-lookup drafts are checked by the model: the text is greedy decoding's, in fewer forwards."""
+    lm = get_backend("hf", model_path=llama, prefix_cache_mb=0)
+    forwards = []
+    orig = lm.model.forward
+    lm.model.forward = lambda *a, **k: forwards.append(1) or orig(*a, **k)
+    prompt = ("Input: Instruction: walk to the kitchen and stop. Observation: [A. stop, B. go forward to <a door>]."
+              " Output: Imagination: door. Filtered observation: B matches the imagination. Action: B.\n") * 2
+    prompts = [prompt + "Input: Instruction: walk", prompt + "Output:", "door"]
+    want = _reference_greedy(lm, prompts, 40)
+    forwards[:] = []
+    lm.lookahead = 0
+    assert texts(lm.generate(prompts, 40)) == want
+    plain, forwards[:] = len(forwards), []
+    lm.lookahead, lm.pool = 8, type(lm.pool)()
+    assert texts(lm.generate(prompts, 40)) == want  # 40 tokens: the KV buffers grow past their first size
+    assert plain >= 40 and len(forwards) < 0.75 * plain, (plain, len(forwards))  # one forward a token without
+    assert texts(lm.generate(prompts, 40)) == want  # with the pool of earlier answers too

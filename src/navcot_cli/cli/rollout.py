@@ -51,6 +51,7 @@ def rollout(
     device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:1 ...")] = "cpu",
     threads: Annotated[Optional[int], typer.Option("--threads", help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).")] = None,
     prefix_cache_mb: Annotated[float, typer.Option("--prefix-cache-mb", help="Memory for reusing the key/value states of prompt prefixes seen before (transformers backend); 0 turns it off.")] = 1024,
+    lookahead: Annotated[int, typer.Option("--lookahead", help="Draft tokens (prompt lookup) the model checks per decoding step (transformers backend); 0: one token a step. Same answers either way.")] = 8,
     sim_model: Annotated[Optional[Path], typer.Option("--sim-model", help="llm-clip: sentence-embedding model folder (default: the installed MiniLM).")] = None,
     seed: Seed = 0,
     json_out: Json = False,
@@ -79,7 +80,7 @@ def rollout(
                         sim_model=str(sim_model) if sim_model else None)
     cfg.resolved()  # check options before loading a model
     be = make_rollout_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, threads=threads,
-                              prefix_cache_mb=prefix_cache_mb, base_url=base_url, model_name=model_name,
+                              prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, base_url=base_url, model_name=model_name,
                               api_key=os.environ.get("OPENAI_API_KEY"), concurrency=concurrency)
     with _progress(quiet) as bar:
         result = run_rollout(resolve_data_dir(data_dir), out, cfg, be, reasoning=reasoning, progress=bar)

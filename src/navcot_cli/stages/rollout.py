@@ -335,7 +335,8 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
 
 
 def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "float32", device: str = "cpu",
-                         threads: int | None = None, prefix_cache_mb: float = 1024, base_url: str | None = None,
+                         threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
+                         base_url: str | None = None,
                          model_name: str | None = None, api_key: str | None = None, concurrency: int = 8):
     """The backend `navcot rollout` asked for, with its options checked."""
     from ..models import get_backend
@@ -344,7 +345,7 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
         if not model_path:
             raise NavcotError("--model is required for the transformers backend")
         return get_backend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
-                           prefix_cache_mb=prefix_cache_mb)
+                           prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":
         if not base_url:
             raise NavcotError("--base-url is required for the openai backend")

@@ -40,6 +40,14 @@ class TransformersBackend:
             model = AutoModelForCausalLM.from_pretrained(model_path, dtype=getattr(torch, dtype))
             if adapter:
                 model = _load_adapter(model, Path(adapter))
+        cfg = model.config.get_text_config(decoder=True) if hasattr(model.config, "get_text_config") else model.config
+        kinds = set(getattr(cfg, "layer_types", None) or
+                    ["sliding_attention" if getattr(cfg, "sliding_window", None) else "full_attention"])
+        if kinds != {"full_attention"} or getattr(cfg, "is_encoder_decoder", False):
+            # our decoding loop keeps one full key/value buffer per layer (prefix_cache.generate_greedy)
+            raise NavcotError(f"{model_path}: {cfg.model_type} has {', '.join(sorted(kinds))} layers; the local backend "
+                              "decodes decoder-only models with full attention in every layer (Llama, Qwen2, ...): "
+                              "serve this one with vLLM and use --backend openai")
         if self.tok.pad_token_id is None:  # Llama tokenizers ship without one
             self.tok.pad_token = self.tok.eos_token or self.tok.unk_token
         self.model = model.to(device).eval()

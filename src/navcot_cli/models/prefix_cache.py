@@ -12,14 +12,18 @@ is found only after the same tokens in the same order — a trie, exact, no hash
 A prompt reuses its longest run of stored blocks, whichever earlier prompt left them;
 least-recently-used blocks go first once the store passes `capacity_mb`.
 
-One call of `generate_greedy` lays a batch out as
+One call of `generate_greedy` keeps the batch in one preallocated key/value buffer per layer,
 
-    row i:  [pad ... | cached_i (reused KV) | pad ... | new_i (prefilled now)] -> generated tokens
+    row i:  [pad ... | cached_i (copied from the store) | new_i (prefilled now)] -> generated tokens
 
-with position ids that continue each row's own count, so every token sees exactly the
-keys it would see alone (padding is masked out). Rows leave the batch as soon as they
-finish, so a long answer does not make short ones wait. `control` decides, per row and
-step, which tokens are allowed (None: any) and whether the row is done.
+each row right-aligned, with position ids that count the row's own tokens, so every token
+sees exactly the keys it would see alone (padding is masked out). Rows are prefilled in
+groups of similar uncached length (a fresh prompt would otherwise make the mostly-cached ones
+prefill as wide as it), then decoded together; a row leaves once it finishes. Each decoding
+step also checks up to `lookahead` draft tokens (prompt lookup: what followed the text's last
+tokens in earlier answers or in the prompt) and keeps those the model itself picks, so the
+output is greedy decoding's, in fewer forwards. `control` decides, per row and step, which
+tokens are allowed (None: any) and whether the row is done.
 """
 
 from __future__ import annotations
@@ -127,8 +131,8 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
     stored = [len(b) * B for b in reused]  # leading tokens whose KV is in the store
 
     # 2. one cache for the batch, each row's tokens right-aligned at column W; rows sorted by
-    # uncached tail and prefilled in groups whose tails are within 2x of each other, so a fresh
-    # prompt (all tail) does not make the rows that are mostly cached prefill as wide as it
+    # uncached tail and prefilled in groups whose tails are within 1.25x of each other (measured
+    # best of 2x / 1.5x / 1.25x on R2R), so a fresh prompt does not make mostly-cached ones prefill as wide
     order = sorted(range(n), key=lambda i: len(prompts[i]) - stored[i], reverse=True)
     groups, start = [], 0
     for k in range(1, n + 1):
@@ -276,8 +280,9 @@ class NgramPool:
         seq = tuple(seq)
         for e in range(1, len(seq)):
             for n in range(1, min(self.max_ngram, e) + 1):
+                self.index.pop(seq[e - n : e], None)  # re-inserted at the end: the order is of last use
                 self.index[seq[e - n : e]] = (seq, e)
-        if len(self.index) > self.keep:  # dicts keep insertion order: drop the oldest n-grams
+        if len(self.index) > self.keep:  # dicts keep insertion order: drop the least recently seen n-grams
             for key in list(self.index)[: len(self.index) - self.keep]:
                 del self.index[key]
 

@@ -110,7 +110,7 @@ def main() -> None:
     ap.add_argument("--data-dir", type=Path)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--ablate", action="store_true", help="also time ours without the prefix cache and/or the drafts")
-    ap.add_argument("--repeat", type=int, default=3, help="interleaved runs of each loop; medians are reported")
+    ap.add_argument("--repeat", type=int, default=1, help="interleaved runs of each loop; medians are reported (README: 3)")
     a = ap.parse_args()
 
     import torch

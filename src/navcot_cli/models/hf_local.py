@@ -3,8 +3,9 @@
 Batched greedy decoding with our own loop (`prefix_cache.generate_greedy`): prompts reuse the
 key/value states of earlier prompts' shared prefixes, each row stops at its own end (a stop
 string, eos, or with `letters` its `Action: X`) and leaves the batch, and with `letters` the
-token after "Action:" is constrained to the offered letters (a logits mask). `prefix_cache_mb=0`
-turns the reuse off; the outputs are the same either way up to floating-point rounding.
+token after "Action:" is constrained to the offered letters (a logits mask); each step checks up
+to `lookahead` prompt-lookup draft tokens at once. `prefix_cache_mb=0` turns the reuse off and
+`lookahead=0` the drafts; the outputs are the same either way up to floating-point rounding.
 """
 
 from __future__ import annotations

@@ -309,6 +309,13 @@ def test_cli_rollout_and_bad_input(world, tiny_model, tmp_path):
     assert len(json.loads(out.read_text())) == 4
     bad = subprocess.run(cmd[:-1] + ["--shard", "3/2"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 1 and bad.stderr.startswith("Error: --shard") and "Traceback" not in bad.stderr
+    # neither the prefix cache nor the draft tokens change what the agent does
+    plain = tmp_path / "plain.json"
+    subprocess.run([str(plain) if c == str(out) else c for c in cmd] + ["--lookahead", "0", "--prefix-cache-mb", "0"],
+                   check=True, capture_output=True, timeout=300)
+    assert json.loads(plain.read_text()) == json.loads(out.read_text())
+    bad = subprocess.run(cmd + ["--lookahead", "-1"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 1 and bad.stderr.startswith("Error: --lookahead") and "Traceback" not in bad.stderr
 
 
 def test_sigkill_halfway_then_rerun_equals_unbroken(world, tiny_model, tmp_path):

@@ -344,6 +344,8 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
     if name in ("transformers", "hf"):
         if not model_path:
             raise NavcotError("--model is required for the transformers backend")
+        if lookahead < 0 or prefix_cache_mb < 0:
+            raise NavcotError(f"--lookahead ({lookahead}) and --prefix-cache-mb ({prefix_cache_mb}) must be >= 0")
         return get_backend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
                            prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":

@@ -90,7 +90,8 @@ def load_predictions(path: Path) -> list[Prediction]:
     return preds
 
 
-def _check_and_index(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Path, allow_teleport: bool) -> list[int]:
+def check_prediction(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Path, allow_teleport: bool) -> list[int]:
+    """The trajectory's viewpoint indices, after checking its viewpoints, its start and (unless allowed) its moves."""
     g = graphs[ep.scan]
     loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
     idx = []
@@ -135,7 +136,7 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
     for p in preds:
         ep = episodes[p.instr_id]
         g = graphs[ep.scan]
-        pred_idx = _check_and_index(p, ep, graphs, predictions, config.allow_teleport)
+        pred_idx = check_prediction(p, ep, graphs, predictions, config.allow_teleport)
         ref_idx = [g.ix(v) for v in ep.path]
         goals = [g.ix(v) for v in ep.goals] if ep.goals else None
         s = score_episode(g.distances, pred_idx, ref_idx, goals=goals, spl_convention=config.spl_convention)

@@ -60,7 +60,7 @@ def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[st
     """instr_id -> (line, agent viewpoints, in-place turns collapsed), checked against the split and graphs.
     The scorer's reader parses and shape-checks the file; unlike `navcot score`, a report accepts a
     rollout that covers only part of the split."""
-    from ..eval.scorer import load_predictions
+    from ..eval.scorer import check_prediction, load_predictions
 
     out: dict[str, tuple[int, list[str]]] = {}
     for p in load_predictions(path):
@@ -68,14 +68,7 @@ def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[st
         if ep is None:
             raise NavcotError(f"{where(path, p.lineno, 'instr_id')}: {p.instr_id!r} is not an episode of {split} "
                               "(wrong --split or --dataset?)")
-        graph = graphs[ep.scan]
-        for vp in p.viewpoints:
-            if not isinstance(vp, str) or vp not in graph:
-                raise NavcotError(f"{where(path, p.lineno, 'trajectory')} (instr_id {p.instr_id}): "
-                                  f"unknown viewpoint {vp!r} in scan {ep.scan}")
-        if p.viewpoints[0] != ep.path[0]:
-            raise NavcotError(f"{where(path, p.lineno, 'trajectory')} (instr_id {p.instr_id}): starts at "
-                              f"{p.viewpoints[0]}, but the episode starts at {ep.path[0]}")
+        check_prediction(p, ep, graphs, path, allow_teleport=True)  # a report shows teleports as they are
         out[p.instr_id] = (p.lineno, p.viewpoints)
     if not out:
         raise NavcotError(f"{path}: no predictions")

@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from ..errors import NavcotError, where
-from ..jsonl import _open_text, atomic_open
+from ..jsonl import atomic_open, read_jsonl
 
 N_VIEWS = 36
 NAVGPT_PARTS = ("down", "middle", "top")  # rows 0, 1, 2
@@ -179,16 +179,8 @@ class CaptionStore:
         return store
 
     def _load_jsonl(self, path: Path) -> None:
-        # One pass with plain json.loads: the checked reader's per-field loop costs ~2x here.
-        with _open_text(path) as f:
-            for lineno, line in enumerate(f, 1):
-                if not line.strip():
-                    continue
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError as e:
-                    raise NavcotError(f"{where(path, lineno)}: not valid JSON ({e.msg})") from None
-                self._add(rec, path, lineno)
+        for lineno, rec in read_jsonl(path):  # its checks cost 2-12% over a bare json.loads loop (380k lines)
+            self._add(rec, path, lineno)
 
     def _add(self, rec, path, lineno) -> None:
         if not isinstance(rec, dict):

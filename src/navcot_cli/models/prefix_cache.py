@@ -142,9 +142,9 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
     W = max(len(p) for p in prompts)
     heads = getattr(cfg, "num_key_value_heads", None) or cfg.num_attention_heads
     dim = getattr(cfg, "head_dim", None) or cfg.hidden_size // cfg.num_attention_heads
-    shape = (n, heads, W + max_new_tokens, dim)
-    bufs = [(torch.zeros(shape, dtype=model.dtype, device=dev), torch.zeros(shape, dtype=model.dtype, device=dev))
-            for _ in range(cfg.num_hidden_layers)]
+    # keys and values of every layer in one tensor, laid out as the store's blocks, so a row's cached
+    # prefix goes in, and its new blocks come out, with one copy each; layer l reads kv[l, 0] / kv[l, 1]
+    kv = torch.zeros((cfg.num_hidden_layers, 2, n, heads, W + max_new_tokens, dim), dtype=model.dtype, device=dev)
     mask = torch.zeros((n, W + max_new_tokens), dtype=torch.long, device=dev)
     last_logits = [None] * len(groups)
     hit = miss = 0
@@ -158,22 +158,19 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
                 ids = prompts[i]
                 c = max(0, len(ids) - wn)  # cached tokens used; a shorter tail re-reads some instead of padding
                 if c:
-                    kv = torch.cat(reused[i], dim=3)[..., :c, :]  # (L, 2, H, c, D)
-                    for layer, (kb, vb) in enumerate(bufs):
-                        kb[a + r, :, W - len(ids) : W - len(ids) + c] = kv[layer, 0]
-                        vb[a + r, :, W - len(ids) : W - len(ids) + c] = kv[layer, 1]
+                    kv[:, :, a + r, :, W - len(ids) : W - len(ids) + c] = torch.cat(reused[i], dim=3)[..., :c, :]
                 input_ids[r, wn - (len(ids) - c) :] = torch.tensor(ids[c:])
                 pos[r, wn - (len(ids) - c) :] = torch.arange(c, len(ids))
                 mask[a + r, W - len(ids) : W] = 1
                 hit, miss = hit + c, miss + len(ids) - c
             cache = DynamicCache(config=cfg)
-            cache.layers = [_BufferLayer(kb[a:b], vb[a:b], W - wn) for kb, vb in bufs]  # views: writes land in bufs
+            cache.layers = [_BufferLayer(k[a:b], v[a:b], W - wn) for k, v in kv]  # views: writes land in kv
             out = model(input_ids=input_ids.to(dev), attention_mask=mask[a:b, :W], position_ids=pos.to(dev),
                         cache=cache, use_cache=True, logits_to_keep=1)
             last_logits[g] = out.logits[:, -1, :]
         if store is not None:
             store.hit_tokens, store.miss_tokens = store.hit_tokens + hit, store.miss_tokens + miss
-            _store_prompt_blocks(store, bufs, [prompts[i] for i in order], [stored[i] for i in order], W)
+            _store_prompt_blocks(store, kv, [prompts[i] for i in order], [stored[i] for i in order], W)
         logits = torch.cat(last_logits)  # (n, V), rows in `order`
         if max_new_tokens == 0:
             back = torch.empty(n, dtype=torch.long)
@@ -182,7 +179,7 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
 
         # 3. decode the whole batch together; finished rows leave it
         cache = DynamicCache(config=cfg)
-        cache.layers = [_BufferLayer(kb, vb, W) for kb, vb in bufs]
+        cache.layers = [_BufferLayer(k, v, W) for k, v in kv]
         gen: list[list[int]] = [[] for _ in range(n)]
         forced: set[int] = set()
 
@@ -368,10 +365,8 @@ def _BufferLayer(kbuf, vbuf, filled: int):
 _BUFFER_LAYER = None
 
 
-def _store_prompt_blocks(store: BlockStore, bufs, prompts, stored, width: int) -> None:
-    """Copy each prompt's full blocks that the store lacks out of the batch's buffers (row r = prompts[r])."""
-    import torch
-
+def _store_prompt_blocks(store: BlockStore, kv, prompts, stored, width: int) -> None:
+    """Copy each prompt's full blocks that the store lacks out of the batch's buffer (row r = prompts[r])."""
     B = store.block
     for r, ids in enumerate(prompts):
         first, last = stored[r] // B, len(ids) // B
@@ -379,5 +374,5 @@ def _store_prompt_blocks(store: BlockStore, bufs, prompts, stored, width: int) -
             continue
         s = width - len(ids) + first * B  # the cache column of the row's first new block
         e = s + (last - first) * B
-        kv = torch.stack([torch.stack([kb[r, :, s:e], vb[r, :, s:e]]) for kb, vb in bufs])  # (L, 2, H, T, D): one copy
-        store.add(ids, first, list(kv.split(B, dim=3)))  # views of that copy, freed when all of them are evicted
+        row = kv[:, :, r, :, s:e].clone()  # (L, 2, H, T, D): one copy
+        store.add(ids, first, list(row.split(B, dim=3)))  # views of that copy, freed when all of them are evicted

@@ -81,13 +81,13 @@ class ReleasedStyleGenerate:
     def __init__(self, ours):
         self.model, self.tok, self.pick_letter = ours.model, ours.tok, ours.pick_letter
         self.name = "released-style"
+        self.tok.padding_side = "left"  # generate() appends on the right
 
     def generate(self, prompts, max_new_tokens, stop=None, letters=None):
         import torch
 
         from navcot_cli.models.base import Generation, finish_text
 
-        self.tok.padding_side = "left"
         enc = self.tok(list(prompts), return_tensors="pt", padding=True)
         never = self.tok.pad_token_id  # an id that is never generated stands in for eos
         with torch.inference_mode():

@@ -8,7 +8,7 @@ Load the episodes, then loop:
      reference view), force `A. stop` at the dataset's step limit (R2R 15, R4R 30, RxR 20);
   3. one backend call for all prompts; resolve each answer to one of the offered letters:
        parsed       the CoT parsed and its action is an offered letter
-       constrained  the letter after "Action:" was forced among the options (logits processor)
+       constrained  the letter after "Action:" was forced among the options (a logits mask in the decoding loop)
        scored       no usable action: the model's best offered letter after "...Action:"
        similarity   llm-clip: the option whose text is nearest the imagination
        forced_stop  the step limit

@@ -144,7 +144,7 @@ def main() -> None:
         model, adapter = make_tiny_llama(tmp / "tiny", texts), None
         what = "random tiny model (no demo run found: timing only, it writes no CoT)"
 
-    cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64).resolved()
+    cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64, quiet=True).resolved()
     builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
     episodes = select_episodes(data, cfg)
     naive_be = ReleasedStyleGenerate(TransformersBackend(model, adapter, threads=a.threads, prefix_cache_mb=0))

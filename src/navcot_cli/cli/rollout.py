@@ -82,8 +82,7 @@ def rollout(
     be = make_rollout_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, threads=threads,
                               prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, base_url=base_url, model_name=model_name,
                               api_key=os.environ.get("OPENAI_API_KEY"), concurrency=concurrency)
-    with _progress(quiet) as bar:
-        result = run_rollout(resolve_data_dir(data_dir), out, cfg, be, reasoning=reasoning, progress=bar)
+    result = run_rollout(resolve_data_dir(data_dir), out, cfg, be, reasoning=reasoning)
     if json_out:
         typer.echo(json.dumps(result.as_dict()))
         return
@@ -95,33 +94,6 @@ def rollout(
         typer.echo(f"parse failures -> resolution: {json.dumps(result.failures)}", err=True)
     if result.scores:
         print_metrics(f"{dataset} {split}: {result.scores['episodes']} episodes", [(mode, result.scores)])
-
-
-class _progress:
-    """A rich progress bar on stderr; calls back with the number of episodes to run."""
-
-    def __init__(self, quiet: bool):
-        self.quiet = quiet
-        self.prog = None
-
-    def __enter__(self):
-        if self.quiet:
-            return None
-        from rich.console import Console
-        from rich.progress import Progress
-
-        self.prog = Progress(console=Console(stderr=True), transient=False)
-        self.prog.start()
-
-        def start(total: int):
-            task = self.prog.add_task("rollout", total=total)
-            return lambda k: self.prog.advance(task, k)
-
-        return start
-
-    def __exit__(self, *exc):
-        if self.prog:
-            self.prog.stop()
 
 
 @app.command("merge-rollouts")

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..errors import NavcotError
 from ..jsonl import ResumableWriter, load_json
-from .labelling_common import progress
+from ..progress import progress
 
 LAYOUTS = ("views", "skybox")
 _SKYBOX = re.compile(r"^(?P<vp>[0-9a-f]+)_skybox0_sami\.jpg$")

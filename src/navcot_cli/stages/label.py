@@ -29,7 +29,7 @@ import numpy as np
 
 from ..errors import NavcotError
 from ..jsonl import ResumableWriter, read_jsonl
-from .labelling_common import progress
+from ..progress import progress
 from .landmarks import read_landmarks
 
 

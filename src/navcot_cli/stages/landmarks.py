@@ -32,7 +32,7 @@ from pathlib import Path
 
 from ..errors import NavcotError, where
 from ..jsonl import ResumableWriter, read_jsonl
-from .labelling_common import progress
+from ..progress import progress
 
 # -- the LLM prompt (NavCoT's landmark extraction with a task example)
 PROMPT = (

@@ -29,6 +29,7 @@ from typing import Callable, Optional
 from ..errors import NavcotError, where
 from ..eval.metrics import SUCCESS_M
 from ..jsonl import atomic_open, read_jsonl, write_json
+from ..progress import progress
 from .landmarks import read_landmarks
 
 REASONING_FIELDS = ("instr_id", "step", "viewpoint", "options", "parsed", "action", "action_viewpoint")
@@ -340,14 +341,6 @@ def _charts(summary: dict, dpi: int, cfg_landmarks: bool) -> list[tuple[str, byt
     ]
 
 
-def _progress(enabled: bool, total: int):
-    from rich.console import Console
-    from rich.progress import Progress
-
-    prog = Progress(console=Console(stderr=True), disable=not enabled, transient=False)
-    return prog, prog.add_task("rendering episodes", total=total)
-
-
 def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Path, cfg: ReportConfig) -> dict:
     """Check the inputs, then write OUT/report.html, OUT/summary.json and OUT/plots/. Returns the summary."""
     from ..datasets import load_episodes
@@ -389,8 +382,7 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
 
     # Episode maps: one reusable figure per scan, episodes grouped by scan.
     maps: list[bytes] = [b""] * len(rows)
-    prog, task = _progress(cfg.progress, len(rows))
-    with prog:
+    with progress(len(rows), "rendering episodes", quiet=not cfg.progress) as advance:
         by_scan: dict[str, list[int]] = defaultdict(list)
         for k, r in enumerate(rows):
             by_scan[r["scan"]].append(k)
@@ -398,7 +390,7 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
             plotter = ScanPlotter(graphs[scan], dpi=cfg.dpi)
             for k in by_scan[scan]:
                 maps[k] = plotter.render(rows[k]["gt_path"], rows[k]["agent_path"])
-                prog.advance(task)
+                advance()
             plotter.close()
     charts = _charts(summary, cfg.dpi, bool(cfg.landmarks))
     t_plots = time.perf_counter() - t0 - t_analysis

@@ -37,6 +37,7 @@ from ..env.geometry import AgentState, move_to, start_state
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
 from ..jsonl import ResumableWriter, read_jsonl, write_json, write_jsonl
+from ..progress import progress
 
 MAX_STEPS = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
 MODES = {"navcot": "navcot", "dap": "dap", "zero-shot": "zero-shot-cot", "llm-clip": "navcot"}  # mode -> template
@@ -272,7 +273,7 @@ def select_episodes(data_dir: Path, cfg: RolloutConfig) -> list[tuple[int, objec
 
 
 def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasoning: Path | None = None,
-                progress=None) -> RolloutResult:
+                ) -> RolloutResult:
     """Roll out the selected episodes with `backend`; write predictions (+ reasoning); score if possible."""
     from ..text.captions import CaptionStore
 
@@ -294,17 +295,16 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
         pending = deque((k, e) for k, e in selected if e.instr_id not in writer.done)
         ran, decisions, t0 = len(pending), 0, time.perf_counter()
         active: list[_Running] = []
-        bar = progress(len(pending)) if progress else None
-        while pending or active:
-            while pending and len(active) < cfg.batch_size:  # finished episodes leave, new ones join
-                active.append(builder.start(*pending.popleft()))
-            decisions += step_batch(builder, backend, active, cfg, similarity)
-            for r in [r for r in active if r.done]:
-                writer.write({"instr_id": r.ep.instr_id, "index": r.index, "fingerprint": fp,
-                              "trajectory": r.trajectory, "steps": r.steps})
-                if bar:
-                    bar(1)
-            active = [r for r in active if not r.done]
+        with progress(len(pending), "rollout", cfg.quiet) as advance:
+            while pending or active:
+                while pending and len(active) < cfg.batch_size:  # finished episodes leave, new ones join
+                    active.append(builder.start(*pending.popleft()))
+                decisions += step_batch(builder, backend, active, cfg, similarity)
+                for r in [r for r in active if r.done]:
+                    writer.write({"instr_id": r.ep.instr_id, "index": r.index, "fingerprint": fp,
+                                  "trajectory": r.trajectory, "steps": r.steps})
+                    advance()
+                active = [r for r in active if not r.done]
         seconds = time.perf_counter() - t0
     finally:
         writer.close()

@@ -1,4 +1,4 @@
-"""Small helpers shared by the three labelling stages (caption, landmarks, label)."""
+"""The one progress bar every long stage shows (caption, landmarks, label, rollout, report)."""
 
 from __future__ import annotations
 

@@ -5,7 +5,7 @@
   answer greedily and we parse the action letter; correct when it equals the target's letter.
 - imagination accuracy (CoT records): the parsed imagination equals the target's (case and
   surrounding punctuation ignored).
-Parsing uses the text world's `parse_cot` when it exists, else the regexes below (same fields).
+Answers are parsed with `text.parser.parse_cot`, as in `navcot rollout`.
 """
 
 from __future__ import annotations
@@ -13,24 +13,12 @@ from __future__ import annotations
 import re
 
 _LETTERS = re.compile(r"(?:^|[\s,\[])([A-Z])\.\s")
-_ACTION = re.compile(r"Action:\s*([A-Z])\b")
-_IMAG = re.compile(r"Imagination:\s*(.*?)\s*(?:Filtered observation:|Action:|$)", re.S)
-
-
-def _fallback_parse(text: str, letters):
-    acts = _ACTION.findall(text)
-    act = acts[0] if acts else None
-    m = _IMAG.search(text)
-    imag = m.group(1).strip().rstrip(".").strip() if m else None
-    return imag, (act if act is None or not letters or act in letters else None)
 
 
 def parse(text: str, letters) -> tuple[str | None, str | None]:
-    """(imagination, action letter) of a model answer; never raises."""
-    try:
-        from ..text.parser import parse_cot
-    except ImportError:
-        return _fallback_parse(text, letters)
+    """(imagination, action letter) of a model answer, by the rollout's parser; never raises."""
+    from ..text.parser import parse_cot
+
     p = parse_cot(text, list(letters))
     return p.imagination, p.action
 

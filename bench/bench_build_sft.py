@@ -24,7 +24,7 @@ from pathlib import Path
 
 from navcot_cli.datasets import load_episodes
 from navcot_cli.env.geometry import candidates
-from navcot_cli.stages import build_sft as bs
+from navcot_cli.training import build_sft as bs
 from navcot_cli.text.captions import CaptionStore, import_captions
 from navcot_cli.text.options import options_from_candidates, reference_view_for_step, sorted_candidates
 

@@ -22,8 +22,8 @@ from pathlib import Path
 
 from navcot_cli.datasets import load_episodes
 from navcot_cli.env import NavGraphs, candidates, move_to, start_state
-from navcot_cli.stages.report import ReportConfig, build_report
-from navcot_cli.stages.report_plots import ScanPlotter
+from navcot_cli.evaluation.report import ReportConfig, build_report
+from navcot_cli.evaluation.report_plots import ScanPlotter
 
 WORDS = ("door", "stairs", "kitchen", "table", "hallway", "bed", "couch", "bathroom", "window", "chair")
 

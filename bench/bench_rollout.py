@@ -50,7 +50,7 @@ def newest_demo_run() -> Path | None:
 
 def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: int = 64):
     """The released code's loop; returns ({instr_id: trajectory}, decisions, prompts sent)."""
-    from navcot_cli.stages.rollout import NO_PARSE, Decision, decide
+    from navcot_cli.navigation.rollout import NO_PARSE, Decision, decide
 
     trajs, decisions, sent = {}, 0, 0
     for b in range(0, len(episodes), batch):
@@ -117,14 +117,14 @@ def main() -> None:
 
     from navcot_cli.env import NavGraphs
     from navcot_cli.models.hf_local import TransformersBackend
-    from navcot_cli.stages.rollout import RolloutConfig, StepBuilder, run_rollout, select_episodes
+    from navcot_cli.navigation.rollout import RolloutConfig, StepBuilder, run_rollout, select_episodes
     from navcot_cli.text.captions import CaptionStore
 
     torch.set_num_threads(a.threads)
     tmp = Path(tempfile.mkdtemp(prefix="bench_rollout_"))
     data = a.data_dir or find_data()
     if data is None:
-        from navcot_cli.synthetic import make_synthetic_world
+        from navcot_cli.datasets.synthetic import make_synthetic_world
 
         data = tmp / "synthetic"
         make_synthetic_world(data, val_paths=max(1, a.episodes // 3 + 1))

@@ -103,7 +103,7 @@ def main() -> None:
     a, b = json.loads(ours_out), json.loads(naive_out)
     agree = all(math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-9) for k in b)
 
-    imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli, navcot_cli.eval.scorer"],
+    imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli, navcot_cli.evaluation.scorer"],
                          capture_output=True, text=True).stderr
     heavy = sorted({ln.split("|")[-1].strip().split(".")[0] for ln in imp.splitlines()
                     if ln.split("|")[-1].strip().split(".")[0] in ("torch", "transformers")})

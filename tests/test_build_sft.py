@@ -15,7 +15,7 @@ from navcot_cli.datasets import load_episodes
 from navcot_cli.datasets.sampling import sample_low_resource
 from navcot_cli.env.geometry import candidates, start_state
 from navcot_cli.errors import NavcotError
-from navcot_cli.stages.build_sft import BuildSFTConfig, StepBuilder, build_sft, step_samples
+from navcot_cli.training.build_sft import BuildSFTConfig, StepBuilder, build_sft, step_samples
 from navcot_cli.text.captions import CaptionStore
 from navcot_cli.text.options import build_options
 from navcot_cli.text.parser import parse_cot

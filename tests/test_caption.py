@@ -10,9 +10,9 @@ import pytest
 from PIL import Image
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.stages import caption as cap
-from navcot_cli.stages.caption import CaptionConfig, ViewImages, caption_views
-from navcot_cli.stages.skybox import cube_directions, render_view, sample_cube
+from navcot_cli.labelling import caption as cap
+from navcot_cli.labelling.caption import CaptionConfig, ViewImages, caption_views
+from navcot_cli.env.skybox import cube_directions, render_view, sample_cube
 
 from tiny_vision import make_tiny_blip
 
@@ -181,7 +181,7 @@ def test_only_candidate_views_and_missing_image_error(tmp_path, blip, data_dir):
     wanted = cap.candidate_views(data_dir, [scan])
     from navcot_cli.env import NavGraphs
     from navcot_cli.datasets import load_episodes
-    from navcot_cli.stages.label import expert_steps
+    from navcot_cli.labelling.label import expert_steps
 
     g = NavGraphs.from_data_dir(data_dir)[scan]
     # every view an expert step looks through is a candidate view, and far fewer than 36 per viewpoint

@@ -13,9 +13,9 @@ torch = pytest.importorskip("torch")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models.tiny import count_parameters, make_tiny_llama  # noqa: E402
-from navcot_cli.stages import finetune as ft  # noqa: E402
-from navcot_cli.stages.peft_methods import MethodConfig, apply_method, load_trained  # noqa: E402
-from navcot_cli.stages.sft_data import IGNORE, encode, load_examples  # noqa: E402
+from navcot_cli.training import finetune as ft  # noqa: E402
+from navcot_cli.models.peft_methods import MethodConfig, apply_method, load_trained  # noqa: E402
+from navcot_cli.training.sft_data import IGNORE, encode, load_examples  # noqa: E402
 
 OBJS = ["door", "stairs", "kitchen", "bed", "table", "sofa", "window", "hallway"]
 
@@ -80,7 +80,7 @@ def test_train_loss_is_completion_cross_entropy(assets):
     """The first logged loss equals a hand-computed CE over completion tokens of the first global batch."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from navcot_cli.stages.sft_data import global_batch_indices
+    from navcot_cli.training.sft_data import global_batch_indices
 
     d, base = assets
     card = ft.finetune(_cfg(d, base, "ce", max_steps=1))
@@ -243,7 +243,7 @@ class _ConstantAnswer(torch.nn.Module):
 def test_eval_counts_actions_and_imaginations(assets):
     from transformers import AutoTokenizer
 
-    from navcot_cli.stages.sft_eval import evaluate
+    from navcot_cli.training.sft_eval import evaluate
 
     d, base = assets
     tok = AutoTokenizer.from_pretrained(base)
@@ -317,7 +317,7 @@ def test_hf_dataset_reads_like_the_jsonl(assets, tmp_path):
 def test_init_model_builds_a_loadable_backbone(assets, tmp_path):
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from navcot_cli.stages.init_model import InitModelConfig, init_model
+    from navcot_cli.training.init_model import InitModelConfig, init_model
 
     d, _ = assets
     info = init_model(InitModelConfig(sft=(str(d / "train.jsonl"),), out=str(tmp_path / "m"), size="tiny", bench_steps=0))

@@ -10,8 +10,8 @@ import pytest
 from PIL import Image
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.stages import label as lab
-from navcot_cli.stages.label import LabelConfig, expert_steps, label_imagination
+from navcot_cli.labelling import label as lab
+from navcot_cli.labelling.label import LabelConfig, expert_steps, label_imagination
 
 from tiny_vision import make_tiny_hf_clip, make_tiny_open_clip
 

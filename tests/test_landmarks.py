@@ -12,7 +12,7 @@ import pytest
 
 from navcot_cli.errors import NavcotError
 from navcot_cli.models.fake import FakeBackend
-from navcot_cli.stages.landmarks import (
+from navcot_cli.labelling.landmarks import (
     PROMPT,
     LandmarkConfig,
     OfflineExtractor,

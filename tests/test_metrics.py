@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from navcot_cli.eval.metrics import cls, dtw, ndtw, path_length, score_episode, summarize
+from navcot_cli.evaluation.metrics import cls, dtw, ndtw, path_length, score_episode, summarize
 
 
 # --- r4r docstrings: networkx.grid_graph([3, 4]) with unit edges --------------

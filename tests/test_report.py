@@ -86,7 +86,7 @@ def rollout(tmp_path, episodes, graphs):
 
 
 def run(pred, reas, out, data_dir, **kw):
-    from navcot_cli.stages.report import ReportConfig, build_report
+    from navcot_cli.evaluation.report import ReportConfig, build_report
 
     return build_report(pred, reas, out, data_dir, ReportConfig(**kw))
 
@@ -134,7 +134,7 @@ def test_report_structure_and_metrics(rollout, tmp_path, data_dir, episodes, gra
 
 
 def test_step_chain_verdicts(rollout, tmp_path, data_dir, episodes, graphs):
-    from navcot_cli.stages.report import ReportConfig, build_report
+    from navcot_cli.evaluation.report import ReportConfig, build_report
 
     out = tmp_path / "rep"
     build_report(*rollout, out, data_dir, ReportConfig(episodes=(episodes[1].instr_id,)))
@@ -164,7 +164,7 @@ def test_model_output_is_escaped(rollout, tmp_path, data_dir):
 
 
 def test_sampling_is_deterministic(rollout, tmp_path, data_dir, episodes):
-    from navcot_cli.stages.report import ReportConfig, select_episodes
+    from navcot_cli.evaluation.report import ReportConfig, select_episodes
 
     a, b = tmp_path / "a", tmp_path / "b"
     run(*rollout, a, data_dir, sample=2, seed=5)
@@ -181,7 +181,7 @@ def test_sampling_is_deterministic(rollout, tmp_path, data_dir, episodes):
 
 
 def test_landmarks_file_drives_imagination_match(rollout, tmp_path, data_dir, episodes, graphs):
-    from navcot_cli.stages.report import imagination_matches
+    from navcot_cli.evaluation.report import imagination_matches
 
     assert imagination_matches("the open door", ["open door", "stairs"])
     assert imagination_matches("door", ["the wooden door"]) and not imagination_matches("doorway", ["door"])
@@ -279,7 +279,7 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
     """End to end with `navcot rollout`'s own files (a scripted model): the report's metrics are the
     rollout's scores, its parse failures are the rollout's non-ok parses, forced stops excluded."""
     from navcot_cli.models.fake import FakeBackend
-    from navcot_cli.stages.rollout import RolloutConfig, run_rollout
+    from navcot_cli.navigation.rollout import RolloutConfig, run_rollout
 
     answers = iter(range(10**6))
 

@@ -58,7 +58,7 @@ def console_problems(stderr: str) -> list[str]:
 @pytest.fixture(scope="module")
 def report(tmp_path_factory, data_dir, graphs):
     from navcot_cli.datasets import load_episodes
-    from navcot_cli.stages.report import ReportConfig, build_report
+    from navcot_cli.evaluation.report import ReportConfig, build_report
 
     eps, seen = [], set()
     for e in load_episodes(data_dir, "r2r", "val_unseen"):
@@ -110,7 +110,7 @@ def _colour_pixels(png: Path, rgb: tuple[int, int, int], tol: int = 40) -> int:
 def test_screenshot_shows_the_map(report, tmp_path, data_dir):
     from PIL import Image
 
-    from navcot_cli.stages.report import ReportConfig, build_report
+    from navcot_cli.evaluation.report import ReportConfig, build_report
 
     page, eps = report
     # A second page with only the detour episode, so its map and chain are on the first screen.

@@ -19,8 +19,8 @@ from navcot_cli.errors import NavcotError
 from navcot_cli.models.fake import FakeBackend
 from navcot_cli.models.hf_local import TransformersBackend
 from navcot_cli.models.openai_compat import OpenAIBackend
-from navcot_cli.stages.rollout import RolloutConfig, merge_rollouts, run_rollout, work_path
-from navcot_cli.synthetic import make_synthetic_world
+from navcot_cli.navigation.rollout import RolloutConfig, merge_rollouts, run_rollout, work_path
+from navcot_cli.datasets.synthetic import make_synthetic_world
 
 SMALL = dict(split="val_unseen", limit=8, max_steps=4, max_new_tokens=12, batch_size=3)
 

@@ -220,8 +220,8 @@ def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
 
 def test_allow_missing_scores_only_the_predicted_episodes(data_dir, tmp_path):
     """A rollout's --limit/--shard subset: the summary is the mean over those episodes' rows."""
-    from navcot_cli.eval.scorer import ScoreConfig, score_predictions
-    from navcot_cli.stages.oracle import oracle_predictions
+    from navcot_cli.evaluation.scorer import ScoreConfig, score_predictions
+    from navcot_cli.navigation.oracle import oracle_predictions
 
     preds = oracle_predictions(data_dir)
     sub = tmp_path / "sub.json"

@@ -31,7 +31,7 @@ def check(
     Example: navcot data check --data-dir ../shared/data --split val_unseen
     """
     from ..datadir import resolve_data_dir
-    from ..stages.datacheck import check_data
+    from ..datasets.datacheck import check_data
 
     report = check_data(resolve_data_dir(data_dir), [(dataset, s) for s in split or []], deep_captions=deep)
     if json_out:
@@ -92,7 +92,7 @@ def oracle(
     Example: navcot data oracle --split val_unseen --out oracle.json && navcot score oracle.json --split val_unseen
     """
     from ..datadir import resolve_data_dir
-    from ..stages.oracle import OracleConfig, write_oracle
+    from ..navigation.oracle import OracleConfig, write_oracle
 
     n = write_oracle(resolve_data_dir(data_dir), out, OracleConfig(dataset=dataset, split=split, turns=turns))
     typer.echo(f"{out}: {n} oracle trajectories ({dataset} {split})")

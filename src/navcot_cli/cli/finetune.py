@@ -67,8 +67,8 @@ def finetune_cmd(
     Example: navcot finetune --model runs/small --train sft_train.jsonl --eval sft_val_unseen.jsonl
     --tasks cot --method bias --max-steps 200 --out runs/ft_cot
     """
-    from ..stages.finetune import FinetuneConfig, finetune
-    from ..stages.peft_methods import MethodConfig
+    from ..training.finetune import FinetuneConfig, finetune
+    from ..models.peft_methods import MethodConfig
 
     cfg = FinetuneConfig(
         model=str(model), out=str(out), train=str(train) if train else None, hf_dataset=hf_dataset, hf_split=hf_split,
@@ -109,7 +109,7 @@ def init_model_cmd(
 
     Example: navcot init-model --sft sft_train.jsonl --out runs/small --size small
     """
-    from ..stages.init_model import InitModelConfig, init_model
+    from ..training.init_model import InitModelConfig, init_model
 
     info = init_model(InitModelConfig(sft=tuple(str(p) for p in sft), out=str(out), size=size, seed=seed, bench_steps=bench_steps))
     if json_out:

@@ -50,7 +50,7 @@ def caption_cmd(
     Example: navcot caption --images mp3d/v1/scans --layout skybox --model blip-large --only-candidate-views --split val_unseen --device cuda --out captions.jsonl 
     """
     from ..datadir import resolve_data_dir
-    from ..stages.caption import CaptionConfig, caption_views
+    from ..labelling.caption import CaptionConfig, caption_views
 
     cfg = CaptionConfig(
         layout=layout, scans=tuple(s for s in (scans or "").split(",") if s), only_candidate_views=only_candidate_views,
@@ -86,7 +86,7 @@ def landmarks_cmd(
     Example: navcot extract-landmarks --split train --out labels/landmarks_train.jsonl 
     """
     from ..datadir import resolve_data_dir
-    from ..stages.landmarks import LandmarkConfig, extract_landmarks
+    from ..labelling.landmarks import LandmarkConfig, extract_landmarks
 
     cfg = LandmarkConfig(
         dataset=dataset, split=split, backend=backend,
@@ -124,7 +124,7 @@ def label_cmd(
     Example: navcot label-imagination --landmarks labels/landmarks_val_unseen.jsonl --captions langnav --split val_unseen --out labels/imagination_val_unseen.jsonl 
     """
     from ..datadir import resolve_data_dir
-    from ..stages.label import LabelConfig, label_distribution, label_imagination
+    from ..labelling.label import LabelConfig, label_distribution, label_imagination
 
     cfg = LabelConfig(
         dataset=dataset, split=split, mode=mode, captions=captions, model_path=model, clip=clip, clip_arch=clip_arch,

@@ -45,7 +45,7 @@ def report(
         --split val_unseen --out runs/report --sample 50 --seed 0
     """
     from ..datadir import resolve_data_dir
-    from ..stages.report import ReportConfig, build_report
+    from ..evaluation.report import ReportConfig, build_report
 
     cfg = ReportConfig(
         split=split,

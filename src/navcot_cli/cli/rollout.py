@@ -71,7 +71,7 @@ def rollout(
     import torch
 
     from ..datadir import resolve_data_dir
-    from ..stages.rollout import RolloutConfig, make_rollout_backend, run_rollout
+    from ..navigation.rollout import RolloutConfig, make_rollout_backend, run_rollout
 
     torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
     cfg = RolloutConfig(split=split, dataset=dataset, mode=mode, template=template, captions=captions, style=style,
@@ -110,7 +110,7 @@ def merge(
 
     Example: navcot merge-rollouts shard0.json shard1.json --out preds.json --reasoning steps.jsonl
     """
-    from ..stages.rollout import merge_rollouts
+    from ..navigation.rollout import merge_rollouts
 
     stats = merge_rollouts(parts, out, reasoning)
     typer.echo(json.dumps(stats) if json_out else f"{stats['episodes']} episodes -> {out}")
@@ -132,7 +132,7 @@ def synthetic(
 
     Example: navcot data synthetic --out /tmp/synth && navcot data check --data-dir /tmp/synth
     """
-    from ..synthetic import make_synthetic_world
+    from ..datasets.synthetic import make_synthetic_world
 
     stats = make_synthetic_world(out, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed)
     typer.echo(json.dumps(stats))
@@ -156,7 +156,7 @@ def random_walk(
     """
     from ..datadir import resolve_data_dir
     from ..jsonl import write_json
-    from ..stages.rollout import random_walk_predictions
+    from ..navigation.rollout import random_walk_predictions
 
     preds = random_walk_predictions(resolve_data_dir(data_dir), dataset, split, steps, seed)
     write_json(out, preds)

@@ -46,7 +46,7 @@ def score(
     Example: navcot score preds.json --split val_unseen --dataset r2r --json
     """
     from ..datadir import resolve_data_dir
-    from ..eval.scorer import ScoreConfig, run_score
+    from ..evaluation.scorer import ScoreConfig, run_score
 
     cfg = ScoreConfig(dataset=dataset, split=split, allow_teleport=allow_teleport, spl_convention=spl_convention)
     summary = run_score(predictions, resolve_data_dir(data_dir), cfg, per_episode)

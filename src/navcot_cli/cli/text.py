@@ -64,7 +64,7 @@ def build_sft_cmd(
     --labels labels.jsonl --out sft.jsonl
     """
     from ..datadir import resolve_data_dir
-    from ..stages.build_sft import BuildSFTConfig, build_sft
+    from ..training.build_sft import BuildSFTConfig, build_sft
 
     cfg = BuildSFTConfig(
         dataset=dataset,

@@ -32,7 +32,7 @@ class TransformersBackend:
         if threads:
             torch.set_num_threads(threads)
         if adapter and _is_navcot_run(Path(adapter)):  # `navcot finetune` output: its own loader
-            from ..stages.peft_methods import load_trained
+            from .peft_methods import load_trained
 
             model, self.tok = load_trained(adapter, base_model=str(model_path), dtype=getattr(torch, dtype))
         else:
@@ -154,7 +154,7 @@ class _Control:
 
 
 def _is_navcot_run(path: Path) -> bool:
-    from ..stages.peft_methods import METHOD_FILE
+    from .peft_methods import METHOD_FILE
 
     return any((d / METHOD_FILE).exists() for d in (path, path / "adapter", path / "model"))
 

@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import NavcotError
-from .peft_methods import MethodConfig, apply_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
+from ..models.peft_methods import MethodConfig, apply_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
 from .sft_data import collate, data_hash, encode_all, global_batch_indices, load_examples
 
 

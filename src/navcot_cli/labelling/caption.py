@@ -4,7 +4,7 @@ Images come from one of two layouts under IMAGES:
 
 * `views`:  IMAGES/{scan}/{viewpoint}/{view}.jpg, already rendered (any simulator dump);
 * `skybox`: IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg, the
-  Matterport3D download; navcot renders the views itself (`stages.skybox`, the
+  Matterport3D download; navcot renders the views itself (`env.skybox`, the
   simulator's camera: 60 deg vertical FOV, 640x480), with each viewpoint's pose
   from the connectivity file.
 
@@ -97,7 +97,7 @@ class ViewImages:
                 faces.append(np.asarray(Image.open(path).convert("RGB")))
             if any(f.shape != faces[0].shape or f.shape[0] != f.shape[1] for f in faces):
                 raise NavcotError(f"{self.root / scan}: skybox faces of {vp} are not six equal squares")
-            from .skybox import cube_stack
+            from ..env.skybox import cube_stack
 
             self._faces_key, self._faces = (scan, vp), cube_stack(faces)
         return self._faces
@@ -110,7 +110,7 @@ class ViewImages:
             if not path.exists():
                 raise NavcotError(f"{path}: view image missing (scan {scan}, viewpoint {vp}, view {view})")
             return Image.open(path).convert("RGB")
-        from .skybox import render_view
+        from ..env.skybox import render_view
 
         if scan not in self._poses:
             self._poses[scan] = scan_poses(self.data_dir, scan)

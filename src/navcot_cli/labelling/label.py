@@ -6,7 +6,7 @@ path[t+1] in (the candidate's `view_index`, walking the expert path with the
 simulator's start heading and move rule). Similarity is
 
 * image mode: CLIP, landmark text vs the view image (rendered views or
-  Matterport skyboxes, see `stages.caption.ViewImages`);
+  Matterport skyboxes, see `labelling.caption.ViewImages`);
 * text mode: a sentence-embedding model, landmark text vs that view's caption.
 
 Each distinct landmark and each distinct caption/image is embedded once. The

@@ -27,10 +27,10 @@ from pathlib import Path
 from typing import Callable, Optional
 
 from ..errors import NavcotError, where
-from ..eval.metrics import SUCCESS_M
+from ..evaluation.metrics import SUCCESS_M
 from ..jsonl import atomic_open, read_jsonl, write_json
 from ..progress import progress
-from .landmarks import read_landmarks
+from ..labelling.landmarks import read_landmarks
 
 REASONING_FIELDS = ("instr_id", "step", "viewpoint", "options", "parsed", "action", "action_viewpoint")
 # text/parser.py statuses that are not parse failures: "contradiction" parsed fine, its filtered
@@ -61,7 +61,7 @@ def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[st
     """instr_id -> (line, agent viewpoints, in-place turns collapsed), checked against the split and graphs.
     The scorer's reader parses and shape-checks the file; unlike `navcot score`, a report accepts a
     rollout that covers only part of the split."""
-    from ..eval.scorer import check_prediction, load_predictions
+    from ..evaluation.scorer import check_prediction, load_predictions
 
     out: dict[str, tuple[int, list[str]]] = {}
     for p in load_predictions(path):
@@ -208,7 +208,7 @@ def _analyse_step(rec: dict, graph, gt: list[str], gt_set: set[str], goal: str, 
 
 
 def _episode_row(ep, graph, agent: list[str], steps: list[dict], landmarks: list[str]) -> dict:
-    from ..eval.metrics import score_episode
+    from ..evaluation.metrics import score_episode
 
     ix = graph.ix
     goals = [ix(g) for g in ep.goals] if ep.goals else None
@@ -280,7 +280,7 @@ def _by_step(rows: list[dict], per_step: Callable[[dict, dict], dict]) -> list[d
 
 
 def summarize_rows(rows: list[dict], landmark_source: str) -> dict:
-    from ..eval.metrics import METRIC_KEYS
+    from ..evaluation.metrics import METRIC_KEYS
 
     n = len(rows)
     metrics = {k: (_mean(r[k] for r in rows) or 0.0) * (1 if k in ("tl", "ne") else 100) for k in METRIC_KEYS}

@@ -377,7 +377,7 @@ def write_outputs(records: list[dict], out: Path, reasoning: Path | None) -> dic
 
 def score_subset(data_dir: Path, cfg: RolloutConfig, predictions: Path, full: bool) -> dict:
     """The scorer's summary; for a subset (--limit/--shard) over those episodes only."""
-    from ..eval.scorer import ScoreConfig, score_predictions
+    from ..evaluation.scorer import ScoreConfig, score_predictions
 
     score_cfg = ScoreConfig(dataset=cfg.dataset, split=cfg.split, allow_missing=not full)
     summary, _ = score_predictions(predictions, data_dir, score_cfg)

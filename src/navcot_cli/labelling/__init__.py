@@ -1,0 +1,1 @@
+"""The stages NavCoT never released: caption views (BLIP), extract landmarks (LLM), label imagination (CLIP)."""

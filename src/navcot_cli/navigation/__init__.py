@@ -1,0 +1,1 @@
+"""Navigation: the never-random CoT rollout over the graphs, and the baselines (oracle, random walk)."""

@@ -8,6 +8,8 @@ are already there (a torn last line from a kill is dropped and redone).
 
 from __future__ import annotations
 
+import fcntl
+import glob
 import gzip
 import json
 import os
@@ -83,20 +85,67 @@ def load_json(path: str | os.PathLike) -> Any:
         raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None
 
 
+TMP_SUFFIX = ".navcot.tmp"  # `<name>.<random>.navcot.tmp` beside its target
+
+
+def clean_stale_tmp(path: str | os.PathLike) -> int:
+    """Remove the temp files a killed atomic write of `path` left beside it; return how many.
+
+    A temp file is locked (`fcntl.flock`) by the process writing it, so one that can be
+    locked belongs to a process that is gone. Also removes the hidden `.<name>.*.tmp` files
+    of older navcot versions (those carry no lock; they are only ever left by a kill).
+    """
+    path = Path(path)
+    n = 0
+    if not path.parent.is_dir():
+        return 0
+    for tmp in list(path.parent.glob(f"{glob.escape(path.name)}.*{TMP_SUFFIX}")):
+        try:
+            fd = os.open(tmp, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue  # a live writer holds it
+        try:
+            os.unlink(tmp)
+            n += 1
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    for tmp in list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp")):
+        try:
+            os.unlink(tmp)
+            n += 1
+        except OSError:
+            pass
+    return n
+
+
 @contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w"):
-    """Write to a temp file beside `path` and rename it over `path` only on success."""
+    """Write to a temp file beside `path` and rename it over `path` only on success.
+
+    The temp file is `<name>.<random>.navcot.tmp`, locked while written; a kill leaves it
+    behind, and the next atomic write of the same path removes it (`clean_stale_tmp`).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    clean_stale_tmp(path)
+    fd, tmp = tempfile.mkstemp(prefix=f"{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # marks it live for clean_stale_tmp of another process
         with os.fdopen(fd, mode, encoding=None if "b" in mode else "utf-8") as f:
             yield f
-        # mkstemp makes the file 0600; give it the permissions a plain open() would.
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
+            f.flush()
+            # mkstemp makes the file 0600; give it the permissions a plain open() would.
+            mask = os.umask(0)
+            os.umask(mask)
+            os.chmod(tmp, 0o666 & ~mask)
+            os.replace(tmp, path)  # still locked: the lock goes with the file
     except BaseException:
         try:
             os.unlink(tmp)
@@ -122,45 +171,170 @@ def write_json(path: str | os.PathLike, obj: Any, indent: int | None = None) -> 
 
 
 class ResumableWriter:
-    """Append records to a JSONL file one at a time, resuming after a kill.
+    """Append records to a JSONL file one at a time; resume after a kill; refuse other settings.
 
-    On open, complete lines already in the file are read and their keys
-    (`key_fn(record)`) collected in `done`; a torn last line is cut off. Each
-    `write` appends one line and flushes, so a kill loses at most the record in
-    flight and never duplicates one.
+        with ResumableWriter(out, key_fn=lambda r: r["instr_id"], settings=fp, overwrite=False) as w:
+            todo = [e for e in episodes if e.instr_id not in w.done]
+            for e in todo:
+                w.write(make_record(e))
+
+    On open:
+    * an exclusive `fcntl` lock is taken on the file: a second process on the same file fails
+      at once (NavcotError), so two runs never interleave or duplicate records;
+    * every line already there is read and its key (`key_fn(record)`) collected in `done`.
+      A torn LAST line (no newline, or not JSON: a kill in the middle of a write) is cut off
+      and redone. Any other bad line (not JSON, not an object, no key) is an error naming
+      file:line, and the file is left exactly as it was: no good record is ever deleted;
+    * with `settings` (see `navcot_cli.fingerprint`), the run card `<path>.run.json` says what
+      made the records. A file that holds records made with other settings (or without a
+      card) is refused, naming the first setting that differs; `overwrite=True` starts the
+      file again. A new or empty file gets the card written before the first record.
+
+    Each `write` appends one line and flushes, so a kill loses at most the record in flight and
+    never duplicates one. If the writer created the file and a stage fails before writing a
+    record (a `with` block left by an exception), the file and its card are removed again.
     """
 
-    def __init__(self, path: str | os.PathLike, key_fn: Callable[[dict], Any]):
+    def __init__(self, path: str | os.PathLike, key_fn: Callable[[dict], Any], settings: dict | None = None,
+                 overwrite: bool = False):
+        from . import fingerprint
+
         self.path = Path(path)
         self.key_fn = key_fn
         self.done: set = set()
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        good_bytes = 0
-        if self.path.exists():
-            with open(self.path, "rb") as f:
-                for raw in f:
-                    if not raw.endswith(b"\n"):
-                        break  # torn last line from a kill: drop it
-                    try:
-                        rec = json.loads(raw)
-                    except json.JSONDecodeError:
-                        break
-                    self.done.add(key_fn(rec))
-                    good_bytes += len(raw)
-            with open(self.path, "r+b") as f:
-                f.truncate(good_bytes)
-        self._f = open(self.path, "a", encoding="utf-8")
+        self.resumed = 0  # records kept from an earlier run
+        self.dropped_torn = False  # a torn last line was cut off
+        self.written = 0
+        self.card = fingerprint.card_path(self.path) if settings is not None else None
+        if self.path.is_dir():
+            raise NavcotError(f"{self.path}: is a folder, expected a JSONL file to write")
+        self.created = not self.path.exists()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
+        except OSError as e:
+            raise NavcotError(f"{self.path}: cannot write here ({e.strerror or e})") from None
+        try:
+            try:
+                fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                raise NavcotError(f"{self.path}: another navcot process is writing this file (it is locked); "
+                                  "wait for it to finish or choose another --out") from None
+            keep = self._scan(overwrite)
+            if settings is not None:
+                old = _read_card(self.card)
+                if self.resumed and not overwrite:
+                    why = fingerprint.refusal(self.path, old, settings)
+                    if why:
+                        raise NavcotError(why)
+                if overwrite or not self.resumed:
+                    write_json(self.card, fingerprint.make_card(settings), indent=1)
+            # from here on the file may change: cut a torn tail (or everything, for --overwrite)
+            if keep != os.fstat(self._fd).st_size:
+                os.ftruncate(self._fd, keep)
+        except BaseException:
+            self._abandon()
+            raise
+        clean_stale_tmp(self.path)
+        self._f = os.fdopen(self._fd, "a", encoding="utf-8")
+
+    def _scan(self, overwrite: bool) -> int:
+        """Read the existing lines into `done`; return how many bytes to keep."""
+        if overwrite:
+            return 0
+        with open(self.path, "rb") as f:
+            lines = f.read().split(b"\n")
+        # split() leaves b"" after a final newline; a non-empty last piece has no newline: torn
+        tail_torn = lines[-1] != b""
+        lines = lines[:-1] if not tail_torn else lines
+        good = 0
+        for lineno, raw in enumerate(lines, 1):
+            last = lineno == len(lines)
+            if not raw.strip():
+                if last and tail_torn:
+                    return good  # blanks a kill left: nothing to keep
+                good += len(raw) + 1
+                continue
+            try:
+                rec = json.loads(raw)
+            except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                if last:  # torn by a kill: dropped, redone
+                    self.dropped_torn = True
+                    return good
+                raise NavcotError(f"{where(self.path, lineno)}: not valid JSON ({getattr(e, 'msg', e)}); the file "
+                                  "is left as it is: fix or delete that line, or rerun with --overwrite") from None
+            if last and tail_torn and not isinstance(rec, dict):
+                self.dropped_torn = True
+                return good
+            if not isinstance(rec, dict):
+                raise NavcotError(f"{where(self.path, lineno)}: expected a JSON object, got {type(rec).__name__}; "
+                                  "the file is left as it is")
+            try:
+                key = self.key_fn(rec)
+            except (KeyError, TypeError, ValueError) as e:
+                raise NavcotError(f"{where(self.path, lineno)}: not a record of this stage (no key: {e}); the file is "
+                                  "left as it is: choose another --out, or rerun with --overwrite") from None
+            self.done.add(key)
+            self.resumed += 1
+            good += len(raw) + (0 if last and tail_torn else 1)
+        if tail_torn and lines and lines[-1].strip():
+            # a complete object whose newline the kill cut off: keep it, end the line first
+            self._needs_newline = True
+        return good
+
+    _needs_newline = False
+
+    def _abandon(self) -> None:
+        """Release the lock; remove the file (and card) if this writer created it and wrote nothing."""
+        try:
+            if self.created and self.written == 0:
+                for p in (self.path, self.card):
+                    if p is not None:
+                        try:
+                            os.unlink(p)
+                        except FileNotFoundError:
+                            pass
+        finally:
+            try:
+                os.close(self._fd)
+            except OSError:
+                pass
 
     def write(self, rec: dict) -> None:
-        self._f.write(json.dumps(rec, ensure_ascii=False) + "\n")
+        line = json.dumps(rec, ensure_ascii=False) + "\n"
+        if self._needs_newline:
+            line, self._needs_newline = "\n" + line, False
+        self._f.write(line)
         self._f.flush()
         self.done.add(self.key_fn(rec))
+        self.written += 1
 
     def close(self) -> None:
-        self._f.close()
+        if not self._f.closed:
+            self._f.close()  # closes the descriptor: the lock goes with it
 
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, *exc):
+        if exc_type is not None and self.created and self.written == 0 and not self._f.closed:
+            self._f.close()
+            for p in (self.path, self.card):
+                if p is not None:
+                    try:
+                        os.unlink(p)
+                    except FileNotFoundError:
+                        pass
+            return
         self.close()
+
+
+def _read_card(path: Path) -> dict | None:
+    if not path.exists():
+        return None
+    try:
+        with open(path, encoding="utf-8") as f:
+            card = json.load(f)
+    except (OSError, ValueError):
+        return {}
+    return card if isinstance(card, dict) else {}

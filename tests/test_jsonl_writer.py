@@ -1,0 +1,191 @@
+"""The resumable writer keeps every valid record, locks its file, and leaves no temp files behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from navcot_cli.errors import NavcotError
+from navcot_cli.fingerprint import card_path
+from navcot_cli.jsonl import TMP_SUFFIX, ResumableWriter, atomic_open, clean_stale_tmp, write_json
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+
+
+def _recs(n, start=0):
+    return [{"id": i, "text": f"record {i}"} for i in range(start, start + n)]
+
+
+def _fill(path: Path, recs) -> bytes:
+    data = "".join(json.dumps(r) + "\n" for r in recs).encode()
+    path.write_bytes(data)
+    return data
+
+
+def _run_writer(path, todo):
+    with ResumableWriter(path, key_fn=lambda r: r["id"]) as w:
+        for r in todo:
+            if r["id"] not in w.done:
+                w.write(r)
+        return w
+
+
+def test_corrupt_middle_line_is_an_error_naming_file_line_and_the_file_stays_byte_identical(tmp_path):
+    path = tmp_path / "out.jsonl"
+    good = _fill(path, _recs(5))
+    lines = good.split(b"\n")
+    lines[2] = b'{"id": 2, "text": "rec'  # a line broken in the middle of the file, 3 good lines after it
+    bad = b"\n".join(lines)
+    path.write_bytes(bad)
+    before = os.stat(path)
+    with pytest.raises(NavcotError, match=rf"^{path}:3: not valid JSON"):
+        ResumableWriter(path, key_fn=lambda r: r["id"])
+    assert path.read_bytes() == bad  # nothing cut, nothing appended
+    assert os.stat(path).st_mtime_ns == before.st_mtime_ns
+    # a middle line that is JSON but not an object, or not this stage's record: the same
+    for mid, msg in ((b"[1, 2]", "expected a JSON object"), (b'{"other": 1}', "not a record of this stage")):
+        lines[2] = mid
+        path.write_bytes(b"\n".join(lines))
+        with pytest.raises(NavcotError, match=rf"^{path}:3: {msg}"):
+            ResumableWriter(path, key_fn=lambda r: r["id"])
+        assert path.read_bytes() == b"\n".join(lines)
+
+
+def test_torn_last_line_is_dropped_and_redone(tmp_path):
+    full = tmp_path / "full.jsonl"
+    _run_writer(full, _recs(6))
+    text = full.read_bytes()
+    cut = text.index(b"\n", text.index(b'"id": 3')) - 5
+    # a kill in the middle of record 3's write; and one right after the final "}" (newline lost)
+    for tail in (text[:cut], text[: cut + 5]):
+        part = tmp_path / "part.jsonl"
+        part.write_bytes(tail)
+        w = _run_writer(part, _recs(6))
+        assert part.read_bytes() == text
+        assert w.resumed == (3 if tail == text[:cut] else 4)
+        assert w.dropped_torn == (tail == text[:cut])
+    # a last line that ends in a newline but is not JSON (two writers' bytes once mixed): dropped too
+    part.write_bytes(text[:cut] + b"\n")
+    _run_writer(part, _recs(6))
+    assert part.read_bytes() == text
+    # blank lines are kept and skipped; a rerun with all done writes nothing
+    part.write_bytes(text + b"\n")
+    assert _run_writer(part, _recs(6)).written == 0 and part.read_bytes() == text + b"\n"
+
+
+_HOLD = """
+import sys, time
+sys.path.insert(0, {src!r})
+from navcot_cli.jsonl import ResumableWriter
+with ResumableWriter(sys.argv[1], key_fn=lambda r: r["id"]) as w:
+    w.write({{"id": "first"}})
+    print("locked", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_second_process_on_the_same_file_fails_at_once(tmp_path):
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+
+    world = tmp_path / "world"
+    make_synthetic_world(world, scans=3, train_paths=2, val_paths=2)
+    out = tmp_path / "out.jsonl"
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD.format(src=SRC), str(out)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = out.read_bytes()
+        t0 = time.monotonic()
+        second = subprocess.run([sys.executable, "-m", "navcot_cli", "extract-landmarks", "--out", str(out),
+                                 "--data-dir", str(world), "--split", "val_unseen"], capture_output=True, text=True,
+                                env={**os.environ, "PYTHONPATH": SRC}, timeout=120)
+        assert time.monotonic() - t0 < 60  # it does not wait for the lock
+        assert second.returncode == 1
+        assert second.stderr.strip().splitlines() == [
+            f"Error: {out}: another navcot process is writing this file (it is locked); "
+            "wait for it to finish or choose another --out"]
+        assert out.read_bytes() == before
+    finally:
+        holder.send_signal(signal.SIGKILL)
+        holder.wait()
+    # the lock dies with its process: a new writer resumes after the kill
+    w = _run_writer(out, [{"id": "first"}, {"id": "second"}])
+    assert w.resumed == 1 and out.read_text().splitlines() == ['{"id": "first"}', '{"id": "second"}']
+
+
+def test_nothing_is_left_when_a_new_file_gets_no_record(tmp_path):
+    out = tmp_path / "new.jsonl"
+    with pytest.raises(RuntimeError):
+        with ResumableWriter(out, key_fn=lambda r: r["id"], settings={"stage": "x"}):
+            raise RuntimeError("the model failed to load")
+    assert not out.exists() and not card_path(out).exists()
+    with pytest.raises(NavcotError, match="is a folder"):
+        ResumableWriter(tmp_path, key_fn=lambda r: r["id"])
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(NavcotError, match="cannot write here"):
+        ResumableWriter(tmp_path / "file" / "out.jsonl", key_fn=lambda r: r["id"])
+
+
+def test_settings_in_the_run_card_and_a_refusal_naming_the_first_difference(tmp_path):
+    out = tmp_path / "o.jsonl"
+    s1 = {"stage": "t", "model": "sha256:aaa", "dtype": "float32", "max_new_tokens": 64}
+    with ResumableWriter(out, key_fn=lambda r: r["id"], settings=s1) as w:
+        w.write({"id": 1})
+    card = json.loads(card_path(out).read_text())
+    assert card["settings"] == s1 and card["fingerprint"]
+    before = out.read_bytes()
+    for k, v in (("dtype", "bfloat16"), ("max_new_tokens", 8), ("model", "sha256:bbb")):
+        with pytest.raises(NavcotError, match=rf"fingerprint.*: {k} is .* now, was "):
+            ResumableWriter(out, key_fn=lambda r: r["id"], settings={**s1, k: v})
+        assert out.read_bytes() == before
+    with pytest.raises(NavcotError, match="lookahead is 8 now and was not recorded"):
+        ResumableWriter(out, key_fn=lambda r: r["id"], settings={**s1, "lookahead": 8})
+    with ResumableWriter(out, key_fn=lambda r: r["id"], settings=s1) as w:  # same settings: resumes
+        assert w.done == {1}
+    with ResumableWriter(out, key_fn=lambda r: r["id"], settings={**s1, "dtype": "bfloat16"}, overwrite=True) as w:
+        assert w.done == set()
+    assert out.read_bytes() == b"" and json.loads(card_path(out).read_text())["settings"]["dtype"] == "bfloat16"
+    # records without a card: their settings are unknown, so no resume
+    card_path(out).unlink()
+    out.write_text('{"id": 1}\n')
+    with pytest.raises(NavcotError, match="no run card"):
+        ResumableWriter(out, key_fn=lambda r: r["id"], settings=s1)
+
+
+_KILLED_ATOMIC = """
+import sys, time
+sys.path.insert(0, {src!r})
+from navcot_cli.jsonl import atomic_open
+with atomic_open(sys.argv[1]) as f:
+    f.write("partial")
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_killed_atomic_write_leaves_a_temp_file_the_next_write_removes(tmp_path):
+    out = tmp_path / "preds.json"
+    p = subprocess.Popen([sys.executable, "-c", _KILLED_ATOMIC.format(src=SRC), str(out)], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "writing"
+    tmps = list(tmp_path.glob(f"preds.json.*{TMP_SUFFIX}"))
+    assert len(tmps) == 1 and not out.exists()
+    assert clean_stale_tmp(out) == 0  # a live writer's temp file is kept
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert tmps[0].exists()
+    (tmp_path / ".preds.json.abc123.tmp").write_text("old navcot's hidden temp")
+    write_json(out, [1, 2])
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["preds.json"]
+    assert json.loads(out.read_text()) == [1, 2]
+    with pytest.raises(ZeroDivisionError):  # a failed write removes its own temp file at once
+        with atomic_open(out) as f:
+            f.write("x")
+            1 / 0
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["preds.json"]

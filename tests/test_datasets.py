@@ -129,16 +129,24 @@ def _tiny_reverie(root: Path, version="v1") -> None:
 
 def test_reverie_goals_are_viewpoints_seeing_the_object(tmp_path):
     _tiny_reverie(tmp_path)
-    eps = load_episodes(tmp_path, "reverie", "val_seen")  # only v1 exists: picked
+    eps = load_episodes(tmp_path, "reverie", "val_seen", version="v1")
     assert [e.instr_id for e in eps] == ["12_5_0", "12_5_1"]
     assert eps[0].goals == ["vp1", "vp3"]  # vp2 lists the cup but cannot see it
     assert eps[0].goal_viewpoints == ["vp1", "vp3"] and eps[0].dataset == "reverie"
-    with pytest.raises(NavcotError, match="REVERIE split 'v2/val_seen' not found"):
-        load_episodes(tmp_path, "reverie", "v2/val_seen")
+    assert eps[0].extras["version"] == "v1"
+    # The default is v2; only v1 exists here, and the error says so.
+    with pytest.raises(NavcotError, match=r"REVERIE v2 split 'val_seen' not found: .*v2.*\(--version v1 has it\)"):
+        load_episodes(tmp_path, "reverie", "val_seen")
+    with pytest.raises(NavcotError, match="name the version with --version"):  # the old spelling
+        load_episodes(tmp_path, "reverie", "v1/val_seen")
+    with pytest.raises(NavcotError, match="unknown REVERIE version 'v3'"):
+        load_episodes(tmp_path, "reverie", "val_seen", version="v3")
+    with pytest.raises(NavcotError, match="--version v1 is for --dataset reverie"):
+        load_episodes(tmp_path, "r2r", "val_seen", version="v1")
 
 
 def test_reverie_real_counts_and_goals(data_dir):
-    eps = load_episodes(data_dir, "reverie", "v1/val_unseen")
+    eps = load_episodes(data_dir, "reverie", "val_unseen", version="v1")
     entries = json.loads((data_dir / "REVERIE" / "v1" / "REVERIE_val_unseen.json").read_text())
     assert len(eps) == sum(len(e["instructions"]) for e in entries) == 3521
     assert all(re.fullmatch(r"\d+_\d+_\d", e.instr_id) for e in eps)
@@ -154,7 +162,8 @@ def test_reverie_real_counts_and_goals(data_dir):
                     if objs.get(obj, {}).get("visible_pos"):
                         seen.add(vp)
     assert sorted(seen) == ep.goals
-    assert load_episodes(data_dir, "reverie", "v2/test")[0].goals is None
+    assert load_episodes(data_dir, "reverie", "test")[0].goals is None  # v2, the default
+    assert len(load_episodes(data_dir, "reverie", "val_unseen")) == 3433
 
 
 # --- low-resource sampling ----------------------------------------------------

@@ -118,7 +118,7 @@ def test_bad_predictions_give_one_line_errors(tiny, tmp_path, navcot):
     start, second = entries[0]["path"][0], entries[0]["path"][1]
     far = entries[0]["path"][-1]
     cases = {
-        "missing": (good[:1], ["1 of 2 episodes have no prediction"]),
+        "missing": (good[:1], ["1 of 2 episodes of r2r tiny have no prediction", "--partial"]),
         "duplicate": (good + good[:1], ["preds.json:3", "duplicate instr_id", "first at line 1"]),
         "unknown id": (good + [{"instr_id": "999999_0", "trajectory": [start]}], ["preds.json:3", "unknown instr_id '999999_0'"]),
         "unknown vp": ([{**good[0], "trajectory": [start, "nope"]}, good[1]], ["preds.json:1", "unknown viewpoint 'nope'"]),
@@ -156,7 +156,9 @@ def test_missing_files_and_no_partial_output(tiny, tmp_path, navcot):
     one_line_error(navcot("score", f, "--split", "nosuch", "--data-dir", d), "R2R_nosuch.json")
     per = tmp_path / "per.jsonl"
     r = navcot("score", f, "--split", "tiny", "--data-dir", d, "--spl-convention", "odd", "--per-episode", per)
-    one_line_error(r, "unknown SPL convention")
+    assert r.returncode == 2 and "--spl-convention" in r.stderr and "'odd'" in r.stderr  # refused at parse time
+    r = navcot("score", f, "--split", "tiny", "--data-dir", d, "--version", "v3")
+    assert r.returncode == 2 and "--version" in r.stderr and "'v3'" in r.stderr
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(good[:1]))
     one_line_error(navcot("score", bad, "--split", "tiny", "--data-dir", d, "--per-episode", per))
@@ -196,15 +198,15 @@ def test_help_says_what_it_reads_and_writes(navcot):
 
 def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
     out = tmp_path / "rev.json"
-    assert navcot("data", "oracle", "--dataset", "reverie", "--split", "v1/val_seen", "--out", out, "--data-dir", data_dir).returncode == 0
-    r = navcot("score", out, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir, "--json")
+    assert navcot("data", "oracle", "--dataset", "reverie", "--split", "val_seen", "--version", "v1", "--out", out, "--data-dir", data_dir).returncode == 0
+    r = navcot("score", out, "--dataset", "reverie", "--split", "val_seen", "--version", "v1", "--data-dir", data_dir, "--json")
     full = json.loads(r.stdout)
     assert (full["sr"], full["osr"], full["spl"], full["episodes"]) == (100.0, 100.0, 100.0, 1423)
     # Stop one step early wherever that viewpoint cannot see the object: those episodes fail,
     # even when the stop is within 3 m of the annotated end.
     from navcot_cli.datasets import load_episodes
 
-    eps = {e.instr_id: e for e in load_episodes(data_dir, "reverie", "v1/val_seen")}
+    eps = {e.instr_id: e for e in load_episodes(data_dir, "reverie", "val_seen", version="v1")}
     preds = json.loads(out.read_text())
     short = 0
     for p in preds:
@@ -213,12 +215,12 @@ def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
             p["trajectory"] = t[:-1]
             short += 1
     out.write_text(json.dumps(preds))
-    r = navcot("score", out, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir, "--json")
+    r = navcot("score", out, "--dataset", "reverie", "--split", "val_seen", "--version", "v1", "--data-dir", data_dir, "--json")
     assert short > 0
     assert json.loads(r.stdout)["sr"] == pytest.approx(100.0 * (1423 - short) / 1423)
 
 
-def test_allow_missing_scores_only_the_predicted_episodes(data_dir, tmp_path):
+def test_partial_scores_only_the_predicted_episodes(data_dir, tmp_path):
     """A rollout's --limit/--shard subset: the summary is the mean over those episodes' rows."""
     from navcot_cli.evaluation.scorer import ScoreConfig, score_predictions
     from navcot_cli.navigation.oracle import oracle_predictions
@@ -228,7 +230,7 @@ def test_allow_missing_scores_only_the_predicted_episodes(data_dir, tmp_path):
     sub.write_text(json.dumps(preds[::7]))
     with pytest.raises(Exception, match="have no prediction"):
         score_predictions(sub, data_dir, ScoreConfig(split="val_unseen"))
-    summary, rows = score_predictions(sub, data_dir, ScoreConfig(split="val_unseen", allow_missing=True))
+    summary, rows = score_predictions(sub, data_dir, ScoreConfig(split="val_unseen", partial=True))
     assert summary["episodes"] == len(rows) == len(preds[::7])
     for k in ("tl", "ne"):
         assert abs(summary[k] - sum(r[k] for r in rows) / len(rows)) < 1e-9

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import data_app
-from .options import DataDir, Dataset, Json
+from .options import DataDir, Dataset, Json, R4RFile, ReverieVersion
 
 
 @data_app.command("check")
@@ -81,18 +81,26 @@ def oracle(
     out: Annotated[Path, typer.Option("--out", help="Predictions file to write (R2R submission JSON).")],
     dataset: Dataset = "r2r",
     data_dir: DataDir = None,
+    follow_reference: Annotated[
+        bool, typer.Option("--follow-reference", help="Walk the annotated path instead of the shortest path to the "
+                           "nearest goal (every metric perfect, R4R and RxR included).")
+    ] = False,
     turns: Annotated[bool, typer.Option("--turns", help="Log a turn in place before each move, like simulator logs.")] = False,
+    version: ReverieVersion = None,
+    r4r: R4RFile = None,
 ) -> None:
-    """Write shortest-path oracle predictions for a split (start -> nearest goal).
+    """Write oracle predictions for a split: the shortest path to the nearest goal, or the annotated path.
 
     Reads the split's episodes and connectivity/ of the data folder.
 
-    Writes OUT as [{instr_id, trajectory: [[vp, heading, elevation], ...]}]. Scoring it gives SR 100, SPL 100, NE 0: a check of the scorer and the data.
+    Writes OUT as [{instr_id, trajectory: [[vp, heading, elevation], ...]}]. Scoring the shortest-path oracle gives SR 100, SPL 100 on R2R (nDTW about 63 on R4R, whose paths are not shortest by design); --follow-reference gives 100 on every metric: a check of the scorer and the data.
 
     Example: navcot data oracle --split val_unseen --out oracle.json && navcot score oracle.json --split val_unseen
     """
     from ..datadir import resolve_data_dir
     from ..navigation.oracle import OracleConfig, write_oracle
 
-    n = write_oracle(resolve_data_dir(data_dir), out, OracleConfig(dataset=dataset, split=split, turns=turns))
+    cfg = OracleConfig(dataset=dataset, split=split, turns=turns, follow_reference=follow_reference, version=version,
+                       r4r_file=r4r)
+    n = write_oracle(resolve_data_dir(data_dir), out, cfg)
     typer.echo(f"{out}: {n} oracle trajectories ({dataset} {split})")

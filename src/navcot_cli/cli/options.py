@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import typer
 
@@ -16,3 +16,13 @@ Dataset = Annotated[str, typer.Option("--dataset", help="r2r, r4r, rxr or reveri
 Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a table.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
+ReverieVersion = Annotated[
+    Optional[Literal["v1", "v2"]],
+    typer.Option("--version", help="REVERIE only: v1 (the original release, the counts HAMT/DUET report) or v2 "
+                 "(revised, has train). Default v2.", show_default=False),
+]
+R4RFile = Annotated[
+    Optional[Path],
+    typer.Option("--r4r", help="R4R only: read this R4R file (as `navcot data make-r4r` writes it) instead of "
+                 "R4R/R4R_{split}.json under the data folder (generated in memory when that is absent too)."),
+]

@@ -1,30 +1,48 @@
-"""`navcot score`: metrics of a predictions file on a split."""
+"""`navcot score`: metrics of a predictions file on a split or a published subset."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import typer
 
 from . import app
+from .options import DataDir, Dataset, Json, R4RFile, ReverieVersion
 from .tables import print_metrics
-from .options import Dataset, DataDir, Json, Split
 
 
 @app.command("score")
 def score(
     predictions: Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory}.")],
-    split: Split,
+    split: Annotated[
+        Optional[str],
+        typer.Option("--split", help="Split to score against, e.g. val_unseen. With --subset: narrow the subset to this split."),
+    ] = None,
     dataset: Dataset = "r2r",
+    subset: Annotated[
+        Optional[str],
+        typer.Option("--subset", help="A published evaluation subset by name (mapgpt72: NavGPT/MapGPT's 72 scenes, "
+                     "216 R2R instructions from train and val_unseen), or a subset .json file."),
+    ] = None,
+    partial: Annotated[
+        bool, typer.Option("--partial", help="Score only the episodes the file holds (a rollout's --limit or --shard) "
+                           "and say how many of the split that is.")
+    ] = False,
+    collapse_turns: Annotated[
+        bool, typer.Option("--collapse-turns", help="Count a viewpoint repeated by turns in place once. Default: one DTW "
+                           "row per logged viewpoint, as HAMT and google-research r4r score simulator logs.")
+    ] = False,
+    version: ReverieVersion = None,
+    r4r: R4RFile = None,
     data_dir: DataDir = None,
     json_out: Json = False,
     per_episode: Annotated[
         Optional[Path], typer.Option("--per-episode", help="Also write one JSON line per episode to this file.")
     ] = None,
     spl_convention: Annotated[
-        str,
+        Literal["hamt", "anderson"],
         typer.Option(
             "--spl-convention",
             help="hamt: L = ground-truth path length, max(TL, L, 0.01) (HAMT/DUET, NavCoT); "
@@ -37,20 +55,27 @@ def score(
 ) -> None:
     """Score navigation predictions with TL, NE, OSR, SR, SPL, CLS, nDTW, SDTW (HAMT/DUET definitions).
 
-    Reads PREDICTIONS (R2R submission format; plain viewpoint lists and per-step viewpoint lists also work; a viewpoint repeated by turns in place counts once), the split's episodes and connectivity/ from the data folder.
+    Reads PREDICTIONS (R2R submission format; plain viewpoint lists and per-step viewpoint lists also work), the episodes of --split or --subset, and connectivity/ of the data folder. A viewpoint repeated by turns in place is one more DTW row, as in HAMT and google-research r4r (it changes nDTW and SDTW only); --collapse-turns counts it once.
 
-    Writes the metrics to stdout: a table, or with --json one object with keys tl ne osr sr spl cls ndtw sdtw episodes (rates in percent). --per-episode also writes a JSONL file with instr_id and the same keys.
+    Writes the metrics to stdout: a table, or with --json one object with keys tl ne osr sr spl cls ndtw sdtw episodes (rates in percent; with --partial also `of`, the size of the split or subset, and `scored`). --per-episode also writes a JSONL file with instr_id and the same keys.
 
-    Success: final viewpoint < 3 m from the goal (REVERIE: stopping at a viewpoint that sees the target object).
+    Success: final viewpoint < 3 m from the annotated end (REVERIE: stopping at a viewpoint that sees the target object; NE is still measured to the annotated end).
 
-    Example: navcot score preds.json --split val_unseen --dataset r2r --json
+    Example: navcot score preds.json --split val_unseen --json; navcot score mapgpt_preds.json --subset mapgpt72
     """
     from ..datadir import resolve_data_dir
+    from ..errors import NavcotError
     from ..evaluation.scorer import ScoreConfig, run_score
 
-    cfg = ScoreConfig(dataset=dataset, split=split, allow_teleport=allow_teleport, spl_convention=spl_convention)
+    if split is None and subset is None:
+        raise NavcotError("name a split (--split val_unseen) or a published subset (--subset mapgpt72)")
+    cfg = ScoreConfig(dataset=dataset, split=split, allow_teleport=allow_teleport, spl_convention=spl_convention,
+                      partial=partial, collapse_turns=collapse_turns, subset=subset, version=version, r4r_file=r4r)
     summary = run_score(predictions, resolve_data_dir(data_dir), cfg, per_episode)
     if json_out:
         typer.echo(json.dumps(summary))
         return
-    print_metrics(f"{dataset} {split}: {summary['episodes']} episodes", [(None, summary)])
+    what = summary.get("scored") or (f"{dataset} {subset}" if subset else f"{dataset} {split}")
+    count = f"{summary['episodes']} of {summary['of']} episodes (--partial)" if partial else f"{summary['episodes']} episodes"
+    turns = ", turns collapsed" if collapse_turns else ""
+    print_metrics(f"{what}: {count}{turns}", [(None, summary)])

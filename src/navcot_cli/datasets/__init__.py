@@ -32,10 +32,22 @@ except ImportError:
     pass
 
 
-def load_episodes(data_dir: str | Path, dataset: str, split: str) -> list[Episode]:
-    loader = LOADERS.get(dataset.lower())
+def load_episodes(data_dir: str | Path, dataset: str, split: str, *, version: str | None = None,
+                  file: str | Path | None = None) -> list[Episode]:
+    """A split's episodes. `version` picks REVERIE v1/v2 (default v2); `file` is an R4R
+    file to read instead of `R4R/R4R_{split}.json` under the data folder."""
+    dataset = dataset.lower()
+    loader = LOADERS.get(dataset)
     if loader is None:
         raise NavcotError(f"unknown dataset {dataset!r} (choose from {', '.join(sorted(LOADERS))})")
+    if version is not None and dataset != "reverie":
+        raise NavcotError(f"--version {version} is for --dataset reverie (v1 or v2), not {dataset}")
+    if file is not None and dataset != "r4r":
+        raise NavcotError(f"--r4r {file} is for --dataset r4r, not {dataset}")
+    if version is not None:
+        return loader(Path(data_dir), split, version=version)
+    if file is not None:
+        return loader(Path(data_dir), split, file=Path(file))
     return loader(Path(data_dir), split)
 
 

@@ -51,8 +51,11 @@ def _split_names(data_dir: Path) -> list[tuple[str, str]]:
 
 def _check_split(report: CheckReport, graphs: NavGraphs, scans: set[str], data_dir: Path, ds: str, split: str, named: bool):
     what = f"{ds} {split}"
+    version = None
+    if ds == "reverie" and "/" in split:  # "v1/val_seen": a row label here, --version on the command line
+        version, split = split.split("/", 1)
     try:
-        episodes = load_episodes(data_dir, ds, split)
+        episodes = load_episodes(data_dir, ds, split, version=version)
     except NavcotError as e:
         report.add(what, "missing" if "not found" in str(e) else "invalid", str(e), fatal=named)
         return

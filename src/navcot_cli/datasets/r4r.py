@@ -4,8 +4,10 @@ The rules (data/notes/R4R_RULES.md): for every ordered pair (first, second) of
 entries of one R2R split in the same scan, including first == second, join them
 when the shortest distance from first's end to second's start is <= 3 m. The
 new path is first[:-1] + shortest_path(first end, second start) + second[1:],
-its instructions all concatenations a + b. `load_r4r` reads a generated
-`R4R/R4R_{split}.json` when there is one, else generates the split in memory.
+its instructions all concatenations a + b. `load_r4r` reads `file` when given
+(the CLI's `--r4r FILE`), else a generated `R4R/R4R_{split}.json` under the data
+folder (where `navcot data make-r4r --out` should put it), else generates the
+split in memory from `R2R/R2R_{split}.json`.
 """
 
 from __future__ import annotations
@@ -94,16 +96,25 @@ def write_r4r(data_dir: Path, split: str, out: Path) -> dict:
     entries = make_r4r_split(data_dir, split)
     import json
 
-
     with atomic_open(out) as f:
         json.dump(entries, f, indent=2, sort_keys=True)
     return {"split": split, "paths": len(entries), "instructions": sum(len(e["instructions"]) for e in entries)}
 
 
-def load_r4r(data_dir: Path, split: str) -> list[Episode]:
-    path = Path(data_dir) / "R4R" / f"R4R_{split}.json"
-    entries = load_json(path) if path.exists() else make_r4r_split(data_dir, split)
+def r4r_file(data_dir: Path, split: str) -> Path:
+    return Path(data_dir) / "R4R" / f"R4R_{split}.json"
+
+
+def load_r4r(data_dir: Path, split: str, file: Path | None = None) -> list[Episode]:
+    if file is not None:
+        path = Path(file)
+        if not path.is_file():
+            raise NavcotError(f"R4R file not found: {path}")
+        entries = load_json(path)
+    else:
+        path = r4r_file(data_dir, split)
+        entries = load_json(path) if path.exists() else make_r4r_split(data_dir, split)
     return expand_r2r_entries(entries, path, dataset="r4r")
 
 
-__all__ = ["generate_r4r", "load_r4r", "make_r4r_split", "write_r4r", "DOCUMENTED_COUNTS"]
+__all__ = ["generate_r4r", "load_r4r", "make_r4r_split", "r4r_file", "write_r4r", "DOCUMENTED_COUNTS"]

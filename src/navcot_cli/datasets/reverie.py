@@ -7,8 +7,10 @@ BBox file `{scan}_{vp}.json` lists objId with a non-empty `visible_pos`
 (DUET `reverie/data_utils.py::load_obj2vps`). The tar is read in place, never
 extracted, and its object -> viewpoints index is cached per process.
 
-Split names: "val_unseen" reads v2 when present, else v1; "v1/val_unseen" or
-"v2/val_unseen" pick a version.
+Versions (`version=`, the CLI's `--version`): v1 is the original release (val_seen
+1,423 / val_unseen 3,521 / test 6,292 instructions, the counts HAMT and DUET report
+on; no train split here), v2 the revised one (train 10,290, val_seen 1,384,
+val_unseen 3,433, test 6,144); the default is v2.
 """
 
 from __future__ import annotations
@@ -23,20 +25,17 @@ from ..jsonl import load_json
 from .episodes import Episode
 
 REVERIE_FIELDS = ("id", "scan", "path", "heading", "instructions")
+VERSIONS = ("v1", "v2")
+DEFAULT_VERSION = "v2"
 
 
-def reverie_file(data_dir: Path, split: str) -> Path:
-    version, _, name = split.rpartition("/")
-    root = Path(data_dir) / "REVERIE"
-    if version:
-        if version not in ("v1", "v2"):
-            raise NavcotError(f"unknown REVERIE version {version!r} in split {split!r} (v1 or v2)")
-        return root / version / f"REVERIE_{name}.json"
-    for v in ("v2", "v1"):
-        p = root / v / f"REVERIE_{name}.json"
-        if p.exists():
-            return p
-    return root / "v2" / f"REVERIE_{name}.json"
+def reverie_file(data_dir: Path, split: str, version: str | None = None) -> Path:
+    version = version or DEFAULT_VERSION
+    if version not in VERSIONS:
+        raise NavcotError(f"unknown REVERIE version {version!r} (choose from {', '.join(VERSIONS)})")
+    if "/" in split:
+        raise NavcotError(f"REVERIE split {split!r}: name the version with --version, e.g. --split {split.rpartition('/')[2]} --version {split.partition('/')[0]}")
+    return Path(data_dir) / "REVERIE" / version / f"REVERIE_{split}.json"
 
 
 @lru_cache(maxsize=4)
@@ -65,10 +64,13 @@ def object_viewpoints(bbox_tar: Path) -> dict[str, frozenset[str]]:
     return {k: frozenset(v) for k, v in index.items()}
 
 
-def load_reverie(data_dir: Path, split: str) -> list[Episode]:
-    path = reverie_file(data_dir, split)
+def load_reverie(data_dir: Path, split: str, version: str | None = None) -> list[Episode]:
+    path = reverie_file(data_dir, split, version)
     if not path.exists():
-        raise NavcotError(f"REVERIE split {split!r} not found: {path}")
+        others = [v for v in VERSIONS if v != (version or DEFAULT_VERSION)
+                  and reverie_file(data_dir, split, v).exists()]
+        hint = f" (--version {others[0]} has it)" if others else ""
+        raise NavcotError(f"REVERIE {version or DEFAULT_VERSION} split {split!r} not found: {path}{hint}")
     entries = load_json(path)
     if not isinstance(entries, list):
         raise NavcotError(f"{path}: expected a JSON list of REVERIE entries")
@@ -97,7 +99,7 @@ def load_reverie(data_dir: Path, split: str) -> list[Episode]:
                     instruction=instr,
                     dataset="reverie",
                     path_id=item.get("path_id", item["id"]),
-                    extras=extras,
+                    extras={**extras, "version": version or DEFAULT_VERSION},
                     goals=goals,
                 )
             )

@@ -7,9 +7,10 @@ the same code scores a Matterport scan or a toy grid in the tests.
 Definitions (cshizhe/VLN-HAMT, VLN-DUET `r2r/env.py::_eval_item`, `eval_utils.py`;
 google-research `r4r/dtw.py`, `r4r/cls.py`):
 - TL  = sum of shortest distances between consecutive predicted viewpoints.
-- NE  = shortest distance from the final viewpoint to the goal.
-- OSR = some viewpoint of the trajectory is < 3 m from the goal.
-- SR  = NE < 3 m.
+- NE  = shortest distance from the final viewpoint to the end of the annotated path
+  (REVERIE too: HAMT/DUET's R2R `nav_error`; their REVERIE evaluation reports no NE).
+- OSR = some viewpoint of the trajectory is < 3 m from the goal (REVERIE: is a goal).
+- SR  = NE < 3 m (REVERIE: the final viewpoint is a goal, DUET `reverie/env.py`).
 - SPL = SR * L / max(TL, L, 0.01), L = length of the ground-truth path (HAMT/DUET);
   the Anderson et al. `eval.py` convention instead uses L = shortest distance
   start -> goal and max(TL, L) (`spl_convention="anderson"`).
@@ -17,6 +18,17 @@ google-research `r4r/dtw.py`, `r4r/cls.py`):
 - CLS = PC * LS with PC = mean_u exp(-min_v d(u, v) / 3 m), LS = EL / (EL + |EL - TL|),
   EL = PC * length(reference).
 Rates come back as fractions here; the scorer reports means in percent.
+
+Turns in place. A simulator log repeats a viewpoint for every turn; HAMT's
+`eval_metrics` (`[x[0] for x in item['trajectory']]`) and google-research's
+`DTW.__call__` take the list as it comes, so each repeat is one more DTW row and
+costs its distance to the reference node it is aligned with. The repeats add
+nothing anywhere else: TL and the CLS lengths sum d(v, v) = 0, NE/SR/SPL read
+the last viewpoint, OSR and the CLS coverage take minima over the visited set.
+(google-research `cls.py` measures lengths on graph edges and has no edge
+(v, v): it raises on a repeat, so HAMT's `cal_cls`, with graph distances, is the
+definition followed.) These functions score the list they are given; collapsing
+repeats first (`navcot score --collapse-turns`) is the caller's choice.
 """
 
 from __future__ import annotations
@@ -103,9 +115,10 @@ def score_episode(
 ) -> EpisodeScores:
     """All metrics for one episode (rates as 0/1 fractions).
 
-    `goals` (REVERIE): success means stopping *at* one of these viewpoints and
-    oracle success visiting one (DUET `reverie/env.py`); NE is then the distance
-    to the nearest goal. Without goals the goal is reference[-1].
+    `prediction` is every logged viewpoint, turns in place included (see the
+    module docstring). `goals` (REVERIE): success means stopping *at* one of
+    these viewpoints and oracle success visiting one (DUET `reverie/env.py`);
+    NE stays the distance to reference[-1]. Without goals the goal is reference[-1].
     """
     if spl_convention not in SPL_CONVENTIONS:
         raise ValueError(f"spl_convention must be one of {SPL_CONVENTIONS}")
@@ -114,13 +127,12 @@ def score_episode(
     pr = _table(dist, prediction, reference)
     tl = path_length(dist, prediction)
     ref_len = path_length(dist, reference)
+    ne = pr[-1][-1]
     if goals:
         goal_set = set(goals)
-        ne = min(_table(dist, prediction[-1:], sorted(goal_set))[0])
         sr = float(prediction[-1] in goal_set)
         osr = float(any(v in goal_set for v in prediction))
     else:
-        ne = pr[-1][-1]
         sr = float(ne < threshold)
         osr = float(min(row[-1] for row in pr) < threshold)
     if spl_convention == "hamt":

@@ -3,9 +3,15 @@
 Reads the standard R2R submission format (a JSON list, or JSON lines, of
 `{"instr_id", "trajectory": [[viewpoint, heading, elevation], ...]}`); a
 trajectory may also be a plain list of viewpoints, or DUET's list of per-step
-viewpoint lists. Consecutive repeats of a viewpoint (turns in place, as the
-simulator logs them) collapse to one: they add no length, and DTW would
-otherwise charge each repeat.
+viewpoint lists. A viewpoint repeated by turns in place stays in the list, one
+DTW row per repeat as HAMT and google-research r4r count it (`metrics.py` says
+what that changes: only nDTW/SDTW); `collapse_turns=True` scores the collapsed
+path instead.
+
+The episodes scored against are a split, a published subset of one or more
+splits (`subset`, see `datasets/subsets.py`), and with `partial=True` only those
+the file holds (a rollout's `--limit` or `--shard`); the summary then says how
+many of the split or subset that is.
 
 Every problem is one `NavcotError` naming the file, line (list item number
 for a JSON list) and record, raised before anything is written.
@@ -28,17 +34,30 @@ from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_episode, summarize
 @dataclass(frozen=True)
 class ScoreConfig:
     dataset: str = "r2r"
-    split: str = "val_unseen"
+    split: str | None = "val_unseen"  # with a subset: None (all its splits) or one of them
     allow_teleport: bool = False  # accept jumps between non-adjacent viewpoints (TL then uses graph distance)
     spl_convention: str = "hamt"  # "hamt" (HAMT/DUET) or "anderson" (Matterport3DSimulator eval.py)
-    allow_missing: bool = False  # score only the predicted episodes (a rollout's --limit or --shard)
+    partial: bool = False  # score only the predicted episodes (a rollout's --limit or --shard)
+    collapse_turns: bool = False  # drop repeated viewpoints before scoring (nDTW/SDTW change, nothing else)
+    subset: str | None = None  # a published subset by name (datasets.subsets.SUBSETS) or a subset file
+    version: str | None = None  # REVERIE v1/v2 (default v2)
+    r4r_file: Path | None = None  # an R4R file instead of R4R/R4R_{split}.json under the data folder
 
 
 @dataclass
 class Prediction:
     lineno: int
     instr_id: str
-    viewpoints: list[str]  # consecutive repeats collapsed
+    logged: list[str]  # every viewpoint as the file lists it, turns in place repeating one
+
+    @property
+    def viewpoints(self) -> list[str]:
+        """The path with consecutive repeats collapsed (the moves the agent made)."""
+        return collapse_turns(self.logged)
+
+
+def collapse_turns(viewpoints: list[str]) -> list[str]:
+    return [v for i, v in enumerate(viewpoints) if i == 0 or v != viewpoints[i - 1]]
 
 
 _NUMBER = (float, int)  # exact types: JSON numbers decode to these (and bool is excluded)
@@ -63,7 +82,7 @@ def _steps_to_viewpoints(traj, loc: str) -> list[str]:
                 raise NavcotError(f"{loc}: step {k} must be [viewpoint, heading, elevation] or a list of viewpoints")
         else:
             raise NavcotError(f"{loc}: step {k} is not a viewpoint id, [viewpoint, heading, elevation] or viewpoint list")
-    return [v for i, v in enumerate(out) if i == 0 or v != out[i - 1]]
+    return out
 
 
 def load_predictions(path: Path) -> list[Prediction]:
@@ -90,53 +109,80 @@ def load_predictions(path: Path) -> list[Prediction]:
     return preds
 
 
-def check_prediction(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Path, allow_teleport: bool) -> list[int]:
-    """The trajectory's viewpoint indices, after checking its viewpoints, its start and (unless allowed) its moves."""
+def check_prediction(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Path, allow_teleport: bool,
+                     collapse: bool = True) -> list[int]:
+    """The trajectory's viewpoint indices (turns in place kept unless `collapse`), after checking
+    its viewpoints, its start and (unless allowed) its moves."""
     g = graphs[ep.scan]
     loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
     idx = []
-    for vp in pred.viewpoints:
+    for vp in (pred.viewpoints if collapse else pred.logged):
         i = g.index.get(vp) if isinstance(vp, str) else None
         if i is None:
             raise NavcotError(f"{loc}: unknown viewpoint {vp!r} in scan {ep.scan}")
         idx.append(i)
-    if pred.viewpoints[0] != ep.path[0]:
-        raise NavcotError(f"{loc}: starts at {pred.viewpoints[0]}, but the episode starts at {ep.path[0]}")
+    if pred.logged[0] != ep.path[0]:
+        raise NavcotError(f"{loc}: starts at {pred.logged[0]}, but the episode starts at {ep.path[0]}")
     if not allow_teleport:
         for a, b in zip(idx[:-1], idx[1:]):
-            if b not in g.neighbors[a]:
+            if a != b and b not in g.neighbors[a]:
                 raise NavcotError(
                     f"{loc}: moves from {g.ids[a]} to {g.ids[b]}, which are not adjacent (use --allow-teleport to accept)"
                 )
     return idx
 
 
+def load_reference(data_dir: Path, config: ScoreConfig) -> tuple[dict[str, Episode], str]:
+    """The episodes to score against, by instr_id, and a label saying what they are."""
+    from ..datasets.subsets import load_subset
+
+    kw = {"version": config.version, "file": config.r4r_file}
+    if config.subset is None:
+        if config.split is None:
+            raise NavcotError("name a split (--split) or a published subset (--subset)")
+        episodes = load_episodes(data_dir, config.dataset, config.split, **kw)
+        return {e.instr_id: e for e in episodes}, f"{config.dataset} {config.split}"
+    spec = load_subset(data_dir, config.subset, config.dataset, config.split)
+    out: dict[str, Episode] = {}
+    for split, ids in spec.instr_ids.items():
+        by_id = {e.instr_id: e for e in load_episodes(data_dir, config.dataset, split, **kw)}
+        for x in ids:
+            if x not in by_id:
+                raise NavcotError(f"{spec.source}: instr_id {x!r} of subset {spec.name} is not in {config.dataset} {split}")
+            out[x] = by_id[x]
+    return out, f"{config.dataset} {spec.name} ({'+'.join(spec.instr_ids)})"
+
+
 def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[dict]]:
-    """(summary, per-episode rows) for a predictions file; rates in percent."""
+    """(summary, per-episode rows) for a predictions file; rates in percent.
+
+    The summary has the metric means, `episodes` (how many were scored), and with
+    `partial` also `of` (how many the split or subset has) and `scored` (its label).
+    """
     if config.spl_convention not in SPL_CONVENTIONS:
         raise NavcotError(f"unknown SPL convention {config.spl_convention!r} (choose from {', '.join(SPL_CONVENTIONS)})")
     predictions, data_dir = Path(predictions), Path(data_dir)
     require(data_dir, "data folder")
     graphs = NavGraphs.from_data_dir(data_dir)
     preds = load_predictions(predictions)
-    episodes = {e.instr_id: e for e in load_episodes(data_dir, config.dataset, config.split)}
+    episodes, label = load_reference(data_dir, config)
     if episodes and not any(e.has_ground_truth for e in episodes.values()):
-        raise NavcotError(f"{config.dataset} {config.split} has no ground-truth paths to score against")
+        raise NavcotError(f"{label} has no ground-truth paths to score against")
     for p in preds:
         if p.instr_id not in episodes:
-            raise NavcotError(
-                f"{where(predictions, p.lineno, 'instr_id')}: unknown instr_id {p.instr_id!r} for {config.dataset} {config.split}"
-            )
-    missing = sorted(set(episodes) - {p.instr_id for p in preds})
-    if missing and not config.allow_missing:
+            raise NavcotError(f"{where(predictions, p.lineno, 'instr_id')}: unknown instr_id {p.instr_id!r} for {label}")
+    predicted = {p.instr_id for p in preds}
+    missing = [] if config.partial else [i for i in episodes if i not in predicted]
+    if missing:
         shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")
-        raise NavcotError(f"{predictions}: {len(missing)} of {len(episodes)} episodes have no prediction ({shown})")
+        raise NavcotError(f"{predictions}: {len(missing)} of {len(episodes)} episodes of {label} have no prediction "
+                          f"({shown}); --partial scores only those the file holds")
 
     rows, scores = [], []
     for p in preds:
         ep = episodes[p.instr_id]
         g = graphs[ep.scan]
-        pred_idx = check_prediction(p, ep, graphs, predictions, config.allow_teleport)
+        pred_idx = check_prediction(p, ep, graphs, predictions, config.allow_teleport, collapse=config.collapse_turns)
         ref_idx = [g.ix(v) for v in ep.path]
         goals = [g.ix(v) for v in ep.goals] if ep.goals else None
         s = score_episode(g.distances, pred_idx, ref_idx, goals=goals, spl_convention=config.spl_convention)
@@ -146,7 +192,10 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
             v = getattr(s, k)
             row[k] = v if k in ("tl", "ne") else 100.0 * v
         rows.append(row)
-    return summarize(scores), rows
+    summary = summarize(scores)
+    if config.partial:
+        summary.update(of=len(episodes), scored=label)
+    return summary, rows
 
 
 def run_score(predictions: Path, data_dir: Path, config: ScoreConfig, per_episode: Path | None = None) -> dict:

@@ -1,8 +1,12 @@
-"""The shortest-path oracle: an agent that walks the shortest path to the goal.
+"""The oracle agents: walk the shortest path to the goal, or follow the annotated path.
 
-Writes the standard R2R submission format. With `turns=True` it also logs a
-turn in place before each move (the viewpoint repeats with the old heading),
-the way simulator logs look, to exercise the scorer's collapsing.
+Both write the standard R2R submission format. The shortest-path oracle (the
+default) goes from the start to the nearest goal (REVERIE has several goals; on
+R4R, whose paths join two R2R paths, it skips the detour, so its nDTW is about
+63 by design). `follow_reference=True` walks the annotated path itself, so every
+metric is perfect on every dataset: the end-to-end check for R4R and RxR.
+With `turns=True` each move is preceded by a turn in place (the viewpoint
+repeats with the new heading), the way simulator logs look.
 """
 
 from __future__ import annotations
@@ -22,18 +26,25 @@ class OracleConfig:
     dataset: str = "r2r"
     split: str = "val_unseen"
     turns: bool = False
+    follow_reference: bool = False  # the annotated path instead of the shortest path to the nearest goal
+    version: str | None = None  # REVERIE v1/v2
+    r4r_file: Path | None = None  # an R4R file instead of R4R/R4R_{split}.json
 
 
 def oracle_predictions(data_dir: Path, config: OracleConfig = OracleConfig()) -> list[dict]:
     graphs = NavGraphs.from_data_dir(data_dir)
     out = []
-    for ep in load_episodes(data_dir, config.dataset, config.split):
+    episodes = load_episodes(data_dir, config.dataset, config.split, version=config.version, file=config.r4r_file)
+    for ep in episodes:
         if not ep.has_ground_truth and not ep.goals:
             raise NavcotError(f"{config.dataset} {config.split} has no goals: the oracle needs ground-truth paths")
         g = graphs[ep.scan]
         start = ep.path[0]
-        goal = min(ep.goal_viewpoints, key=lambda v: g.distance(start, v))  # nearest goal (REVERIE has several)
-        path = g.shortest_path(start, goal)
+        if config.follow_reference:
+            path = list(ep.path)
+        else:
+            goal = min(ep.goal_viewpoints, key=lambda v: g.distance(start, v))  # nearest goal (REVERIE has several)
+            path = g.shortest_path(start, goal)
         heading = ep.heading
         traj = [[start, heading, 0.0]]
         for a, b in zip(path[:-1], path[1:]):

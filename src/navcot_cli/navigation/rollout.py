@@ -379,7 +379,7 @@ def score_subset(data_dir: Path, cfg: RolloutConfig, predictions: Path, full: bo
     """The scorer's summary; for a subset (--limit/--shard) over those episodes only."""
     from ..evaluation.scorer import ScoreConfig, score_predictions
 
-    score_cfg = ScoreConfig(dataset=cfg.dataset, split=cfg.split, allow_missing=not full)
+    score_cfg = ScoreConfig(dataset=cfg.dataset, split=cfg.split, partial=not full)
     summary, _ = score_predictions(predictions, data_dir, score_cfg)
     return summary
 

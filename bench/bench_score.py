@@ -1,12 +1,13 @@
 """`navcot score` vs a plain networkx script on all 2,349 R2R val_unseen episodes.
 
 Both start from the shell (interpreter start, imports, graph loading and all
-metrics included) and score the simulator's shortest-path agent log. The naive
-side is what the HAMT/DUET evaluation does: networkx graphs of the split's
-scans, all-pairs Dijkstra per scan, then per-episode TL/NE/OSR/SR/SPL/nDTW/
-SDTW/CLS in plain Python. Prints best-of-N wall times side by side, their
-ratio, whether the numbers agree, and whether the scorer's import pulls in
-torch or transformers (it must not).
+metrics included) and score the simulator's shortest-path agent log, turns in
+place included (a repeated viewpoint is one more DTW row, as in HAMT). The
+naive side is what the HAMT/DUET evaluation does: networkx graphs of the
+split's scans, all-pairs Dijkstra per scan, then per-episode TL/NE/OSR/SR/SPL/
+nDTW/SDTW/CLS in plain Python. Prints best-of-N wall times side by side, their
+ratio (target <= 1.0), whether the numbers agree, and whether the scorer's
+import pulls in torch, transformers or scipy (it must not).
 
     python bench/bench_score.py [--data-dir ../shared/data] [--repeats 5]
 """
@@ -47,8 +48,7 @@ def naive(data_dir: Path, preds_file: Path, split: str) -> dict:
     for item in json.load(open(preds_file)):
         scan, ref = gt[item["instr_id"]]
         d = dist[scan]
-        path = [s[0] for s in item["trajectory"]]
-        path = [v for i, v in enumerate(path) if i == 0 or v != path[i - 1]]
+        path = [s[0] for s in item["trajectory"]]  # as logged: HAMT's eval_metrics does not collapse turns
         tl = sum(d[a][b] for a, b in zip(path[:-1], path[1:]))
         ref_len = sum(d[a][b] for a, b in zip(ref[:-1], ref[1:]))
         ne = d[path[-1]][ref[-1]]
@@ -106,14 +106,15 @@ def main() -> None:
     imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli, navcot_cli.evaluation.scorer"],
                          capture_output=True, text=True).stderr
     heavy = sorted({ln.split("|")[-1].strip().split(".")[0] for ln in imp.splitlines()
-                    if ln.split("|")[-1].strip().split(".")[0] in ("torch", "transformers")})
+                    if ln.split("|")[-1].strip().split(".")[0] in ("torch", "transformers", "scipy")})
 
     print(f"{'':24}{'navcot score':>14}{'networkx script':>18}")
     print(f"{'best wall time (s)':24}{min(ours_t):>14.3f}{min(naive_t):>18.3f}")
     print(f"{'median wall time (s)':24}{sorted(ours_t)[len(ours_t) // 2]:>14.3f}{sorted(naive_t)[len(naive_t) // 2]:>18.3f}")
-    print(f"ratio ours / naive (best): {min(ours_t) / min(naive_t):.2f}x   (must be <= 1.5x)")
+    print(f"ratio ours / naive (best): {min(ours_t) / min(naive_t):.2f}x   (target <= 1.0x)")
+    print(f"ratio ours / naive (median): {sorted(ours_t)[len(ours_t) // 2] / sorted(naive_t)[len(naive_t) // 2]:.2f}x")
     print(f"episodes: {a['episodes']}   metrics agree: {agree}   SR {a['sr']:.1f} SPL {a['spl']:.1f} nDTW {a['ndtw']:.2f}")
-    print(f"torch/transformers imported by the CLI + scorer: {heavy or 'none'}")
+    print(f"torch/transformers/scipy imported by the CLI + scorer: {heavy or 'none'}")
 
 
 if __name__ == "__main__":

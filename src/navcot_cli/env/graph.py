@@ -3,11 +3,13 @@
 Nodes are the included viewpoints; an edge joins two included viewpoints when
 either lists the other as `unobstructed` (the simulator's and networkx's
 undirected reading); its weight is the 3-D distance between the camera
-positions (pose[3], pose[7], pose[11]). All-pairs shortest distances and
-predecessors come from one scipy Dijkstra call per scan, on first use, and
-stay cached: the largest scan has 348 viewpoints, so the cache for all 90
-scans is about 20 MB (dense float64 distances + int32 predecessors over 1.7 M
-cells) and takes about 0.4 s to build (plus 0.2 s to read the JSON).
+positions (pose[3], pose[7], pose[11]). All-pairs shortest distances come
+from a numpy Floyd-Warshall per scan on first use (one vectorised (N, N)
+update per viewpoint: 0.03 s for the 11 val_unseen scans, 0.5 s for all 90,
+and no scipy import, which alone costs 0.3 s); the predecessors that
+`shortest_path` follows come from one scipy Dijkstra call per scan, only when a
+path is asked for. Both stay cached: the largest scan has 348 viewpoints, so
+all 90 scans take about 20 MB (float64 distances + int32 predecessors).
 """
 
 from __future__ import annotations
@@ -45,34 +47,41 @@ class ScanGraph:
         return viewpoint in self.index
 
     # --- all-pairs shortest paths (computed once per scan) ---------------
+    def _edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rows, cols, 3-D lengths) of every directed edge."""
+        rows = np.array([i for i, nbrs in enumerate(self.neighbors) for _ in nbrs], dtype=np.intp)
+        cols = np.array([j for nbrs in self.neighbors for j in nbrs], dtype=np.intp)
+        return rows, cols, np.linalg.norm(self.positions[rows] - self.positions[cols], axis=1)
+
     @cached_property
-    def _apsp(self) -> tuple[np.ndarray, np.ndarray]:
+    def distances(self) -> np.ndarray:
+        """(N, N) shortest-path distances in metres (inf if disconnected)."""
+        n = len(self.ids)
+        rows, cols, w = self._edges()
+        dist = np.full((n, n), np.inf)
+        dist[rows, cols] = w
+        np.fill_diagonal(dist, 0.0)
+        for k in range(n):  # Floyd-Warshall: paths through viewpoint k
+            np.minimum(dist, dist[:, k, None] + dist[None, k, :], out=dist)
+        return dist
+
+    @cached_property
+    def _predecessors(self) -> np.ndarray:
         from scipy.sparse import csr_matrix
         from scipy.sparse.csgraph import dijkstra
 
         n = len(self.ids)
-        rows, cols, w = [], [], []
-        for i, nbrs in enumerate(self.neighbors):
-            for j in nbrs:
-                rows.append(i)
-                cols.append(j)
-                w.append(float(np.linalg.norm(self.positions[i] - self.positions[j])))
-        adj = csr_matrix((w, (rows, cols)), shape=(n, n))
-        dist, pred = dijkstra(adj, directed=False, return_predecessors=True)
-        return dist, pred.astype(np.int32)
-
-    @property
-    def distances(self) -> np.ndarray:
-        """(N, N) shortest-path distances in metres (inf if disconnected)."""
-        return self._apsp[0]
+        rows, cols, w = self._edges()
+        _, pred = dijkstra(csr_matrix((w, (rows, cols)), shape=(n, n)), directed=False, return_predecessors=True)
+        return pred.astype(np.int32)
 
     def distance(self, a: str, b: str) -> float:
-        return float(self._apsp[0][self.ix(a), self.ix(b)])
+        return float(self.distances[self.ix(a), self.ix(b)])
 
     def shortest_path(self, a: str, b: str) -> list[str]:
         """Viewpoints from a to b inclusive, along the shortest path."""
         ia, ib = self.ix(a), self.ix(b)
-        dist, pred = self._apsp
+        dist, pred = self.distances, self._predecessors
         if not np.isfinite(dist[ia, ib]):
             raise NavcotError(f"no path from {a} to {b} in scan {self.scan}")
         out = [ib]
@@ -104,18 +113,17 @@ def load_scan_graph(path: Path, scan: str) -> ScanGraph:
     except json.JSONDecodeError as e:
         raise NavcotError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
     keep = [i for i, item in enumerate(data) if item.get("included")]
-    new = {old: k for k, old in enumerate(keep)}
     ids = [data[i]["image_id"] for i in keep]
     pos = np.array([[data[i]["pose"][3], data[i]["pose"][7], data[i]["pose"][11]] for i in keep], dtype=np.float64)
     heights = np.array([data[i].get("height", 0.0) for i in keep], dtype=np.float64)
-    nbr_sets: list[set[int]] = [set() for _ in keep]
-    for i in keep:
-        for j, conn in enumerate(data[i]["unobstructed"]):
-            if conn and j in new and j != i:
-                nbr_sets[new[i]].add(new[j])
-                nbr_sets[new[j]].add(new[i])  # undirected, as networkx.Graph reads it
+    try:
+        unob = np.array([data[i]["unobstructed"] for i in keep], dtype=bool)[:, keep]  # (N, N) among included
+    except (ValueError, IndexError):
+        raise NavcotError(f"{path}: field 'unobstructed' must list {len(data)} booleans in every entry") from None
+    adj = unob | unob.T  # undirected, as networkx.Graph reads it
+    np.fill_diagonal(adj, False)
     # Keep neighbours in file order: the simulator iterates them that way.
-    neighbors = [sorted(s) for s in nbr_sets]
+    neighbors = [np.flatnonzero(row).tolist() for row in adj]
     return ScanGraph(scan=scan, ids=ids, positions=pos, neighbors=neighbors, heights=heights)
 
 

@@ -146,6 +146,80 @@ def score_episode(
     )
 
 
+def score_batch(
+    dist,
+    predictions: Sequence[Sequence[int]],
+    references: Sequence[Sequence[int]],
+    goals: Sequence[Sequence[int] | None] | None = None,
+    spl_convention: str = "hamt",
+    threshold: float = SUCCESS_M,
+) -> list[EpisodeScores]:
+    """`score_episode` for many episodes of one scan at once, as numpy arrays (the same numbers:
+    tests/test_metrics.py checks them against it). Paths are padded to the longest, and masks
+    keep the padding out of every sum and minimum; the DTW recurrence runs once per table cell
+    over all episodes together instead of once per cell per episode."""
+    if spl_convention not in SPL_CONVENTIONS:
+        raise ValueError(f"spl_convention must be one of {SPL_CONVENTIONS}")
+    n = len(predictions)
+    if n == 0:
+        return []
+    dist = np.asarray(dist)
+    plen = np.array([len(p) for p in predictions])  # (E,)
+    rlen = np.array([len(r) for r in references])
+    P, R = int(plen.max()), int(rlen.max())
+    pred = np.zeros((n, P), dtype=np.intp)  # (E, P), padded with node 0
+    ref = np.zeros((n, R), dtype=np.intp)
+    for e, (p, r) in enumerate(zip(predictions, references)):
+        pred[e, : len(p)] = p
+        ref[e, : len(r)] = r
+    prow = np.arange(P)[None, :] < plen[:, None]  # (E, P): a real prediction step
+    rcol = np.arange(R)[None, :] < rlen[:, None]
+    rows = np.arange(n)
+    cost = dist[pred[:, :, None], ref[:, None, :]]  # (E, P, R) graph distances
+
+    tl = (dist[pred[:, :-1], pred[:, 1:]] * prow[:, 1:]).sum(axis=1)
+    ref_len = (dist[ref[:, :-1], ref[:, 1:]] * rcol[:, 1:]).sum(axis=1)
+    ne = cost[rows, plen - 1, rlen - 1]
+    to_end = np.where(prow, cost[rows, :, rlen - 1], np.inf)  # (E, P) each step's distance to the end
+    sr, osr = ne < threshold, to_end.min(axis=1) < threshold
+    if goals is not None:
+        for e, gl in enumerate(goals):
+            if gl:
+                gs = set(gl)
+                sr[e] = int(pred[e, plen[e] - 1]) in gs
+                osr[e] = any(int(v) in gs for v in pred[e, : plen[e]])
+    if spl_convention == "hamt":
+        spl = sr * ref_len / np.maximum(np.maximum(tl, ref_len), 0.01)
+    else:
+        sp = dist[ref[:, 0], ref[rows, rlen - 1]]
+        top = np.maximum(tl, sp)
+        spl = np.where(top > 0, sr * sp / np.where(top > 0, top, 1.0), sr)
+
+    # DTW: the (P+1, R+1) DP matrix one row at a time, for all episodes together.
+    prev = np.full((n, R + 1), np.inf)
+    prev[:, 0] = 0.0
+    total = np.empty(n)
+    for i in range(P):
+        cur = np.full((n, R + 1), np.inf)
+        for j in range(1, R + 1):
+            cur[:, j] = cost[:, i, j - 1] + np.minimum(np.minimum(prev[:, j], cur[:, j - 1]), prev[:, j - 1])
+        ends = plen == i + 1
+        total[ends] = cur[ends, rlen[ends]]
+        prev = cur
+    nd = np.exp(-total / (threshold * rlen))
+
+    nearest = np.where(prow[:, :, None], cost, np.inf).min(axis=1)  # (E, R) each reference node's nearest step
+    coverage = (np.exp(-nearest / threshold) * rcol).sum(axis=1) / rlen
+    expected = coverage * ref_len
+    denom = expected + np.abs(expected - tl)
+    cl = coverage * np.where(denom > 0, expected / np.where(denom > 0, denom, 1.0), 1.0)
+    return [
+        EpisodeScores(tl=float(tl[e]), ne=float(ne[e]), osr=float(osr[e]), sr=float(sr[e]), spl=float(spl[e]),
+                      cls=float(cl[e]), ndtw=float(nd[e]), sdtw=float(sr[e] * nd[e]))
+        for e in range(n)
+    ]
+
+
 def summarize(per_episode: list[EpisodeScores]) -> dict:
     """Means over episodes: TL and NE in metres, everything else in percent."""
     n = len(per_episode)

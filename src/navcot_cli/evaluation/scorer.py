@@ -28,7 +28,7 @@ from ..datasets.episodes import Episode
 from ..env.graph import NavGraphs
 from ..errors import NavcotError, where
 from ..jsonl import read_json_or_jsonl, write_jsonl
-from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_episode, summarize
+from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_batch, summarize
 
 
 @dataclass(frozen=True)
@@ -63,25 +63,26 @@ def collapse_turns(viewpoints: list[str]) -> list[str]:
 _NUMBER = (float, int)  # exact types: JSON numbers decode to these (and bool is excluded)
 
 
-def _steps_to_viewpoints(traj, loc: str) -> list[str]:
-    """Flatten any accepted trajectory form into the visited viewpoints."""
+def _steps_to_viewpoints(traj) -> list[str]:
+    """Flatten any accepted trajectory form into the visited viewpoints (ValueError says what is wrong)."""
     if not isinstance(traj, list):
-        raise NavcotError(f"{loc}: trajectory must be a list, got {type(traj).__name__}")
+        raise ValueError(f"trajectory must be a list, got {type(traj).__name__}")
     if not traj:
-        raise NavcotError(f"{loc}: trajectory is empty (it must at least contain the start viewpoint)")
+        raise ValueError("trajectory is empty (it must at least contain the start viewpoint)")
     out: list[str] = []
     for k, step in enumerate(traj):
-        if type(step) is str:  # plain viewpoint list
+        kind = type(step)
+        if kind is list and len(step) == 3 and type(step[0]) is str and type(step[1]) in _NUMBER \
+                and type(step[2]) in _NUMBER:
+            out.append(step[0])  # [viewpoint, heading, elevation]: the common case, checked first
+        elif kind is str:  # plain viewpoint list
             out.append(step)
-        elif type(step) in (list, tuple) and step and type(step[0]) is str:
-            if len(step) == 3 and type(step[1]) in _NUMBER and type(step[2]) in _NUMBER:
-                out.append(step[0])  # [viewpoint, heading, elevation]: the common case, checked first
-            elif all(type(x) is str for x in step):  # per-step viewpoint list (DUET)
-                out.extend(step)
-            else:
-                raise NavcotError(f"{loc}: step {k} must be [viewpoint, heading, elevation] or a list of viewpoints")
+        elif kind in (list, tuple) and step and all(type(x) is str for x in step):  # per-step viewpoint list (DUET)
+            out.extend(step)
+        elif kind in (list, tuple) and step and type(step[0]) is str:
+            raise ValueError(f"step {k} must be [viewpoint, heading, elevation] or a list of viewpoints")
         else:
-            raise NavcotError(f"{loc}: step {k} is not a viewpoint id, [viewpoint, heading, elevation] or viewpoint list")
+            raise ValueError(f"step {k} is not a viewpoint id, [viewpoint, heading, elevation] or viewpoint list")
     return out
 
 
@@ -104,8 +105,11 @@ def load_predictions(path: Path) -> list[Prediction]:
                 f"{where(path, lineno, 'instr_id')}: duplicate instr_id {instr_id!r} (first at line {first_line[instr_id]})"
             )
         first_line[instr_id] = lineno
-        loc = f"{where(path, lineno, 'trajectory')} (instr_id {instr_id})"
-        preds.append(Prediction(lineno, instr_id, _steps_to_viewpoints(rec["trajectory"], loc)))
+        try:
+            viewpoints = _steps_to_viewpoints(rec["trajectory"])
+        except ValueError as e:
+            raise NavcotError(f"{where(path, lineno, 'trajectory')} (instr_id {instr_id}): {e}") from None
+        preds.append(Prediction(lineno, instr_id, viewpoints))
     return preds
 
 
@@ -114,18 +118,18 @@ def check_prediction(pred: Prediction, ep: Episode, graphs: NavGraphs, path: Pat
     """The trajectory's viewpoint indices (turns in place kept unless `collapse`), after checking
     its viewpoints, its start and (unless allowed) its moves."""
     g = graphs[ep.scan]
-    loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
-    idx = []
-    for vp in (pred.viewpoints if collapse else pred.logged):
-        i = g.index.get(vp) if isinstance(vp, str) else None
-        if i is None:
-            raise NavcotError(f"{loc}: unknown viewpoint {vp!r} in scan {ep.scan}")
-        idx.append(i)
-    if pred.logged[0] != ep.path[0]:
-        raise NavcotError(f"{loc}: starts at {pred.logged[0]}, but the episode starts at {ep.path[0]}")
+    viewpoints = pred.viewpoints if collapse else pred.logged
+    idx = [g.index.get(vp) for vp in viewpoints]
+    if None in idx or viewpoints[0] != ep.path[0]:
+        loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
+        if None in idx:
+            raise NavcotError(f"{loc}: unknown viewpoint {viewpoints[idx.index(None)]!r} in scan {ep.scan}")
+        raise NavcotError(f"{loc}: starts at {viewpoints[0]}, but the episode starts at {ep.path[0]}")
     if not allow_teleport:
+        nbrs = g.neighbors
         for a, b in zip(idx[:-1], idx[1:]):
-            if a != b and b not in g.neighbors[a]:
+            if a != b and b not in nbrs[a]:
+                loc = f"{where(path, pred.lineno, 'trajectory')} (instr_id {pred.instr_id})"
                 raise NavcotError(
                     f"{loc}: moves from {g.ids[a]} to {g.ids[b]}, which are not adjacent (use --allow-teleport to accept)"
                 )
@@ -178,15 +182,24 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
         raise NavcotError(f"{predictions}: {len(missing)} of {len(episodes)} episodes of {label} have no prediction "
                           f"({shown}); --partial scores only those the file holds")
 
-    rows, scores = [], []
-    for p in preds:
+    # Check every trajectory first, then score each scan's episodes in one batch.
+    by_scan: dict[str, list[int]] = {}
+    pred_idx, ref_idx, goal_idx = [], [], []
+    for k, p in enumerate(preds):
         ep = episodes[p.instr_id]
         g = graphs[ep.scan]
-        pred_idx = check_prediction(p, ep, graphs, predictions, config.allow_teleport, collapse=config.collapse_turns)
-        ref_idx = [g.ix(v) for v in ep.path]
-        goals = [g.ix(v) for v in ep.goals] if ep.goals else None
-        s = score_episode(g.distances, pred_idx, ref_idx, goals=goals, spl_convention=config.spl_convention)
-        scores.append(s)
+        pred_idx.append(check_prediction(p, ep, graphs, predictions, config.allow_teleport, collapse=config.collapse_turns))
+        ref_idx.append([g.ix(v) for v in ep.path])
+        goal_idx.append([g.ix(v) for v in ep.goals] if ep.goals else None)
+        by_scan.setdefault(ep.scan, []).append(k)
+    scores: list = [None] * len(preds)
+    for scan, ks in by_scan.items():
+        batch = score_batch(graphs[scan].distances, [pred_idx[k] for k in ks], [ref_idx[k] for k in ks],
+                            [goal_idx[k] for k in ks], spl_convention=config.spl_convention)
+        for k, s in zip(ks, batch):
+            scores[k] = s
+    rows = []
+    for p, s in zip(preds, scores):
         row = {"instr_id": p.instr_id}
         for k in METRIC_KEYS:
             v = getattr(s, k)

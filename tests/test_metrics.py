@@ -97,6 +97,13 @@ def test_goal_viewpoints_need_arrival_not_proximity():
     assert (at.sr, at.spl, at.ne) == (1.0, 1.0, 0.0)
 
 
+def test_reverie_ne_is_to_the_annotated_end_not_the_nearest_goal():
+    # Stopping at goal 1 succeeds, but NE is measured to the annotated end (3): 4 m, not 0.
+    s = score_episode(LINE_D, [0, 1], [0, 1, 2, 3], goals=[1, 3])
+    assert (s.sr, s.osr, s.ne) == (1.0, 1.0, 4.0)
+    assert s.spl == pytest.approx(1.0)  # 6 m reference over max(TL 2, 6)
+
+
 def test_summary_in_percent():
     a = score_episode(LINE_D, [0, 1, 2], [0, 1, 2])
     b = score_episode(LINE_D, [0, 1, 2, 3, 4], [0, 1, 2])
@@ -129,3 +136,99 @@ def test_matches_networkx_reference_on_a_real_scan(graphs):
         s = score_episode(g.distances, [g.ix(v) for v in pred], [g.ix(v) for v in ref])
         assert s.ndtw == pytest.approx(np.exp(-m[-1, -1] / (3 * len(ref))))
         assert s.ne == pytest.approx(sd[pred[-1]][ref[-1]])
+
+
+# --- turns in place: one DTW row per logged viewpoint (HAMT, google-research r4r) -----------
+def textbook_dtw_table(cost):
+    """The (P+1, R+1) DP matrix of r4r/dtw.py and HAMT cal_dtw, written out from the recurrence."""
+    P, R = len(cost), len(cost[0])
+    m = [[math.inf] * (R + 1) for _ in range(P + 1)]
+    m[0][0] = 0.0
+    for i in range(1, P + 1):
+        for j in range(1, R + 1):
+            m[i][j] = cost[i - 1][j - 1] + min(m[i - 1][j], m[i][j - 1], m[i - 1][j - 1])
+    return m
+
+
+INF = math.inf
+# On the r4r grid: reference a=(0,0) b=(1,0) c=(2,0); the agent detours through y=1 and
+# turns in place once at (0,1) and once at (2,1), both off the reference.
+TURN_REF = [(0, 0), (1, 0), (2, 0)]
+TURN_PRED = [(0, 0), (0, 1), (0, 1), (1, 1), (2, 1), (2, 1), (2, 0)]
+# Local costs (Manhattan distance to a, b, c) per logged viewpoint:
+#   (0,0) 0 1 2 | (0,1) 1 2 3 | (0,1) 1 2 3 | (1,1) 2 1 2 | (2,1) 3 2 1 | (2,1) 3 2 1 | (2,0) 2 1 0
+TURN_TABLE = [  # worked by hand, row by row: m[i][j] = cost + min(up, left, diagonal)
+    [0, INF, INF, INF],
+    [INF, 0, 1, 3],  # (0,0)
+    [INF, 1, 2, 4],  # (0,1)
+    [INF, 2, 3, 5],  # (0,1) again: 1 + 1, 2 + min(2, 2, 1), 3 + min(4, 3, 2)
+    [INF, 4, 3, 5],  # (1,1)
+    [INF, 7, 5, 4],  # (2,1)
+    [INF, 10, 7, 5],  # (2,1) again: 3 + 7, 2 + min(5, 10, 7), 1 + min(4, 7, 5)
+    [INF, 12, 8, 5],  # (2,0): DTW 5
+]
+COLLAPSED_TABLE = [  # the same walk with the repeats dropped
+    [0, INF, INF, INF],
+    [INF, 0, 1, 3],  # (0,0)
+    [INF, 1, 2, 4],  # (0,1)
+    [INF, 3, 2, 4],  # (1,1)
+    [INF, 6, 4, 3],  # (2,1)
+    [INF, 8, 5, 3],  # (2,0): DTW 3
+]
+
+
+def _cost(pred, ref):
+    return [[GRID_D[GIX[p], GIX[r]] for r in ref] for p in pred]
+
+
+def test_turns_in_place_are_dtw_rows_hand_worked():
+    collapsed = [v for i, v in enumerate(TURN_PRED) if i == 0 or v != TURN_PRED[i - 1]]
+    assert textbook_dtw_table(_cost(TURN_PRED, TURN_REF)) == TURN_TABLE
+    assert textbook_dtw_table(_cost(collapsed, TURN_REF)) == COLLAPSED_TABLE
+    logged = score_episode(GRID_D, g(TURN_PRED), g(TURN_REF))
+    short = score_episode(GRID_D, g(collapsed), g(TURN_REF))
+    assert dtw(GRID_D, g(TURN_PRED), g(TURN_REF)) == 5.0 and dtw(GRID_D, g(collapsed), g(TURN_REF)) == 3.0
+    assert logged.ndtw == pytest.approx(math.exp(-5 / 9)) and logged.sdtw == logged.ndtw  # success: ends at c
+    assert short.ndtw == pytest.approx(math.exp(-3 / 9))
+    # Every other metric is the same either way: the repeats add d(v, v) = 0 to every length,
+    # and minima over the visited set do not see them.
+    for k in ("tl", "ne", "osr", "sr", "spl", "cls"):
+        assert getattr(logged, k) == pytest.approx(getattr(short, k)), k
+    assert logged.tl == 4.0 and logged.spl == pytest.approx(2 / 4)
+    pc = (1 + math.exp(-1 / 3) + 1) / 3  # b's nearest visited viewpoint is 1 away
+    assert logged.cls == pytest.approx(pc * (2 * pc) / (2 * pc + abs(2 * pc - 4)))
+
+
+def test_a_turn_on_the_reference_costs_nothing():
+    # Turning at a reference viewpoint aligns with it: cost 0, nDTW unchanged.
+    ref = [0, 1, 2]
+    assert dtw(LINE_D, [0, 0, 1, 1, 1, 2], ref) == dtw(LINE_D, [0, 1, 2], ref) == 0.0
+    # Turning at the one viewpoint past the goal costs its distance to the goal once more.
+    assert dtw(LINE_D, [0, 1, 2, 3, 3], ref) == 2.0 + 2.0
+
+
+def _random_episodes(rng, n, dist, goals=False):
+    out = []
+    for _ in range(n):
+        ref = [int(x) for x in rng.integers(0, len(dist), rng.integers(1, 7))]
+        pred = [ref[0]] + [int(x) for x in rng.integers(0, len(dist), rng.integers(0, 9))]
+        pred = [v for v in pred for _ in range(int(rng.integers(1, 3)))]  # some turns in place
+        gl = sorted({ref[-1], int(rng.integers(0, len(dist)))}) if goals and rng.random() < 0.7 else None
+        out.append((pred, ref, gl))
+    return out
+
+
+@pytest.mark.parametrize("convention", ["hamt", "anderson"])
+def test_batch_scores_equal_per_episode_scores(convention):
+    from navcot_cli.evaluation.metrics import score_batch
+
+    rng = np.random.default_rng(1)
+    for dist in (GRID_D, LINE_D):
+        eps = _random_episodes(rng, 200, dist, goals=True)
+        batch = score_batch(dist, [p for p, _, _ in eps], [r for _, r, _ in eps], [gl for _, _, gl in eps],
+                            spl_convention=convention)
+        for (p, r, gl), b in zip(eps, batch):
+            s = score_episode(dist, p, r, goals=gl, spl_convention=convention)
+            for k, v in s.as_dict().items():
+                assert getattr(b, k) == pytest.approx(v, abs=1e-12), (k, p, r, gl)
+    assert score_batch(LINE_D, [], []) == []

@@ -234,3 +234,162 @@ def test_partial_scores_only_the_predicted_episodes(data_dir, tmp_path):
     assert summary["episodes"] == len(rows) == len(preds[::7])
     for k in ("tl", "ne"):
         assert abs(summary[k] - sum(r[k] for r in rows) / len(rows)) < 1e-9
+
+
+# --- turn conventions, --partial, --subset ------------------------------------------------
+def test_turns_count_unless_collapsed(data_dir, tmp_path, navcot):
+    """The oracle with a turn before every move: the turns at viewpoints off the (not quite
+    shortest) reference cost DTW, as in HAMT; --collapse-turns gives the collapsed numbers."""
+    turns = tmp_path / "turns.json"
+    assert navcot("data", "oracle", "--split", "val_unseen", "--turns", "--out", turns, "--data-dir", data_dir).returncode == 0
+    args = ("--split", "val_unseen", "--data-dir", data_dir, "--json")
+    logged = json.loads(navcot("score", turns, *args).stdout)
+    collapsed = json.loads(navcot("score", turns, *args, "--collapse-turns").stdout)
+    assert logged["ndtw"] < collapsed["ndtw"] < 100.0
+    for k in ("tl", "ne", "osr", "sr", "spl", "cls"):
+        assert logged[k] == pytest.approx(collapsed[k], abs=1e-9)
+    r = navcot("score", turns, "--split", "val_unseen", "--data-dir", data_dir, "--collapse-turns")
+    assert "turns collapsed" in r.stdout
+
+
+def test_partial_says_how_much_of_the_split(data_dir, oracle_file, tmp_path, navcot):
+    preds = json.loads(oracle_file.read_text())[:20]  # what `rollout --limit 20` writes
+    f = tmp_path / "first20.json"
+    f.write_text(json.dumps(preds))
+    one_line_error(navcot("score", f, "--split", "val_unseen", "--data-dir", data_dir), "2329 of 2349", "--partial")
+    out = json.loads(navcot("score", f, "--split", "val_unseen", "--data-dir", data_dir, "--partial", "--json").stdout)
+    assert (out["episodes"], out["of"], out["scored"], out["sr"]) == (20, 2349, "r2r val_unseen", 100.0)
+    r = navcot("score", f, "--split", "val_unseen", "--data-dir", data_dir, "--partial")
+    assert r.returncode == 0 and "20 of 2349 episodes" in r.stdout
+
+
+def _reference_walks(episodes):
+    return [{"instr_id": e.instr_id, "trajectory": [[v, 0.0, 0.0] for v in e.path]} for e in episodes]
+
+
+def test_mapgpt72_subset_by_name(data_dir, tmp_path, navcot):
+    from navcot_cli.datasets import load_episodes
+
+    spec = json.loads((data_dir / "notes" / "mapgpt_72_scenes_path_ids.json").read_text())
+    ids = [i for p in spec["paths"] for i in p["instr_ids"]]
+    assert len(ids) == 216 and len({p["scan"] for p in spec["paths"]}) == 72
+    eps = {e.instr_id: e for split in ("train", "val_unseen") for e in load_episodes(data_dir, "r2r", split)}
+    f = tmp_path / "mapgpt.json"
+    f.write_text(json.dumps(_reference_walks([eps[i] for i in ids])))
+    out = json.loads(navcot("score", f, "--subset", "mapgpt72", "--data-dir", data_dir, "--json").stdout)
+    assert (out["episodes"], out["sr"], out["ndtw"], out["ne"]) == (216, 100.0, 100.0, 0.0)
+    # The subset is exactly those 216: one missing is an error, one more is unknown.
+    f.write_text(json.dumps(_reference_walks([eps[i] for i in ids[1:]])))
+    one_line_error(navcot("score", f, "--subset", "mapgpt72", "--data-dir", data_dir), "1 of 216", "mapgpt72", ids[0])
+    out = json.loads(navcot("score", f, "--subset", "mapgpt72", "--data-dir", data_dir, "--partial", "--json").stdout)
+    assert (out["episodes"], out["of"]) == (215, 216)
+    other = next(i for i in eps if i not in set(ids))
+    f.write_text(json.dumps(_reference_walks([eps[i] for i in ids] + [eps[other]])))
+    one_line_error(navcot("score", f, "--subset", "mapgpt72", "--data-dir", data_dir), f"unknown instr_id '{other}'")
+    # --split narrows it to the 11 val_unseen scenes.
+    unseen = [i for p in spec["paths"] if p["r2r_split"] == "val_unseen" for i in p["instr_ids"]]
+    f.write_text(json.dumps(_reference_walks([eps[i] for i in unseen])))
+    out = json.loads(navcot("score", f, "--subset", "mapgpt72", "--split", "val_unseen", "--data-dir", data_dir, "--json").stdout)
+    assert out["episodes"] == len(unseen) == 33
+    one_line_error(navcot("score", f, "--subset", "nosuch", "--data-dir", data_dir), "unknown subset 'nosuch'", "mapgpt72")
+    one_line_error(navcot("score", f, "--subset", "mapgpt72", "--dataset", "rxr", "--data-dir", data_dir), "r2r subset")
+    one_line_error(navcot("score", f, "--data-dir", data_dir), "--split", "--subset")
+    # A plain id list file works too (here: the val_unseen part).
+    ids_file = tmp_path / "mine.json"
+    ids_file.write_text(json.dumps(unseen))
+    out = json.loads(navcot("score", f, "--subset", ids_file, "--split", "val_unseen", "--data-dir", data_dir, "--json").stdout)
+    assert out["episodes"] == 33
+
+
+# --- REVERIE, R4R, RxR end to end ---------------------------------------------------------
+def test_reverie_ne_to_the_annotated_end(data_dir, tmp_path, navcot):
+    """DUET: success and OSR by goal viewpoints; NE (R2R's definition) to the annotated end, so the
+    shortest-path oracle, which stops at the nearest goal, has NE > 0 where that is elsewhere."""
+    from navcot_cli.datasets import load_episodes
+
+    args = ("--dataset", "reverie", "--split", "val_seen", "--version", "v1", "--data-dir", data_dir)
+    sp, ref = tmp_path / "sp.json", tmp_path / "ref.json"
+    assert navcot("data", "oracle", *args, "--out", sp).returncode == 0
+    assert navcot("data", "oracle", *args, "--follow-reference", "--out", ref).returncode == 0
+    per = tmp_path / "per.jsonl"
+    out = json.loads(navcot("score", sp, *args, "--json", "--per-episode", per).stdout)
+    rows = [json.loads(x) for x in per.read_text().splitlines()]
+    eps = {e.instr_id: e for e in load_episodes(data_dir, "reverie", "val_seen", version="v1")}
+    elsewhere = [r for r in rows if r["ne"] > 0]
+    preds = {p["instr_id"]: p["trajectory"][-1][0] for p in json.loads(sp.read_text())}
+    assert {r["instr_id"] for r in elsewhere} == {i for i, vp in preds.items() if vp != eps[i].path[-1]}
+    assert 0 < len(elsewhere) < len(rows) and (out["sr"], out["osr"], out["spl"]) == (100.0, 100.0, 100.0)
+    out = json.loads(navcot("score", ref, *args, "--json").stdout)
+    assert (out["ne"], out["sr"], out["ndtw"], out["episodes"]) == (0.0, 100.0, 100.0, 1423)
+    # v2 is the default and a visible option; the old split spelling says what to use instead.
+    assert "--version" in navcot("score", "--help").stdout
+    one_line_error(navcot("score", ref, "--dataset", "reverie", "--split", "v1/val_seen", "--data-dir", data_dir),
+                   "--version v1")
+
+
+def test_r4r_follow_reference_and_r4r_file(data_dir, tmp_path, navcot):
+    r4r = tmp_path / "R4R_val_seen.json"
+    assert navcot("data", "make-r4r", "--split", "val_seen", "--out", r4r, "--data-dir", data_dir).returncode == 0
+    sp, ref = tmp_path / "sp.json", tmp_path / "ref.json"
+    args = ("--dataset", "r4r", "--split", "val_seen", "--r4r", r4r, "--data-dir", data_dir)
+    assert navcot("data", "oracle", *args, "--out", sp).returncode == 0
+    assert navcot("data", "oracle", *args, "--follow-reference", "--out", ref).returncode == 0
+    short = json.loads(navcot("score", sp, *args, "--json").stdout)
+    full = json.loads(navcot("score", ref, *args, "--json").stdout)
+    assert (full["ndtw"], full["cls"], full["sr"], full["episodes"]) == (100.0, 100.0, 100.0, 1035)
+    assert short["sr"] == 100.0 and 60 < short["ndtw"] < 66  # R4R paths are not shortest paths by design
+    # Without --r4r the split is generated in memory: the same episodes.
+    assert json.loads(navcot("score", ref, "--dataset", "r4r", "--split", "val_seen", "--data-dir", data_dir, "--json").stdout) == full
+    # A file under the data folder, R4R/R4R_{split}.json, is read instead of generating.
+    d = tmp_path / "data"
+    (d / "R4R").mkdir(parents=True)
+    (d / "connectivity").symlink_to(data_dir / "connectivity")
+    entries = json.loads(r4r.read_text())
+    (d / "R4R" / "R4R_val_seen.json").write_text(json.dumps(entries[:10]))
+    n = sum(len(e["instructions"]) for e in entries[:10])
+    assert navcot("data", "oracle", "--dataset", "r4r", "--split", "val_seen", "--follow-reference", "--out",
+                  tmp_path / "ten.json", "--data-dir", d).returncode == 0
+    assert len(json.loads((tmp_path / "ten.json").read_text())) == n
+    one_line_error(navcot("score", ref, *args[:4], "--r4r", tmp_path / "absent.json", "--data-dir", data_dir),
+                   "R4R file not found", "absent.json")
+    one_line_error(navcot("score", ref, "--split", "val_seen", "--r4r", r4r, "--data-dir", data_dir), "--dataset r4r")
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+
+    out = tmp_path_factory.mktemp("synth")
+    make_synthetic_world(out, seed=0)
+    return out
+
+
+def test_rxr_end_to_end_on_the_synthetic_world(synth, tmp_path, navcot):
+    """`data synthetic` writes RxR guide files; English lines only are episodes; a rollout of them scores."""
+    from navcot_cli.datasets import load_episodes
+    from navcot_cli.jsonl import read_jsonl
+    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.navigation.rollout import RolloutConfig, run_rollout
+
+    raw = [r for _, r in read_jsonl(synth / "RxR" / "rxr_val_unseen_guide.jsonl.gz")]
+    eps = load_episodes(synth, "rxr", "val_unseen")
+    assert {r["language"] for r in raw} >= {"en-US", "en-IN"} and {r["language"] for r in raw} & {"hi-IN", "te-IN"}
+    assert len(eps) == sum(r["language"] in ("en-US", "en-IN") for r in raw) < len(raw)
+    out = tmp_path / "rxr.json"
+    res = run_rollout(synth, out, RolloutConfig(dataset="rxr", split="val_unseen", max_steps=3, max_new_tokens=8,
+                                                batch_size=4, quiet=True), FakeBackend())
+    scored = json.loads(navcot("score", out, "--dataset", "rxr", "--split", "val_unseen", "--data-dir", synth, "--json").stdout)
+    assert scored["episodes"] == len(eps) == res.episodes
+    assert {k: scored[k] for k in res.scores} == pytest.approx(res.scores)
+    ref, sp = tmp_path / "ref.json", tmp_path / "sp.json"
+    args = ("--dataset", "rxr", "--split", "val_unseen", "--data-dir", synth)
+    assert navcot("data", "oracle", *args, "--follow-reference", "--turns", "--out", ref).returncode == 0
+    assert navcot("data", "oracle", *args, "--out", sp).returncode == 0
+    full = json.loads(navcot("score", ref, *args, "--json").stdout)
+    assert (full["ndtw"], full["sr"], full["spl"], full["cls"]) == (100.0, 100.0, 100.0, 100.0)
+    assert json.loads(navcot("score", sp, *args, "--json").stdout)["ndtw"] < 100.0  # RxR walks are not shortest
+    # A non-English instruction is not an RxR episode here.
+    hindi = next(r for r in raw if not r["language"].startswith("en"))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(json.loads(ref.read_text()) + [{"instr_id": str(hindi["instruction_id"]), "trajectory": [hindi["path"][0]]}]))
+    one_line_error(navcot("score", bad, *args), f"unknown instr_id '{hindi['instruction_id']}'")

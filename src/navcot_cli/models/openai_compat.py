@@ -2,7 +2,10 @@
 
 Standard library only (urllib). `/completions` by default, or `/chat/completions`
 with chat=True (one user message per prompt); temperature 0. The key comes from
-`api_key` or $OPENAI_API_KEY (servers that need none accept any value).
+`api_key` or $OPENAI_API_KEY (servers that need none accept any value). Every
+byte a server sends back, answers and error bodies alike, has the key removed
+before anything reads it, so a server that echoes it (a 401 "incorrect API key
+sk-...") cannot put it on stderr, in an output or in a cache.
 """
 
 from __future__ import annotations
@@ -17,8 +20,17 @@ from ..errors import NavcotError
 from .base import LETTER_TOKEN, Generation, finish_text
 
 
+MIN_SECRET = 6  # shorter "keys" (EMPTY, x) are placeholders for servers that need none: not scrubbed
+
+
+def scrub(text: str, key: str | None) -> str:
+    """`text` with every occurrence of the key replaced."""
+    return text.replace(key, "[API key removed]") if key and len(key) >= MIN_SECRET else text
+
+
 def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120.0, retries: int = 3) -> dict:
-    """POST a JSON body, retrying server errors (5xx, 429) and unreachable servers; client errors fail at once."""
+    """POST a JSON body, retrying server errors (5xx, 429) and unreachable servers; client errors fail at once.
+    What comes back is scrubbed of the key before it is parsed or quoted."""
     headers = {"Content-Type": "application/json"}
     if key:
         headers["Authorization"] = f"Bearer {key}"
@@ -27,10 +39,14 @@ def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120
     for attempt in range(retries):
         try:
             with urllib.request.urlopen(req, timeout=timeout) as r:
-                return json.loads(r.read())
+                raw = scrub(r.read().decode("utf-8", errors="replace"), key)
+            try:
+                return json.loads(raw)
+            except json.JSONDecodeError:
+                raise NavcotError(f"{url}: the server's answer is not JSON: {raw[:200]!r}") from None
         except urllib.error.HTTPError as e:
             if e.code < 500 and e.code != 429:  # a client error will not fix itself
-                detail = e.read().decode(errors="replace")[:200]
+                detail = scrub(e.read().decode(errors="replace"), key)[:200]  # scrub first: a cut key is still a leak
                 raise NavcotError(f"{url}: HTTP {e.code}: {detail}") from None
             last = f"HTTP {e.code}"
         except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as e:

@@ -1,0 +1,77 @@
+"""A server that echoes the API key, in a 401 and in an answer: the key appears nowhere."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import pytest
+
+KEY = "sk-test-0123456789abcdefSECRET"
+
+
+class _Echo(BaseHTTPRequestHandler):
+    status = 401
+
+    def log_message(self, *a):
+        pass
+
+    def do_POST(self):
+        self.rfile.read(int(self.headers["Content-Length"]))
+        key = self.headers.get("Authorization", "").removeprefix("Bearer ")
+        if type(self).status == 401:  # what OpenAI answers to a wrong key, with the key quoted
+            body = {"error": {"message": f"Incorrect API key provided: {key}. You can find your API key at ...",
+                              "type": "invalid_request_error", "code": "invalid_api_key"}}
+        else:  # a (misbehaving) server whose answer contains the key
+            body = {"choices": [{"message": {"role": "assistant", "content": f"kitchen, {key}, stairs"}}]}
+        data = json.dumps(body).encode()
+        self.send_response(type(self).status)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+
+@pytest.fixture()
+def server():
+    srv = ThreadingHTTPServer(("127.0.0.1", 0), _Echo)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{srv.server_address[1]}/v1"
+    srv.shutdown()
+
+
+def _everything_written(folder):
+    return b"".join(p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file())
+
+
+@pytest.mark.parametrize("status", [401, 200])
+def test_the_key_appears_nowhere(server, synth_world, tmp_path, status):
+    _Echo.status = status
+    out = tmp_path / "run" / "landmarks.jsonl"
+    out.parent.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"} | {"OPENAI_API_KEY": KEY}
+    r = subprocess.run([sys.executable, "-m", "navcot_cli", "extract-landmarks", "--backend", "openai", "--base-url",
+                        server, "--model", "gpt-x", "--split", "val_unseen", "--limit", "2", "--data-dir",
+                        str(synth_world), "--out", str(out), "--quiet", "--json"],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert KEY.lower() not in (r.stdout + r.stderr).lower()
+    assert KEY.lower().encode() not in _everything_written(tmp_path).lower()  # outputs, caches, run cards
+    if status == 401:
+        assert r.returncode == 1 and "HTTP 401" in r.stderr and "[API key removed]" in r.stderr, r.stderr
+        assert "Traceback" not in r.stderr
+    else:
+        assert r.returncode == 0, r.stderr
+        assert "[api key removed]" in out.read_text().lower()  # the stage lowercases landmarks
+
+
+@pytest.fixture(scope="module")
+def synth_world(tmp_path_factory):
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+
+    d = tmp_path_factory.mktemp("world")
+    make_synthetic_world(d, seed=1)
+    return d

@@ -10,6 +10,8 @@ ratio (target <= 1.0), whether the numbers agree, and whether the scorer's
 import pulls in torch, transformers or scipy (it must not).
 
     python bench/bench_score.py [--data-dir ../shared/data] [--repeats 5]
+
+It scores with this checkout's sources (PYTHONPATH=src), whatever is installed.
 """
 
 from __future__ import annotations
@@ -74,25 +76,37 @@ def naive(data_dir: Path, preds_file: Path, split: str) -> dict:
     return out
 
 
+SRC = Path(__file__).resolve().parents[1] / "src"
+ENV = {**os.environ, "PYTHONPATH": os.pathsep.join([str(SRC), *filter(None, [os.environ.get("PYTHONPATH")])])}
+
+
 def timed(cmd: list[str]) -> tuple[float, str]:
     t = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    r = subprocess.run(cmd, capture_output=True, text=True, check=True, env=ENV)
     return time.perf_counter() - t, r.stdout
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--data-dir", type=Path, default=Path(os.environ.get("NAVCOT_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")))
+    ap.add_argument("--data-dir", type=Path, default=None, help="default: $NAVCOT_DATA, else ../shared/data")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--naive", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.data_dir is None:
+        sys.path.insert(0, str(SRC))
+        from navcot_cli.datadir import find_data_dir
+
+        args.data_dir = find_data_dir(SRC.parent, need=("connectivity", "R2R"))
+        if args.data_dir is None:
+            sys.exit("no data folder: set --data-dir or $NAVCOT_DATA")
     preds = args.data_dir / "R2R" / "agents" / "val_unseen_shortest_agent.json"
     if args.naive:
         print(json.dumps(naive(args.data_dir, preds, "val_unseen")))
         return
 
-    navcot = Path(sys.executable).with_name("navcot")
-    ours_cmd = [str(navcot), "score", str(preds), "--split", "val_unseen", "--data-dir", str(args.data_dir), "--json"]
+    # What the `navcot` console script runs, on this checkout's sources.
+    ours_cmd = [sys.executable, "-c", "from navcot_cli.cli import main; main()", "score", str(preds), "--split",
+                "val_unseen", "--data-dir", str(args.data_dir), "--json"]
     naive_cmd = [sys.executable, __file__, "--naive", "--data-dir", str(args.data_dir)]
     ours_t, naive_t = [], []
     for _ in range(args.repeats):  # interleaved so machine load hits both alike
@@ -104,7 +118,7 @@ def main() -> None:
     agree = all(math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-9) for k in b)
 
     imp = subprocess.run([sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli, navcot_cli.evaluation.scorer"],
-                         capture_output=True, text=True).stderr
+                         capture_output=True, text=True, env=ENV).stderr
     heavy = sorted({ln.split("|")[-1].strip().split(".")[0] for ln in imp.splitlines()
                     if ln.split("|")[-1].strip().split(".")[0] in ("torch", "transformers", "scipy")})
 

@@ -18,7 +18,7 @@ Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
 ReverieVersion = Annotated[
     Optional[Literal["v1", "v2"]],
-    typer.Option("--version", help="REVERIE only: v1 (the original release, the counts HAMT/DUET report) or v2 "
+    typer.Option("--version", help="REVERIE only: v1 (the original release, the REVERIE paper's counts) or v2 "
                  "(revised, has train). Default v2.", show_default=False),
 ]
 R4RFile = Annotated[

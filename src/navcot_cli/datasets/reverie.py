@@ -8,8 +8,8 @@ BBox file `{scan}_{vp}.json` lists objId with a non-empty `visible_pos`
 extracted, and its object -> viewpoints index is cached per process.
 
 Versions (`version=`, the CLI's `--version`): v1 is the original release (val_seen
-1,423 / val_unseen 3,521 / test 6,292 instructions, the counts HAMT and DUET report
-on; no train split here), v2 the revised one (train 10,290, val_seen 1,384,
+1,423 / val_unseen 3,521 / test 6,292 instructions, the counts of the REVERIE
+paper; no train split here), v2 the revised one (train 10,290, val_seen 1,384,
 val_unseen 3,433, test 6,144); the default is v2.
 """
 

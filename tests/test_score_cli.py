@@ -393,3 +393,33 @@ def test_rxr_end_to_end_on_the_synthetic_world(synth, tmp_path, navcot):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(json.loads(ref.read_text()) + [{"instr_id": str(hindi["instruction_id"]), "trajectory": [hindi["path"][0]]}]))
     one_line_error(navcot("score", bad, *args), f"unknown instr_id '{hindi['instruction_id']}'")
+
+
+def test_bad_subset_files(tiny, tmp_path, navcot):
+    d, entries, good = tiny
+    preds = tmp_path / "p.json"
+    preds.write_text(json.dumps(good))
+    cases = {
+        "dir": (None, ["subset file not found"]),
+        "bad.json": ("{not json", ["bad.json:1", "not valid JSON"]),
+        "num.json": ("[1.5]", ["num.json:1", "expected an instr_id"]),
+        "obj.json": ('{"paths": [{"r2r_split": "tiny", "instr_ids": 7}]}', ["obj.json:1", "instr_ids"]),
+        "nosplit.json": ('{"paths": [{"instr_ids": []}]}', ["field 'r2r_split' is missing"]),
+        "twice.json": (json.dumps([good[0]["instr_id"]] * 2), ["listed twice"]),
+        "other.json": (json.dumps(["1_0"]), ["'1_0'", "is not in r2r tiny"]),
+    }
+    for name, (text, needles) in cases.items():
+        f = tmp_path / name
+        if text is None:
+            f.mkdir()
+        else:
+            f.write_text(text)
+        one_line_error(navcot("score", preds, "--subset", f, "--split", "tiny", "--data-dir", d), *needles)
+    f = tmp_path / "ok.json"
+    f.write_text(json.dumps([good[1]["instr_id"]]))
+    one = tmp_path / "one.json"
+    one.write_text(json.dumps(good[1:]))
+    out = json.loads(navcot("score", one, "--subset", f, "--split", "tiny", "--data-dir", d, "--json").stdout)
+    assert out["episodes"] == 1
+    # the full file holds an episode outside the subset: unknown there
+    one_line_error(navcot("score", preds, "--subset", f, "--split", "tiny", "--data-dir", d), "unknown instr_id", "r2r ok")

@@ -54,6 +54,8 @@ def _subset_file(data_dir: Path, name: str) -> tuple[str, str | None, Path]:
         path = Path(name)
         if path.suffix != ".json" and not path.exists():
             raise NavcotError(f"unknown subset {name!r} (choose from {', '.join(SUBSETS)}, or give a .json file)")
+        if not path.is_file():
+            raise NavcotError(f"subset file not found: {path}")
         return path.stem, None, path
     for rel in known.files:
         if (Path(data_dir) / rel).is_file():
@@ -82,6 +84,8 @@ def load_subset(data_dir: Path, name: str, dataset: str, split: str | None = Non
             for f in ("r2r_split", "instr_ids"):
                 if f not in p:
                     raise NavcotError(f"{where(path, i, f)} is missing (paths entry {i})")
+            if not isinstance(p["instr_ids"], list) or not isinstance(p["r2r_split"], str):
+                raise NavcotError(f"{where(path, i, 'instr_ids')}: expected a list of instr_ids and a split name")
             if split is not None and p["r2r_split"] != split:
                 continue  # --split narrows a multi-split subset to one split
             by_split.setdefault(str(p["r2r_split"]), []).extend(str(x) for x in p["instr_ids"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import math
 import random
 import sys
@@ -178,9 +179,24 @@ def test_resume_gives_the_unbroken_run(assets, monkeypatch):
         ft.finetune(_cfg(d, base, "broken", **kw))
     monkeypatch.setattr(ft, "_save_checkpoint", real_save)
     assert not (d / "broken" / "run_card.json").exists()
-    with pytest.raises(NavcotError, match="different run .*lr"):
-        ft.finetune(_cfg(d, base, "broken", resume=True, lr=5e-4, **kw))
-    resumed = ft.finetune(_cfg(d, base, "broken", resume=True, **kw))
+    # a resume under other settings is refused, naming the setting; data and model count by content
+    from dataclasses import replace
+
+    lines = (d / "train.jsonl").read_text().splitlines(keepends=True)
+    (d / "train_edited.jsonl").write_text("".join(lines[:-1]))  # one record fewer
+    (d / "train_copy.jsonl").write_text("".join(lines))  # same bytes, another path
+    other_base = d / "base_edited"
+    shutil.copytree(base, other_base)
+    (other_base / "config.json").write_text((base / "config.json").read_text().replace("}", ', "x_edited": 1}', 1))
+    resume = _cfg(d, base, "broken", resume=True, **kw)
+    for change, name in ((dict(lr=5e-4), "lr"), (dict(seed=1), "seed"), (dict(train=str(d / "train_edited.jsonl")), "train"),
+                         (dict(model=str(other_base)), "model"), (dict(max_length=300), "max_length"),
+                         (dict(method=MethodConfig(method="lora", lora_dropout=0.0)), "method")):
+        with pytest.raises(NavcotError, match=rf"other settings \(fingerprint\): {name} is .* now, was "):
+            ft.finetune(replace(resume, **change))
+    assert not (d / "broken" / "run_card.json").exists()
+    resumed = ft.finetune(replace(resume, train=str(d / "train_copy.jsonl")))
+    assert resumed["settings"]["train"] == ft._resume_key(resume)["train"] and resumed["fingerprint"]
     assert resumed["training"]["resumed_from"] == 2
     assert [h["loss"] for h in resumed["history"]] == [h["loss"] for h in whole["history"]]
     from safetensors.torch import load_file

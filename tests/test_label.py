@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from PIL import Image
 
 from navcot_cli.errors import NavcotError
+from navcot_cli.fingerprint import card_path
 from navcot_cli.labelling import label as lab
 from navcot_cli.labelling.label import LabelConfig, expert_steps, label_imagination
 
@@ -112,6 +114,7 @@ def test_text_mode_langnav_resume_equals_full_and_rerun_loads_nothing(data_dir, 
     lines = full.read_text().splitlines(keepends=True)
     part = tmp_path / "part.jsonl"
     part.write_text("".join(lines[:9]) + lines[9][:25])  # killed mid-line
+    shutil.copy(card_path(full), card_path(part))  # ... leaving its run card
     s = label_imagination(data_dir, lm, part, cfg)
     assert s["steps_written"] == len(lines) - 9
     assert part.read_text() == full.read_text()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from navcot_cli.fingerprint import card_path
 from navcot_cli.errors import NavcotError
 from navcot_cli.models.fake import FakeBackend
 from navcot_cli.labelling.landmarks import (
@@ -73,6 +74,7 @@ def test_offline_stage_end_to_end_and_resume_after_interrupt(data_dir, tmp_path)
     part = tmp_path / "part.jsonl"
     text = full.read_text().splitlines(keepends=True)
     part.write_text("".join(text[:17]) + text[17][:10])
+    shutil.copy(card_path(full), card_path(part))  # a killed run leaves its run card
     s2 = extract_landmarks(data_dir, part, cfg)
     assert s2["resumed"] == 17 and s2["written"] == 23
     assert part.read_text() == full.read_text()
@@ -117,9 +119,14 @@ def test_tiny_llama_end_to_end_then_cache_hit_loads_no_model(data_dir, tmp_path)
     cache = tmp_path / "cache.jsonl"
     s1 = extract_landmarks(data_dir, tmp_path / "a.jsonl", cfg, cache_path=cache)
     assert s1["written"] == 4 and s1["model_calls"] == 4
-    shutil.rmtree(model)  # any model load now would fail
-    (model).mkdir()
-    s2 = extract_landmarks(data_dir, tmp_path / "b.jsonl", cfg, cache_path=cache)
+    import navcot_cli.models as models
+
+    real = models.get_backend
+    models.get_backend = lambda *a, **k: (_ for _ in ()).throw(AssertionError("a model was loaded"))
+    try:
+        s2 = extract_landmarks(data_dir, tmp_path / "b.jsonl", cfg, cache_path=cache)
+    finally:
+        models.get_backend = real
     assert s2["model_calls"] == 0
     assert (tmp_path / "a.jsonl").read_text() == (tmp_path / "b.jsonl").read_text()
 

@@ -144,7 +144,7 @@ class _Kill(Exception):
 
 def test_kill_halfway_then_rerun_equals_unbroken(world, backend, tmp_path):
     class Counting:
-        name = backend.name
+        name, settings = backend.name, backend.settings
         calls = 0
 
         def generate(self, *a, **kw):
@@ -158,7 +158,7 @@ def test_kill_halfway_then_rerun_equals_unbroken(world, backend, tmp_path):
     assert Counting.calls >= 2
 
     class Dying:
-        name = backend.name
+        name, settings = backend.name, backend.settings
 
         def __init__(self, after):
             self.left = after

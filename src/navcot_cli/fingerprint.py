@@ -168,6 +168,12 @@ def backend_settings(name: str, kwargs: dict) -> dict:
     return out
 
 
+def settings_of(backend) -> dict:
+    """A ready backend's settings (`backend.settings`, set by every backend class), or its name."""
+    s = getattr(backend, "settings", None)
+    return dict(s) if isinstance(s, dict) else {"backend": getattr(backend, "name", type(backend).__name__)}
+
+
 def digest(settings: dict) -> str:
     """A short stable hash of a settings dict (for records that carry their run's fingerprint)."""
     blob = json.dumps(settings, sort_keys=True, ensure_ascii=False, default=str)

@@ -10,7 +10,7 @@ import typer
 
 from . import app
 from .tables import print_fields
-from .options import DataDir, Dataset, Json, Quiet, Split
+from .options import DataDir, Dataset, Json, Overwrite, Quiet, Split
 
 Out = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists).")]
 Device = Annotated[str, typer.Option("--device", help="torch device: cpu, cuda, cuda:1 ...")]
@@ -40,6 +40,7 @@ def caption_cmd(
     batch_size: BatchSize = 16,
     device: Device = "cpu",
     data_dir: DataDir = None,
+    overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: Json = False,
 ):
@@ -55,7 +56,7 @@ def caption_cmd(
     cfg = CaptionConfig(
         layout=layout, scans=tuple(s for s in (scans or "").split(",") if s), only_candidate_views=only_candidate_views,
         dataset=dataset, splits=tuple(s for s in split.split(",") if s), prompt=prompt, max_new_tokens=max_new_tokens,
-        batch_size=batch_size, device=device, quiet=quiet,
+        batch_size=batch_size, device=device, quiet=quiet, overwrite=overwrite,
     )
     need_data = only_candidate_views or layout == "skybox" or bool(split)
     stats = caption_views(images, model, out, cfg, data_dir=resolve_data_dir(data_dir) if need_data else data_dir)
@@ -76,6 +77,7 @@ def landmarks_cmd(
     device: Device = "cpu",
     limit: Limit = None,
     data_dir: DataDir = None,
+    overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: Json = False,
 ):
@@ -93,6 +95,7 @@ def landmarks_cmd(
         model_path=model if backend == "hf" else None, base_url=base_url,
         model_name=model if backend == "openai" and model else "gpt-3.5-turbo",
         device=device, batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit, quiet=quiet,
+        overwrite=overwrite,
     )
     stats = extract_landmarks(resolve_data_dir(data_dir), out, cfg, cache_path=cache)
     _show("extract-landmarks", stats, as_json)
@@ -114,6 +117,7 @@ def label_cmd(
     device: Device = "cpu",
     limit: Limit = None,
     data_dir: DataDir = None,
+    overwrite: Overwrite = False,
     quiet: Quiet = False,
     as_json: Json = False,
 ):
@@ -129,6 +133,7 @@ def label_cmd(
     cfg = LabelConfig(
         dataset=dataset, split=split, mode=mode, captions=captions, model_path=model, clip=clip, clip_arch=clip_arch,
         images=images, image_layout=layout, batch_size=batch_size, device=device, limit=limit, quiet=quiet,
+        overwrite=overwrite,
     )
     stats = label_imagination(resolve_data_dir(data_dir), landmarks, out, cfg)
     dist = label_distribution(out, top=10)

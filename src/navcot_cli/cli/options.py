@@ -26,3 +26,6 @@ R4RFile = Annotated[
     typer.Option("--r4r", help="R4R only: read this R4R file (as `navcot data make-r4r` writes it) instead of "
                  "R4R/R4R_{split}.json under the data folder (generated in memory when that is absent too)."),
 ]
+Overwrite = Annotated[bool, typer.Option(
+    "--overwrite", help="Start the output again. Without it a rerun resumes, and refuses an output made with "
+                        "other settings (it names the first that differs; the settings are in OUT.run.json).")]

@@ -11,7 +11,7 @@ import typer
 
 from . import app, data_app
 from .tables import print_metrics
-from .options import DataDir, Dataset, Json, Quiet, Seed, Split
+from .options import DataDir, Dataset, Json, Overwrite, Quiet, Seed, Split
 
 from ..errors import NavcotError
 
@@ -54,6 +54,7 @@ def rollout(
     lookahead: Annotated[int, typer.Option("--lookahead", help="Draft tokens (prompt lookup) the model checks per decoding step (transformers backend); 0: one token a step. Same answers either way.")] = 8,
     sim_model: Annotated[Optional[Path], typer.Option("--sim-model", help="llm-clip: sentence-embedding model folder (default: the installed MiniLM).")] = None,
     seed: Seed = 0,
+    overwrite: Overwrite = False,
     json_out: Json = False,
     quiet: Quiet = False,
 ) -> None:
@@ -76,7 +77,7 @@ def rollout(
     torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
     cfg = RolloutConfig(split=split, dataset=dataset, mode=mode, template=template, captions=captions, style=style,
                         history=history, batch_size=batch_size, max_new_tokens=max_new_tokens, max_steps=max_steps,
-                        shard=_shard(shard), limit=limit, quiet=quiet,
+                        shard=_shard(shard), limit=limit, quiet=quiet, overwrite=overwrite,
                         sim_model=str(sim_model) if sim_model else None)
     cfg.resolved()  # check options before loading a model
     be = make_rollout_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, threads=threads,

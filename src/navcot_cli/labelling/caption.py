@@ -45,6 +45,7 @@ class CaptionConfig:
     device: str = "cpu"
     size: tuple[int, int] = (640, 480)  # skybox renders (width, height): the simulator's camera
     quiet: bool = False
+    overwrite: bool = False  # start the output again instead of resuming
 
 
 def scan_poses(data_dir: Path, scan: str) -> dict[str, np.ndarray]:
@@ -168,6 +169,17 @@ class BlipCaptioner:
         return [" ".join(t.split()) for t in self.tok.batch_decode(ids, skip_special_tokens=True)]
 
 
+def caption_settings(cfg: CaptionConfig, images_root: Path, model_path: Path) -> dict:
+    """What decides the captions: the model (by content), the images, the views chosen and the decoding.
+    (Not --batch-size or --quiet.)"""
+    from .. import fingerprint as fp
+
+    return {"stage": "caption", "model": fp.model_ref(model_path), "images": str(Path(images_root).resolve()),
+            "layout": cfg.layout, "scans": list(cfg.scans), "only_candidate_views": cfg.only_candidate_views,
+            "dataset": cfg.dataset, "splits": list(cfg.splits), "prompt": cfg.prompt,
+            "max_new_tokens": cfg.max_new_tokens, "size": list(cfg.size), "device": cfg.device}
+
+
 def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: CaptionConfig,
                   data_dir: Path | None = None) -> dict:
     """Caption every selected view into `out_path` (resumable). Returns counts."""
@@ -184,10 +196,11 @@ def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: Capt
         items = sorted(candidate_views(data_dir, scans))
     else:
         items = [(s, vp, v) for s in scans for vp in images.viewpoints(s) for v in range(36)]
-    writer = ResumableWriter(out_path, key_fn=lambda r: (r["scan"], r["viewpoint"], r["view"]))
+    writer = ResumableWriter(out_path, key_fn=lambda r: (r["scan"], r["viewpoint"], r["view"]),
+                             settings=caption_settings(cfg, images_root, model_path), overwrite=cfg.overwrite)
     todo = [k for k in items if k not in writer.done]
     stats = {"views": len(items), "resumed": len(items) - len(todo), "written": 0, "model_loaded": False}
-    try:
+    with writer:
         if todo:
             captioner = BlipCaptioner(model_path, cfg.device)
             stats["model_loaded"] = True
@@ -199,6 +212,4 @@ def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: Capt
                         writer.write({"scan": scan, "viewpoint": vp, "view": view, "caption": cap})
                         stats["written"] += 1
                     advance(len(batch))
-    finally:
-        writer.close()
     return stats

@@ -49,6 +49,7 @@ class LabelConfig:
     chunk: int = 512  # episodes per embedding round
     limit: int | None = None
     quiet: bool = False
+    overwrite: bool = False  # start the output again instead of resuming
 
 
 def expert_steps(graph, episode) -> list[tuple[str, int | None]]:
@@ -125,6 +126,26 @@ class _Scorer:
         return {lm: round(float(self.text_vecs[lm] @ v), 4) for lm in landmarks}
 
 
+def label_settings(cfg: LabelConfig, episodes: list, landmarks_path: Path, data_dir: Path) -> dict:
+    """What decides the labels: the split's episodes, the landmarks file, the embedder (by content)
+    and what it embeds. (Not --limit, --batch-size, --chunk or --quiet.)"""
+    from .. import fingerprint as fp
+
+    s = {"stage": "label-imagination", "dataset": cfg.dataset, "split": cfg.split,
+         "episodes": fp.records_hash(episodes), "landmarks": fp.content_hash(landmarks_path), "mode": cfg.mode}
+    if cfg.mode == "text":
+        from ..models.embedders import default_sentence_model
+        from ..text.captions import caption_source_path
+
+        s.update(captions=cfg.captions, captions_content=fp.content_hash(caption_source_path(cfg.captions, data_dir)),
+                 model=fp.model_ref(cfg.model_path or default_sentence_model()))
+    else:
+        s.update(model=fp.model_ref(cfg.model_path), clip=cfg.clip, clip_arch=cfg.clip_arch,
+                 images=str(Path(cfg.images).resolve()) if cfg.images else None, image_layout=cfg.image_layout)
+    s.update(device=cfg.device)
+    return s
+
+
 def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg: LabelConfig) -> dict:
     """Write one label line per (instr_id, step) of `cfg.dataset/cfg.split`; resume if `out_path` exists."""
     from ..datasets import load_episodes
@@ -132,14 +153,21 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
 
     data_dir = Path(data_dir)
     lm_of = read_landmarks(Path(landmarks_path))
-    episodes = [e for e in load_episodes(data_dir, cfg.dataset, cfg.split) if e.has_ground_truth]
+    all_episodes = load_episodes(data_dir, cfg.dataset, cfg.split)
+    episodes = [e for e in all_episodes if e.has_ground_truth]
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]
     missing = [e.instr_id for e in episodes if e.instr_id not in lm_of]
     if missing:
         raise NavcotError(f"{landmarks_path}: no landmarks for {len(missing)} instructions (first: {missing[0]})")
+    if cfg.mode not in ("text", "image"):
+        raise NavcotError(f"unknown label mode {cfg.mode!r} (text or image)")
+    if cfg.mode == "image" and (not cfg.images or not cfg.model_path):
+        raise NavcotError("image mode needs --images DIR and --model (a CLIP folder or checkpoint)")
+    settings = label_settings(cfg, all_episodes, Path(landmarks_path), data_dir)
     graphs = NavGraphs.from_data_dir(data_dir)
-    writer = ResumableWriter(out_path, key_fn=lambda r: (r["instr_id"], r["step"]))
+    writer = ResumableWriter(out_path, key_fn=lambda r: (r["instr_id"], r["step"]), settings=settings,
+                             overwrite=cfg.overwrite)
     todo = [e for e in episodes if any((e.instr_id, t) not in writer.done for t in range(len(e.path)))]
     stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "steps_written": 0,
              "model_loaded": False}
@@ -148,7 +176,7 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
         from transformers.utils import logging as hf_logging
 
         hf_logging.disable_progress_bar()
-    try:
+    with writer:
         with progress(len(todo), f"labels {cfg.split} ({cfg.mode})", cfg.quiet) as advance:
             for i in range(0, len(todo), cfg.chunk):
                 chunk = todo[i : i + cfg.chunk]
@@ -171,8 +199,6 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
                         writer.write(rec)
                         stats["steps_written"] += 1
                     advance()
-    finally:
-        writer.close()
     stats["model_loaded"] = scorer.model is not None
     return stats
 

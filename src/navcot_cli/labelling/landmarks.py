@@ -98,6 +98,7 @@ class LandmarkConfig:
     max_new_tokens: int = 64
     limit: int | None = None  # first N episodes only
     quiet: bool = False
+    overwrite: bool = False  # start the output (and the answer cache) again instead of resuming
 
 
 def _singular(w: str) -> str:
@@ -194,25 +195,51 @@ def parse_landmarks(text: str) -> list[str]:
     return out
 
 
-def _make_backend(cfg: LandmarkConfig, cache_path: Path):
-    from ..models import get_backend
-    from ..models.cache import CachingBackend
-
+def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
+    """The registry arguments of cfg's backend and its cache name (checked, nothing loaded)."""
     if cfg.backend == "hf":
         if not cfg.model_path:
             raise NavcotError("--backend hf needs --model PATH (a local transformers model folder)")
         kw = dict(model_path=cfg.model_path, device=cfg.device, batch_size=cfg.batch_size)
-        name = f"hf:{Path(cfg.model_path).resolve()}"
-    elif cfg.backend == "openai":
+        return kw, f"hf:{Path(cfg.model_path).resolve()}"
+    if cfg.backend == "openai":
         if not cfg.base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
         kw = dict(base_url=cfg.base_url, model=cfg.model_name, chat=True)
-        name = f"openai:{cfg.base_url.rstrip('/')}:{cfg.model_name}:chat"
-    elif cfg.backend == "fake":
-        kw, name = {}, "fake"
+        return kw, f"openai:{cfg.base_url.rstrip('/')}:{cfg.model_name}:chat"
+    if cfg.backend == "fake":
+        return {}, "fake"
+    raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")
+
+
+def _make_backend(cfg: LandmarkConfig, cache_path: Path):
+    from ..fingerprint import backend_settings
+    from ..models import get_backend
+    from ..models.cache import CachingBackend
+
+    kw, name = _backend_args(cfg)
+    return CachingBackend(lambda: get_backend(cfg.backend, **kw), name=name, cache_path=cache_path,
+                          settings=backend_settings(cfg.backend, kw), overwrite=cfg.overwrite)
+
+
+def landmark_settings(cfg: LandmarkConfig, episodes: list, data_dir: Path, backend=None) -> dict:
+    """What decides the landmarks file: the split's episodes, the extractor or the model and its
+    decoding, the prompt. (Not --limit, --batch-size or --quiet: they change what is done, not how.)"""
+    from .. import fingerprint as fp
+
+    s = {"stage": "extract-landmarks", "dataset": cfg.dataset, "split": cfg.split,
+         "episodes": fp.records_hash(episodes)}
+    if backend is None and cfg.backend == "offline":
+        bbox = Path(data_dir) / "REVERIE" / "BBox.tar.gz"
+        s.update(backend="offline", extractor=OfflineExtractor.name,
+                 vocabulary=fp.content_hash(bbox) if bbox.exists() else None)
+        return s
+    if backend is not None:
+        s.update(fp.settings_of(backend))
     else:
-        raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")
-    return CachingBackend(lambda: get_backend(cfg.backend, **kw), name=name, cache_path=cache_path)
+        s.update(fp.backend_settings(cfg.backend, _backend_args(cfg)[0]))
+    s.update(max_new_tokens=cfg.max_new_tokens, prompt=fp.text_hash(PROMPT + "\0" + "\0".join(STOP)))
+    return s
 
 
 def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache_path: Path | None = None,
@@ -220,47 +247,45 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
     """Write one landmarks line per instruction of `cfg.dataset/cfg.split`; resume if `out_path` exists.
 
     `backend` overrides cfg.backend with a ready Backend (tests); `cache_path`
-    defaults to `<out_path>.cache.jsonl`. Returns counts.
+    defaults to `<out_path>.cache.jsonl`. A resume with other settings (see
+    `landmark_settings`) is refused unless cfg.overwrite. Returns counts.
     """
     from ..datasets import load_episodes
 
     episodes = load_episodes(data_dir, cfg.dataset, cfg.split)
+    settings = landmark_settings(cfg, episodes, data_dir, backend)
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]
     out_path = Path(out_path)
     cache_path = Path(cache_path) if cache_path else out_path.with_name(out_path.name + ".cache.jsonl")
-    writer = ResumableWriter(out_path, key_fn=lambda r: r["instr_id"])
-    todo = [e for e in episodes if e.instr_id not in writer.done]
-    stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "written": 0,
-             "backend": cfg.backend, "model_calls": 0}
-    if not todo:
-        writer.close()
-        return stats
-
-    offline = backend is None and cfg.backend == "offline"
-    extractor = OfflineExtractor.from_data_dir(data_dir) if offline else None
-    lm = None if offline else (backend or _make_backend(cfg, cache_path))
-    try:
-        with progress(len(todo), f"landmarks {cfg.split}", cfg.quiet) as advance:
-            step = 1 if offline else cfg.batch_size
-            for i in range(0, len(todo), step):
-                batch = todo[i : i + step]
-                if offline:
-                    lists = [extractor.extract(e.instruction) for e in batch]
-                else:
-                    prompts = [PROMPT.format(instruction=" ".join(e.instruction.split())) for e in batch]
-                    lists = [parse_landmarks(g.text) for g in lm.generate(prompts, cfg.max_new_tokens, STOP)]
-                for e, lms in zip(batch, lists):
-                    writer.write({"instr_id": e.instr_id, "instruction": e.instruction, "landmarks": lms})
-                    stats["written"] += 1
-                advance(len(batch))
-    finally:
-        writer.close()
-        if lm is not None and hasattr(lm, "close"):
-            stats["model_calls"] = getattr(lm, "misses", 0)
-            lm.close()
+    with ResumableWriter(out_path, key_fn=lambda r: r["instr_id"], settings=settings, overwrite=cfg.overwrite) as writer:
+        todo = [e for e in episodes if e.instr_id not in writer.done]
+        stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "written": 0,
+                 "backend": cfg.backend, "model_calls": 0}
+        if not todo:
+            return stats
+        offline = backend is None and cfg.backend == "offline"
+        extractor = OfflineExtractor.from_data_dir(data_dir) if offline else None
+        lm = None if offline else (backend or _make_backend(cfg, cache_path))
+        try:
+            with progress(len(todo), f"landmarks {cfg.split}", cfg.quiet) as advance:
+                step = 1 if offline else cfg.batch_size
+                for i in range(0, len(todo), step):
+                    batch = todo[i : i + step]
+                    if offline:
+                        lists = [extractor.extract(e.instruction) for e in batch]
+                    else:
+                        prompts = [PROMPT.format(instruction=" ".join(e.instruction.split())) for e in batch]
+                        lists = [parse_landmarks(g.text) for g in lm.generate(prompts, cfg.max_new_tokens, STOP)]
+                    for e, lms in zip(batch, lists):
+                        writer.write({"instr_id": e.instr_id, "instruction": e.instruction, "landmarks": lms})
+                        stats["written"] += 1
+                    advance(len(batch))
+        finally:
+            if lm is not None and hasattr(lm, "close"):
+                stats["model_calls"] = getattr(lm, "misses", 0)
+                lm.close()
     return stats
-
 
 
 def read_landmarks(path: Path) -> dict[str, list[str]]:

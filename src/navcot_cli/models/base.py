@@ -73,6 +73,56 @@ def get_backend(name: str, **kwargs) -> Backend:
     return getattr(importlib.import_module(module), cls)(**kwargs)
 
 
+class LazyBackend:
+    """A registry backend built on its first call: its `settings` (the resume fingerprint, from the
+    constructor's arguments with their defaults, as the backend itself reports them) are known
+    before any model loads, so a stage can refuse a resume without loading one."""
+
+    def __init__(self, name: str, **kwargs):
+        import inspect
+
+        from ..fingerprint import backend_settings
+
+        target = BACKENDS.get(name)
+        if target is None:
+            raise NavcotError(f"unknown backend {name!r} (choose from {', '.join(sorted(BACKENDS))})")
+        module, cls = target.split(":")
+        self._cls = getattr(importlib.import_module(module), cls)
+        bound = inspect.signature(self._cls.__init__).bind(None, **kwargs)
+        bound.apply_defaults()
+        args = dict(bound.arguments)
+        args.pop(next(iter(args)))  # self
+        canonical = next(k for k, v in BACKENDS.items() if v == target)  # "transformers" -> "hf"
+        self._kwargs, self._inner = kwargs, None
+        self.name = f"{name}(not loaded)"
+        if canonical == "fake":  # nothing to load; its settings are its own (callables are not fingerprinted)
+            self.settings = self.load().settings
+        else:
+            self.settings = backend_settings(canonical, args)
+
+    @property
+    def loaded(self) -> bool:
+        return self._inner is not None
+
+    def load(self) -> Backend:
+        if self._inner is None:
+            self._inner = self._cls(**self._kwargs)
+            self.name = self._inner.name
+        return self._inner
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]:
+        return self.load().generate(prompts, max_new_tokens, stop, letters)
+
+    def pick_letter(self, prefixes, letters) -> list[str | None]:
+        return self.load().pick_letter(prefixes, letters)
+
+    def __getattr__(self, attr):  # counters such as `truncated`, once loaded
+        inner = self.__dict__.get("_inner")
+        if inner is None or attr.startswith("_"):
+            raise AttributeError(attr)
+        return getattr(inner, attr)
+
+
 def cut_at_stop(text: str, stop: list[str] | None) -> str:
     """Truncate at the earliest stop string; the stop string itself is dropped."""
     if not stop:

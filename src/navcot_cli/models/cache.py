@@ -13,7 +13,8 @@ import json
 from pathlib import Path
 from typing import Callable
 
-from ..jsonl import ResumableWriter
+from ..errors import NavcotError, where
+from ..jsonl import ResumableWriter, read_jsonl
 from .base import Backend, Generation
 
 
@@ -24,17 +25,29 @@ def request_key(name: str, prompt: str, max_new_tokens: int, stop: list[str] | N
 
 
 class CachingBackend:
-    def __init__(self, factory: Callable[[], Backend], name: str, cache_path: str | Path):
+    """`settings` (the inner backend's fingerprint: model by content hash, dtype, device, ...)
+    go into the cache's run card `<cache>.run.json`; a cache made with other settings is refused,
+    naming the setting, unless `overwrite` starts it again. A bad line in the middle of the cache
+    is an error naming it (no paid answer is ever dropped); a torn last line is redone."""
+
+    def __init__(self, factory: Callable[[], Backend], name: str, cache_path: str | Path,
+                 settings: dict | None = None, overwrite: bool = False):
         self._factory = factory
         self._inner: Backend | None = None
         self.name = name
+        self.settings = dict(settings) if settings is not None else {"backend": name}
         self.hits = self.misses = 0
-        self._writer = ResumableWriter(cache_path, key_fn=lambda r: r["key"])
+        self._writer = ResumableWriter(cache_path, key_fn=lambda r: r["key"],
+                                       settings={"stage": "model-answer-cache", **self.settings}, overwrite=overwrite)
         self._answers: dict[str, str] = {}
-        with open(cache_path, encoding="utf-8") as f:
-            for line in f:
-                rec = json.loads(line)
+        try:
+            for lineno, rec in read_jsonl(cache_path, required=("key", "output")):
+                if not isinstance(rec["output"], str):
+                    raise NavcotError(f"{where(cache_path, lineno, 'output')} must be a string")
                 self._answers[rec["key"]] = rec["output"]
+        except BaseException:
+            self._writer.close()
+            raise
 
     @property
     def loaded(self) -> bool:

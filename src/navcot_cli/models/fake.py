@@ -22,6 +22,7 @@ class FakeBackend:
                  pick: Callable[[str, Sequence[str]], str | None] | None = None):
         self.responses = dict(responses or {})
         self.name = name
+        self.settings = {"backend": "fake", "name": name, "responses": self.responses}  # `respond`/`pick`: the test's own
         self.respond = respond
         self.pick = pick or (lambda prefix, letters: letters[0])
         self.calls: list[str] = []

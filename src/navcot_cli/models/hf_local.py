@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from ..errors import NavcotError
+from ..fingerprint import backend_settings
 from .base import ACTION_DONE, ACTION_OPEN, LETTER_TOKEN, Generation, finish_text
 
 
@@ -21,6 +22,9 @@ class TransformersBackend:
     def __init__(self, model_path: str | Path, adapter: str | Path | None = None, dtype: str = "float32",
                  device: str = "cpu", threads: int | None = None, batch_size: int | None = None,
                  prefix_cache_mb: float = 1024, block: int = 16, lookahead: int = 8):
+        # what decides the answers, for resume fingerprints: every argument (model and adapter by content
+        # hash) but those in fingerprint.NOT_DECIDING; first, while locals() holds only the arguments
+        self.settings = backend_settings("hf", {k: v for k, v in locals().items() if k != "self"})
         import torch
         from transformers import AutoModelForCausalLM, AutoTokenizer
 

@@ -17,6 +17,7 @@ import urllib.error
 import urllib.request
 
 from ..errors import NavcotError
+from ..fingerprint import backend_settings
 from .base import LETTER_TOKEN, Generation, finish_text
 
 
@@ -50,7 +51,7 @@ def post_json(url: str, body: dict, key: str | None = None, timeout: float = 120
                 raise NavcotError(f"{url}: HTTP {e.code}: {detail}") from None
             last = f"HTTP {e.code}"
         except (urllib.error.URLError, TimeoutError, ConnectionError, OSError) as e:
-            last = f"cannot reach the server: {getattr(e, 'reason', e)}"
+            last = scrub(f"cannot reach the server: {getattr(e, 'reason', e)}", key)
         time.sleep(min(2**attempt, 8) * 0.1)
     raise NavcotError(f"{url}: no answer after {retries} tries ({last})")
 
@@ -66,6 +67,8 @@ class OpenAIBackend:
 
     def __init__(self, base_url: str, model: str = "default", chat: bool = False, api_key: str | None = None,
                  concurrency: int = 8, timeout: float = 120.0, retries: int = 3, top_logprobs: int = 20):
+        # what decides the answers, for resume fingerprints (never the key: see fingerprint.NOT_DECIDING)
+        self.settings = backend_settings("openai", {k: v for k, v in locals().items() if k != "self"})
         self.base_url = base_url.rstrip("/")
         if not self.base_url.endswith("/v1"):
             self.base_url += "/v1"
@@ -99,7 +102,9 @@ class OpenAIBackend:
             out = resp["choices"][0]
             for k in path:
                 out = out[k]
-            return out or ""
+            if out is not None and not isinstance(out, str):
+                raise TypeError
+            return out or ""  # (the key was scrubbed from the raw answer in post_json)
         except (KeyError, IndexError, TypeError):
             raise NavcotError(f"{self.base_url}{route}: unexpected response {str(resp)[:200]}") from None
 
@@ -116,6 +121,8 @@ class OpenAIBackend:
             try:
                 top = res["choices"][0]["logprobs"]["top_logprobs"][0] or {}
             except (KeyError, IndexError, TypeError):
+                top = {}
+            if not isinstance(top, dict):
                 top = {}
             best, best_lp = None, float("-inf")
             for tok, lp in top.items():

@@ -24,8 +24,6 @@ has ground truth. `--shard i/n` takes episodes i, i+n, ...; `merge_rollouts` joi
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from collections import Counter, deque
 from dataclasses import asdict, dataclass, field
@@ -36,6 +34,7 @@ from ..datasets import load_episodes
 from ..env.geometry import AgentState, move_to, start_state
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
+from ..fingerprint import digest, normalise
 from ..jsonl import ResumableWriter, read_jsonl, write_json, write_jsonl
 from ..progress import progress
 
@@ -61,6 +60,7 @@ class RolloutConfig:
     limit: int | None = None  # only the first N episodes of the split (before sharding)
     quiet: bool = False
     sim_model: str | None = None  # llm-clip: sentence-embedding model folder (default: the MiniLM package)
+    overwrite: bool = False  # start the work file again instead of resuming it
 
     def resolved(self) -> "RolloutConfig":
         if self.mode not in MODES:
@@ -76,11 +76,24 @@ class RolloutConfig:
         return replace(self, template=self.template or MODES[self.mode], max_steps=steps,
                        max_new_tokens=self.max_new_tokens or DEFAULT_NEW_TOKENS[self.mode])
 
-    def fingerprint(self, backend_name: str) -> str:
-        """What decides the trajectories (not sharding, batching or progress display)."""
-        keep = {k: v for k, v in asdict(self).items() if k not in ("shard", "limit", "quiet", "batch_size")}
-        keep["backend"] = backend_name
-        return hashlib.sha1(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:12]
+    def settings(self, backend, episodes: list, data_dir: Path) -> dict:
+        """What decides the trajectories, for the work file's run card: the prompt and decoding settings,
+        the backend's own settings (model and adapter by content hash, dtype, device, lookahead,
+        prefix-cache size, ...), the split's episodes and the captions by content. Not sharding,
+        --limit, batching, progress display or --overwrite."""
+        from .. import fingerprint as fp
+        from ..text.captions import caption_source_path
+
+        skip = ("shard", "limit", "quiet", "batch_size", "overwrite", "sim_model")
+        s = {"stage": "rollout", **{k: v for k, v in asdict(self).items() if k not in skip}}
+        s["episodes"] = fp.records_hash(episodes)
+        s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
+        if self.mode == "llm-clip":
+            from ..models.embedders import default_sentence_model
+
+            s["sim_model"] = fp.model_ref(self.sim_model or default_sentence_model())
+        s.update(fp.settings_of(backend))
+        return s
 
 
 # --------------------------------------------------------------------------- one decision
@@ -264,8 +277,10 @@ def work_path(out: Path) -> Path:
     return Path(str(out) + ".episodes.jsonl")
 
 
-def select_episodes(data_dir: Path, cfg: RolloutConfig) -> list[tuple[int, object]]:
-    eps = load_episodes(data_dir, cfg.dataset, cfg.split)
+def select_episodes(data_dir: Path, cfg: RolloutConfig, eps: list | None = None) -> list[tuple[int, object]]:
+    """(index in the split, episode) of the episodes this run takes (--limit, then --shard)."""
+    if eps is None:
+        eps = load_episodes(data_dir, cfg.dataset, cfg.split)
     if cfg.limit is not None:
         eps = eps[: cfg.limit]
     i, n = cfg.shard
@@ -280,18 +295,19 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
     cfg = cfg.resolved()
     data_dir, out = Path(data_dir), Path(out)
     graphs = NavGraphs.from_data_dir(data_dir)
-    selected = select_episodes(data_dir, cfg)
+    split = load_episodes(data_dir, cfg.dataset, cfg.split)
+    selected = select_episodes(data_dir, cfg, split)
     if not selected:
         raise NavcotError(f"{cfg.dataset} {cfg.split}: no episodes selected")
-    captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
-    builder = StepBuilder(graphs, captions, cfg)
-    similarity = TextSimilarity(cfg.sim_model) if cfg.mode == "llm-clip" else None
-    fp = cfg.fingerprint(getattr(backend, "name", "?"))
+    settings = cfg.settings(backend, split, data_dir)
+    fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 
     wpath = work_path(out)
-    writer = ResumableWriter(wpath, key_fn=lambda rec: rec["instr_id"])
-    try:
-        _check_fingerprint(wpath, fp)
+    writer = ResumableWriter(wpath, key_fn=lambda rec: rec["instr_id"], settings=settings, overwrite=cfg.overwrite)
+    with writer:
+        captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
+        builder = StepBuilder(graphs, captions, cfg)
+        similarity = TextSimilarity(cfg.sim_model) if cfg.mode == "llm-clip" else None
         pending = deque((k, e) for k, e in selected if e.instr_id not in writer.done)
         ran, decisions, t0 = len(pending), 0, time.perf_counter()
         active: list[_Running] = []
@@ -306,8 +322,6 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
                     advance()
                 active = [r for r in active if not r.done]
         seconds = time.perf_counter() - t0
-    finally:
-        writer.close()
 
     wanted = {e.instr_id for _, e in selected}
     records = [rec for _, rec in read_jsonl(wpath, required=("instr_id", "index", "trajectory", "steps"))
@@ -325,32 +339,23 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
                          threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
                          base_url: str | None = None,
                          model_name: str | None = None, api_key: str | None = None, concurrency: int = 8):
-    """The backend `navcot rollout` asked for, with its options checked."""
-    from ..models import get_backend
+    """The backend `navcot rollout` asked for, with its options checked; the model loads on the first
+    call, after run_rollout has checked the work file's settings (a refused resume loads nothing)."""
+    from ..models.base import LazyBackend
 
     if name in ("transformers", "hf"):
         if not model_path:
             raise NavcotError("--model is required for the transformers backend")
         if lookahead < 0 or prefix_cache_mb < 0:
             raise NavcotError(f"--lookahead ({lookahead}) and --prefix-cache-mb ({prefix_cache_mb}) must be >= 0")
-        return get_backend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
+        return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
                            prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":
         if not base_url:
             raise NavcotError("--base-url is required for the openai backend")
-        return get_backend("openai", base_url=base_url, model=model_name or "default", api_key=api_key,
+        return LazyBackend("openai", base_url=base_url, model=model_name or "default", api_key=api_key,
                            concurrency=concurrency)
     raise NavcotError(f"unknown backend {name!r} (choose transformers or openai)")
-
-
-def _check_fingerprint(wpath: Path, fp: str) -> None:
-    if not wpath.exists() or wpath.stat().st_size == 0:
-        return
-    for lineno, rec in read_jsonl(wpath):
-        if rec.get("fingerprint") != fp:
-            raise NavcotError(f"{wpath}:{lineno}: field 'fingerprint' is {rec.get('fingerprint')!r}, made with other "
-                              f"settings than this run ({fp}); delete the file or choose another --out")
-        return
 
 
 def write_outputs(records: list[dict], out: Path, reasoning: Path | None) -> dict:

@@ -147,26 +147,12 @@ class CaptionStore:
     # -- construction
     @classmethod
     def open(cls, source: str | os.PathLike, data_dir: str | os.PathLike | None = None) -> "CaptionStore":
-        src = str(source)
-        fmt, _, folder = src.partition(":")
-        if fmt == "navcot" and not folder:
-            raise NavcotError("caption source 'navcot' needs its folder: navcot:DIR")
+        """A store for a source: 'langnav' / 'navgpt' (under the data folder), 'navcot:DIR', or a JSONL file
+        (the folder or file `caption_source_path` names)."""
+        path = caption_source_path(source, data_dir)
+        fmt = str(source).partition(":")[0]
         if fmt in ("langnav", "navgpt", "navcot"):
-            if folder:
-                root = Path(folder)
-            else:
-                if data_dir is None:
-                    raise NavcotError(f"caption source {fmt!r} needs a data folder (--data-dir)")
-                sub = {"langnav": ("captions", "langnav"), "navgpt": ("navgpt", "observations_list")}[fmt]
-                root = Path(data_dir).joinpath(*sub)
-            if not root.is_dir():
-                raise NavcotError(f"{root}: {fmt} caption folder not found")
-            return cls(fmt, root, str(root))
-        path = Path(src)
-        if not path.is_file():
-            raise NavcotError(
-                f"{path}: captions file not found (give a captions JSONL, 'langnav', 'navgpt', or 'navcot:DIR')"
-            )
+            return cls(fmt, path, str(path))
         store = cls("jsonl", None, str(path))
         store._load_jsonl(path)
         return store
@@ -287,3 +273,26 @@ def import_captions(
         "views": n_views,
         "incomplete_viewpoints": len(incomplete),
     }
+
+
+def caption_source_path(source: str | os.PathLike, data_dir: str | os.PathLike | None = None) -> Path:
+    """The folder or file a caption source reads (for fingerprints), checked as `CaptionStore.open` checks it."""
+    src = str(source)
+    fmt, _, folder = src.partition(":")
+    if fmt == "navcot" and not folder:
+        raise NavcotError("caption source 'navcot' needs its folder: navcot:DIR")
+    if fmt in ("langnav", "navgpt", "navcot"):
+        if folder:
+            root = Path(folder)
+        else:
+            if data_dir is None:
+                raise NavcotError(f"caption source {fmt!r} needs a data folder (--data-dir)")
+            sub = {"langnav": ("captions", "langnav"), "navgpt": ("navgpt", "observations_list")}[fmt]
+            root = Path(data_dir).joinpath(*sub)
+        if not root.is_dir():
+            raise NavcotError(f"{root}: {fmt} caption folder not found")
+        return root
+    path = Path(src)
+    if not path.is_file():
+        raise NavcotError(f"{path}: captions file not found (give a captions JSONL, 'langnav', 'navgpt', or 'navcot:DIR')")
+    return path

@@ -28,7 +28,6 @@ reproduces the unbroken run.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import sys
 import time
@@ -36,6 +35,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..errors import NavcotError
+from ..fingerprint import first_difference, make_card, normalise
+from ..jsonl import atomic_open
 from ..models.peft_methods import MethodConfig, apply_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
 from .sft_data import collate, data_hash, encode_all, global_batch_indices, load_examples
 
@@ -106,11 +107,19 @@ def _latest_checkpoint(out: Path) -> Path | None:
 
 
 def _resume_key(cfg: FinetuneConfig) -> dict:
-    """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval)."""
-    keep = ("model", "train", "hf_dataset", "hf_split", "tasks", "lr", "min_lr", "weight_decay", "warmup_frac",
-            "grad_clip", "max_length", "global_batch", "epochs", "max_steps", "max_episodes", "seed", "init_from")
-    d = {k: getattr(cfg, k) for k in keep}
-    d["tasks"] = list(cfg.tasks) if cfg.tasks else None
+    """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval): the
+    training settings, and the base model, train data and --init-from run by content hash (a
+    changed train file or a model replaced in the same folder is another run)."""
+    from ..fingerprint import content_hash, model_ref
+
+    keep = ("lr", "min_lr", "weight_decay", "warmup_frac", "grad_clip", "max_length", "global_batch", "epochs",
+            "max_steps", "max_episodes", "seed", "hf_split", "precision")
+    d = {"stage": "finetune", "model": model_ref(cfg.model),
+         "train": content_hash(cfg.train) if cfg.train else None,
+         "hf_dataset": model_ref(cfg.hf_dataset) if cfg.hf_dataset else None,
+         "init_from": model_ref(cfg.init_from) if cfg.init_from else None,
+         "tasks": list(cfg.tasks) if cfg.tasks else None}
+    d.update({k: getattr(cfg, k) for k in keep})
     return {**d, "method": asdict(cfg.method)}
 
 
@@ -119,10 +128,9 @@ def _save_checkpoint(out: Path, step: int, model, optimizer, history: list, key:
 
     d = out / "checkpoints" / f"step-{step}"
     d.mkdir(parents=True, exist_ok=True)
-    tmp = d / "state.pt.tmp"
-    torch.save({"step": step, "trainable": trainable_state(model), "optimizer": optimizer.state_dict(),
-                "rng": torch.get_rng_state(), "history": history, "key": key}, tmp)
-    os.replace(tmp, d / "state.pt")
+    with atomic_open(d / "state.pt", "wb") as f:  # a kill leaves a temp file the next save removes
+        torch.save({"step": step, "trainable": trainable_state(model), "optimizer": optimizer.state_dict(),
+                    "rng": torch.get_rng_state(), "history": history, "key": key}, f)
     for old in sorted((out / "checkpoints").glob("step-*"), key=lambda p: int(p.name[5:]))[:-keep]:
         shutil.rmtree(old, ignore_errors=True)
 
@@ -140,10 +148,9 @@ def _plot(history: list, path: Path, title: str) -> None:
     ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=100, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def finetune(cfg: FinetuneConfig) -> dict:
@@ -209,12 +216,13 @@ def finetune(cfg: FinetuneConfig) -> dict:
     n_total = sum(p.numel() for p in model.parameters())
     optimizer = torch.optim.AdamW(_param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95))
 
-    start, history = 0, []
+    start, history, key = 0, [], _resume_key(cfg)
     if cfg.resume and (ck := _latest_checkpoint(out)) is not None:
         state = torch.load(ck, map_location="cpu", weights_only=False)
-        if state.get("key") != _resume_key(cfg):
-            diff = sorted(k for k in _resume_key(cfg) if (state.get("key") or {}).get(k) != _resume_key(cfg)[k])
-            raise NavcotError(f"{ck}: checkpoint of a different run (differs in: {', '.join(diff)}); use another --out")
+        diff = first_difference(state.get("key") or {}, normalise(key))
+        if diff:
+            raise NavcotError(f"{ck}: checkpoint of a run with other settings (fingerprint): {diff}; "
+                              "use another --out to train anew")
         load_trainable_state(model, state["trainable"], str(ck))
         optimizer.load_state_dict(state["optimizer"])
         torch.set_rng_state(state["rng"])
@@ -259,7 +267,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
             history.append({"step": step + 1, "loss": step_loss, "lr": optimizer.param_groups[0]["lr"]})
             prog.update(task, advance=1, loss=f"{step_loss:.3f}")
             if cfg.save_every and (step + 1) % cfg.save_every == 0 and step + 1 < total and acc.is_main_process:
-                _save_checkpoint(out, step + 1, acc.unwrap_model(model), optimizer, history, _resume_key(cfg))
+                _save_checkpoint(out, step + 1, acc.unwrap_model(model), optimizer, history, normalise(key))
     train_s = time.time() - t0
     acc.wait_for_everyone()
     if not acc.is_main_process:
@@ -293,6 +301,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
                      "wall_s": round(train_s, 2), "tokens_per_s": round(tokens_seen / train_s, 1) if train_s > 0 else None},
         "metrics": metrics,
         "history": history,
+        **make_card(key),  # navcot version, fingerprint and the settings it hashes
     }
     from ..jsonl import write_json
 

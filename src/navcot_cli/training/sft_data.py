@@ -12,6 +12,7 @@ instruction/options/history and the whole target survive.
 from __future__ import annotations
 
 import hashlib
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,17 +69,34 @@ def load_examples(path: str | None = None, hf_dataset: str | None = None, hf_spl
     return out
 
 
+def looks_like_local_path(name: str) -> bool:
+    """A name meant as a folder on this machine, not a Hub id ("owner/name" or "name")."""
+    return name.startswith((".", "/", "~")) or name.count("/") > 1 or name.endswith("/") or Path(name).exists()
+
+
 def _hf_rows(name: str, split: str):
+    """Rows of a `datasets` folder (save_to_disk), or of a Hub dataset when `name` is a Hub id:
+    only then does navcot go online, and it says so on stderr."""
     import datasets
 
     if Path(name).is_dir():
-        ds = datasets.load_from_disk(name)
+        try:
+            ds = datasets.load_from_disk(name)
+        except (FileNotFoundError, ValueError) as e:
+            raise NavcotError(f"--hf-dataset {name}: not a `datasets` folder (save_to_disk): {_first_line(e)}") from None
         if isinstance(ds, datasets.DatasetDict):
             if split not in ds:
                 raise NavcotError(f"{name}: no split '{split}' (has {', '.join(ds)})")
             ds = ds[split]
+    elif looks_like_local_path(name):
+        raise NavcotError(f"--hf-dataset {name}: folder not found")
     else:
-        ds = datasets.load_dataset(name, split=split)
+        print(f"--hf-dataset {name}: not a local folder, loading it from the Hugging Face Hub", file=sys.stderr)
+        try:
+            ds = datasets.load_dataset(name, split=split)
+        except Exception as e:  # offline, unknown id, no such split: one line, not the library's traceback
+            raise NavcotError(f"--hf-dataset {name}: could not load it from the Hub ({type(e).__name__}: "
+                              f"{_first_line(e)})") from None
     for i, rec in enumerate(ds, 1):
         yield i, dict(rec)
 
@@ -151,3 +169,8 @@ def encode_all(tokenizer, examples, max_length: int, chunk: int = 2048):
         cs = tokenizer([e.completion for e in part], add_special_tokens=False)["input_ids"]
         out += [encode(tokenizer, e.prompt, e.completion, max_length, (p, c)) for e, p, c in zip(part, ps, cs)]
     return out
+
+
+def _first_line(e: BaseException, limit: int = 160) -> str:
+    text = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    return text if len(text) <= limit else text[: limit - 1] + "…"

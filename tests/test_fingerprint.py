@@ -251,3 +251,25 @@ def test_rollout(world, tmp_path, monkeypatch):
     _refused(run, wpath, [({}, "model_path")])
     monkeypatch.setattr(LazyBackend, "load", lambda self: fake)
     assert run_rollout(world, out, replace(cfg, overwrite=True), make_rollout_backend("hf", **hf)).ran == 3
+
+
+# --------------------------------------------------------------------------- another stage's or split's file
+def test_a_file_of_another_stage_or_split_is_not_resumed(world, tmp_path):
+    from navcot_cli.fingerprint import make_card
+    from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
+
+    out = tmp_path / "lm.jsonl"
+    extract_landmarks(world, out, LandmarkConfig(split="val_seen", limit=2, quiet=True))
+    _refused(lambda c: extract_landmarks(world, out, LandmarkConfig(split="val_unseen", quiet=True)), out,
+             [({}, "split")])
+    # labels (they have an instr_id too) carry label-imagination's card
+    labels = tmp_path / "labels.jsonl"
+    labels.write_text('{"instr_id": "1_0", "step": 0, "label": "door", "scores": {}, "view": 3}\n')
+    card_path(labels).write_text(json.dumps(make_card({"stage": "label-imagination", "dataset": "r2r"})))
+    _refused(lambda c: extract_landmarks(world, labels, LandmarkConfig(quiet=True)), labels, [({}, "stage")])
+    # an SFT file or a split file has no run card: its settings are unknown
+    sft = tmp_path / "sft.jsonl"
+    sft.write_text('{"instr_id": "1_0", "prompt": "p", "completion": "c"}\n')
+    with pytest.raises(NavcotError, match="holds records but no run card"):
+        extract_landmarks(world, sft, LandmarkConfig(quiet=True))
+    assert sft.read_text() == '{"instr_id": "1_0", "prompt": "p", "completion": "c"}\n'

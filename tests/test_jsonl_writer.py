@@ -189,3 +189,32 @@ def test_a_killed_atomic_write_leaves_a_temp_file_the_next_write_removes(tmp_pat
             f.write("x")
             1 / 0
     assert sorted(x.name for x in tmp_path.iterdir()) == ["preds.json"]
+
+
+_KILLED_DIR = """
+import sys, time
+sys.path.insert(0, {src!r})
+from navcot_cli.jsonl import atomic_dir
+with atomic_dir(sys.argv[1]) as d:
+    (d / "part-0.arrow").write_text("half a dataset")
+    print("writing", flush=True)
+    time.sleep(60)
+"""
+
+
+def test_a_killed_folder_build_is_removed_by_the_next_one(tmp_path):
+    """build-sft --hf-dataset's folder: built beside the target and swapped in; a kill leaves a temp folder."""
+    from navcot_cli.jsonl import atomic_dir
+
+    out = tmp_path / "sft_ds"
+    p = subprocess.Popen([sys.executable, "-c", _KILLED_DIR.format(src=SRC), str(out)], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "writing"
+    assert clean_stale_tmp(out) == 0  # still being built
+    p.send_signal(signal.SIGKILL)
+    p.wait()
+    assert len(list(tmp_path.glob(f"sft_ds.*{TMP_SUFFIX}"))) == 1 and not out.exists()
+    (tmp_path / ".sft_ds.k3j4h5g6").mkdir()  # older navcot's hidden temp folder
+    with atomic_dir(out) as d:
+        (d / "state.json").write_text("{}")
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["sft_ds"]
+    assert sorted(x.name for x in out.iterdir()) == ["state.json"]

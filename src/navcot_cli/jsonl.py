@@ -13,6 +13,7 @@ import glob
 import gzip
 import json
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -100,8 +101,8 @@ def clean_stale_tmp(path: str | os.PathLike) -> int:
     if not path.parent.is_dir():
         return 0
     for tmp in list(path.parent.glob(f"{glob.escape(path.name)}.*{TMP_SUFFIX}")):
-        try:
-            fd = os.open(tmp, os.O_RDONLY)
+        try:  # a temp folder (atomic_dir) is locked through its `.lock` file
+            fd = os.open(tmp / ".lock" if tmp.is_dir() else tmp, os.O_RDONLY)
         except OSError:
             continue
         try:
@@ -110,19 +111,43 @@ def clean_stale_tmp(path: str | os.PathLike) -> int:
             os.close(fd)
             continue  # a live writer holds it
         try:
-            os.unlink(tmp)
+            shutil.rmtree(tmp) if tmp.is_dir() else os.unlink(tmp)
             n += 1
         except OSError:
             pass
         finally:
             os.close(fd)
-    for tmp in list(path.parent.glob(f".{glob.escape(path.name)}.*.tmp")):
+    legacy = [p for p in path.parent.glob(f".{glob.escape(path.name)}.*.tmp") if p.is_file()]
+    legacy += [p for p in path.parent.glob(f".{glob.escape(path.name)}.????????") if p.is_dir()]  # old build-sft
+    for tmp in legacy:
         try:
-            os.unlink(tmp)
+            shutil.rmtree(tmp) if tmp.is_dir() else os.unlink(tmp)
             n += 1
         except OSError:
             pass
     return n
+
+
+@contextmanager
+def atomic_dir(path: str | os.PathLike):
+    """Build a folder as `<name>.<random>.navcot.tmp` beside `path` and swap it in only on success
+    (the old folder, if any, is replaced). Locked through its `.lock` file while built, so a kill
+    leaves it for the next `clean_stale_tmp` of the same path to remove."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    clean_stale_tmp(path)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{path.name}.", suffix=TMP_SUFFIX, dir=path.parent))
+    fd = os.open(tmp / ".lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield tmp
+        os.unlink(tmp / ".lock")
+        if path.exists():
+            shutil.rmtree(path)
+        tmp.rename(path)
+    finally:
+        os.close(fd)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @contextmanager

@@ -32,7 +32,7 @@ from typing import Iterator
 from ..datasets import Episode, load_episodes
 from ..env.geometry import AgentState, Candidate, candidates, move_to, start_state
 from ..errors import NavcotError, where
-from ..jsonl import atomic_open, read_jsonl
+from ..jsonl import atomic_dir, atomic_open, read_jsonl
 from ..text.captions import CaptionStore
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
@@ -288,9 +288,6 @@ def count_tokens(tokenizer_dir: str | Path, texts: list[str]) -> list[int]:
 
 def save_hf_dataset(jsonl: str | Path, out_dir: str | Path, quiet: bool = False) -> None:
     """Also save the JSONL as a `datasets` dataset (load with datasets.load_from_disk)."""
-    import shutil
-    import tempfile
-
     from datasets import Dataset
     from datasets.utils.logging import disable_progress_bar
 
@@ -298,12 +295,5 @@ def save_hf_dataset(jsonl: str | Path, out_dir: str | Path, quiet: bool = False)
         disable_progress_bar()
     out_dir = Path(out_dir)
     rows = [rec for _, rec in read_jsonl(jsonl)]
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:  # write beside the target, then swap it in, so a kill never leaves half a dataset
-        Dataset.from_list(rows).save_to_disk(str(tmp / "ds"))
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        (tmp / "ds").rename(out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    with atomic_dir(out_dir) as tmp:  # built beside the target, then swapped in: a kill never leaves half a dataset
+        Dataset.from_list(rows).save_to_disk(str(tmp))

@@ -92,11 +92,17 @@ def _hf_rows(name: str, split: str):
         raise NavcotError(f"--hf-dataset {name}: folder not found")
     else:
         print(f"--hf-dataset {name}: not a local folder, loading it from the Hugging Face Hub", file=sys.stderr)
+        from huggingface_hub.utils import logging as hub_logging
+
+        verbosity = hub_logging.get_verbosity()
+        hub_logging.set_verbosity_error()  # not a line per retry
         try:
             ds = datasets.load_dataset(name, split=split)
         except Exception as e:  # offline, unknown id, no such split: one line, not the library's traceback
             raise NavcotError(f"--hf-dataset {name}: could not load it from the Hub ({type(e).__name__}: "
                               f"{_first_line(e)})") from None
+        finally:
+            hub_logging.set_verbosity(verbosity)
     for i, rec in enumerate(ds, 1):
         yield i, dict(rec)
 

@@ -218,3 +218,38 @@ def test_a_killed_folder_build_is_removed_by_the_next_one(tmp_path):
         (d / "state.json").write_text("{}")
     assert sorted(x.name for x in tmp_path.iterdir()) == ["sft_ds"]
     assert sorted(x.name for x in out.iterdir()) == ["state.json"]
+
+
+def test_stages_never_delete_good_records(navcot, tmp_path, monkeypatch):
+    """The losses the old writer caused: landmark records and paid model answers after a bad middle line."""
+    import navcot_cli.models as models
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+    from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
+    from navcot_cli.models.fake import FakeBackend
+
+    world = tmp_path / "world"
+    make_synthetic_world(world, scans=3, train_paths=2, val_paths=4)
+    out = tmp_path / "lm.jsonl"
+    args = ["extract-landmarks", "--data-dir", world, "--split", "val_unseen", "--out", out, "--quiet", "--json"]
+    assert navcot(*args).code == 0
+    lines = out.read_bytes().split(b"\n")
+    assert len(lines) > 6
+    lines[1] = lines[1][:-3] + b"\x00\x00\x00"  # a damaged record with 10 good ones after it
+    out.write_bytes(b"\n".join(lines))
+    r = navcot(*args)
+    assert r.code == 1 and len(r.err.strip().splitlines()) == 1 and "Traceback" not in r.err
+    assert r.err.startswith(f"Error: {out}:2: not valid JSON")
+    assert out.read_bytes() == b"\n".join(lines)
+
+    # the answer cache: every paid answer is kept
+    (tmp_path / "m").mkdir()
+    monkeypatch.setattr(models, "get_backend", lambda *a, **k: FakeBackend(responses={"Instruction": "door"}))
+    cfg = LandmarkConfig(split="val_unseen", backend="hf", model_path=str(tmp_path / "m"), quiet=True)
+    cache = tmp_path / "answers.jsonl"
+    extract_landmarks(world, tmp_path / "a.jsonl", cfg, cache_path=cache)
+    answers = cache.read_bytes().split(b"\n")
+    answers[2] = b"{not json"
+    cache.write_bytes(b"\n".join(answers))
+    with pytest.raises(NavcotError, match=rf"^{cache}:3: not valid JSON"):
+        extract_landmarks(world, tmp_path / "b.jsonl", cfg, cache_path=cache)
+    assert cache.read_bytes() == b"\n".join(answers) and not (tmp_path / "b.jsonl").exists()

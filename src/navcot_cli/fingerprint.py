@@ -71,6 +71,7 @@ def _save_disk_cache(new: dict) -> None:
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         d = _load_disk_cache()
+        d = {k: v for k, v in d.items() if os.path.exists(k.split("|", 1)[0])}  # forget deleted files
         d.update(new)
         fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as f:

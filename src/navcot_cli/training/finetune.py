@@ -106,7 +106,7 @@ def _latest_checkpoint(out: Path) -> Path | None:
     return ck[-1] if ck else None
 
 
-def _resume_key(cfg: FinetuneConfig) -> dict:
+def _resume_key(cfg: FinetuneConfig, precision: str | None = None) -> dict:
     """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval): the
     training settings, and the base model, train data and --init-from run by content hash (a
     changed train file or a model replaced in the same folder is another run)."""
@@ -120,6 +120,8 @@ def _resume_key(cfg: FinetuneConfig) -> dict:
          "init_from": model_ref(cfg.init_from) if cfg.init_from else None,
          "tasks": list(cfg.tasks) if cfg.tasks else None}
     d.update({k: getattr(cfg, k) for k in keep})
+    if precision is not None:  # what --precision auto resolved to on this machine
+        d["precision"] = precision
     return {**d, "method": asdict(cfg.method)}
 
 
@@ -216,7 +218,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
     n_total = sum(p.numel() for p in model.parameters())
     optimizer = torch.optim.AdamW(_param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95))
 
-    start, history, key = 0, [], _resume_key(cfg)
+    start, history, key = 0, [], _resume_key(cfg, precision)
     if cfg.resume and (ck := _latest_checkpoint(out)) is not None:
         state = torch.load(ck, map_location="cpu", weights_only=False)
         diff = first_difference(state.get("key") or {}, normalise(key))

@@ -81,8 +81,8 @@ class ScanGraph:
     def shortest_path(self, a: str, b: str) -> list[str]:
         """Viewpoints from a to b inclusive, along the shortest path."""
         ia, ib = self.ix(a), self.ix(b)
-        dist, pred = self.distances, self._predecessors
-        if not np.isfinite(dist[ia, ib]):
+        pred = self._predecessors
+        if ia != ib and pred[ia, ib] < 0:  # scipy marks unreachable nodes -9999
             raise NavcotError(f"no path from {a} to {b} in scan {self.scan}")
         out = [ib]
         while out[-1] != ia:

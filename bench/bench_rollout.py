@@ -55,7 +55,7 @@ def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: 
     trajs, decisions, sent = {}, 0, 0
     for b in range(0, len(episodes), batch):
         runs = [builder.start(k, e) for k, e in episodes[b : b + batch]]
-        for t in range(cfg.max_steps + 1):
+        for t in range(cfg.max_moves + 1):
             opts = [builder.options(r) for r in runs]
             prompts = [builder.prompt(r, o) for r, o in zip(runs, opts)]
             ds = decide(backend, prompts, opts, cfg.mode, new_tokens)  # all of them, ended or not
@@ -63,7 +63,7 @@ def released_loop(builder, backend, episodes, cfg, batch: int = 32, new_tokens: 
             for r, o, p, d in zip(runs, opts, prompts, ds):
                 if r.done:
                     continue  # the released code keeps prompting it and ignores the answer
-                if t >= cfg.max_steps:
+                if t >= cfg.max_moves:
                     builder.apply(r, o, None, Decision("", NO_PARSE, "A", "forced_stop"))
                 else:
                     builder.apply(r, o, p, d)

@@ -109,9 +109,8 @@ def test_pretraining_tasks_and_dap(tmp_path, data_dir):
 def test_dap_needs_no_labels_and_cot_does(tmp_path, data_dir):
     cfg, _ = _cfg(tmp_path, data_dir, tasks=("dap",), labels=None)
     assert build_sft(data_dir, tmp_path / "d.jsonl", cfg)["per_task"]["dap"] > 0
-    cfg, _ = _cfg(tmp_path, data_dir, tasks=("cot",), labels=None)
-    with pytest.raises(NavcotError, match="needs imagination labels"):
-        build_sft(data_dir, tmp_path / "c.jsonl", cfg)
+    with pytest.raises(NavcotError, match="needs imagination labels"):  # the config refuses it
+        _cfg(tmp_path, data_dir, tasks=("cot",), labels=None)
 
 
 def test_missing_label_is_a_clear_error_and_writes_nothing(tmp_path, data_dir):
@@ -253,13 +252,13 @@ def test_cli_build_sft_json_and_error(tmp_path, data_dir):
     assert res.exit_code == 0, res.output
     stats = json.loads(res.output)
     assert stats["per_task"] == {"cot": stats["steps"], "dap": stats["steps"]}
-    # a bad task name: one line on stderr, exit 1, no traceback
+    # a bad task name: one line on stderr, a usage error (exit 2), no traceback
     bad = subprocess.run(
         [sys.executable, "-c", "from navcot_cli.cli import main; main()", *args[:-2], "--tasks", "cot,xyz",
          "--out", str(tmp_path / "x.jsonl")],
         capture_output=True, text=True, env={**os.environ, "NAVCOT_DEBUG": ""},
     )
-    assert bad.returncode == 1 and bad.stderr.startswith("Error: unknown task(s) xyz") and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "xyz: not a task" in bad.stderr and "Traceback" not in bad.stderr  # parse time
     assert not (tmp_path / "x.jsonl").exists()
 
 

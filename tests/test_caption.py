@@ -213,4 +213,4 @@ def test_cli_caption_errors(tmp_path):
     (tmp_path / "img").mkdir()
     r = subprocess.run([navcot, "caption", "--images", str(tmp_path / "img"), "--layout", "cubes", "--model",
                         str(tmp_path), "--out", str(tmp_path / "c.jsonl")], capture_output=True, text=True)
-    assert r.returncode == 1 and "unknown image layout 'cubes'" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "'cubes' is not one of 'views', 'skybox'" in r.stderr and "Traceback" not in r.stderr

@@ -116,7 +116,7 @@ def test_extract_landmarks_and_its_answer_cache(world, tmp_path, monkeypatch):
     shutil.copytree(model, copy)  # the same model at another path resumes
     assert extract_landmarks(world, out, replace(hf, model_path=str(copy)), cache_path=cache)["resumed"] == 2
     run = lambda c: extract_landmarks(world, out, replace(hf, **c), cache_path=cache)
-    _refused(run, out, [(dict(backend="offline"), "backend"), (dict(device="cuda"), "device"),
+    _refused(run, out, [(dict(backend="offline", model_path=None), "backend"), (dict(device="cuda"), "device"),
                         (dict(max_new_tokens=8), "max_new_tokens")])
     monkeypatch.setattr(lmk, "PROMPT", lmk.PROMPT.replace("List the landmarks", "Name the landmarks"))
     _refused(run, out, [({}, "prompt")])
@@ -208,7 +208,7 @@ def test_rollout(world, tmp_path, monkeypatch):
     fake = FakeBackend(respond=lambda p: "Imagination: kitchen. Filtered observation: B. Action: B.")
     monkeypatch.setattr(LazyBackend, "load", lambda self: fake)  # the records' producer; its settings are the hf ones
     hf = dict(model_path=base, adapter=adapter, dtype="float32", device="cpu", prefix_cache_mb=1024, lookahead=8)
-    cfg = RolloutConfig(split="val_unseen", limit=3, max_steps=3, batch_size=2, quiet=True)
+    cfg = RolloutConfig(split="val_unseen", limit=3, max_moves=3, batch_size=2, quiet=True)
     out = tmp_path / "preds.json"
     run_rollout(world, out, cfg, make_rollout_backend("hf", **hf))
     wpath = work_path(out)
@@ -221,8 +221,10 @@ def test_rollout(world, tmp_path, monkeypatch):
 
     def run(change):
         c = dict(change)
-        be = make_rollout_backend(c.pop("backend", "hf"), **{**hf, **{k: c.pop(k) for k in list(c) if k in hf}},
-                                  **({"base_url": "http://127.0.0.1:9"} if change.get("backend") == "openai" else {}))
+        kw = {**hf, **{k: c.pop(k) for k in list(c) if k in hf}}
+        if change.get("backend") == "openai":  # a server knows its model: no --model/--adapter
+            kw = {k: v for k, v in kw.items() if k not in ("model_path", "adapter")} | {"base_url": "http://127.0.0.1:9"}
+        be = make_rollout_backend(c.pop("backend", "hf"), **kw)
         return run_rollout(c.pop("world", world), out, replace(cfg, **c), be)
 
     capfile = tmp_path / "caps.jsonl"
@@ -230,7 +232,7 @@ def test_rollout(world, tmp_path, monkeypatch):
     _refused(run, wpath, [
         (dict(mode="dap"), "mode"), (dict(template="navcot-released"), "template"), (dict(captions=str(capfile)), "captions"),
         (dict(style="mapgpt"), "style"), (dict(history="full"), "history"), (dict(released_start_bug=True), "released_start_bug"),
-        (dict(max_new_tokens=8), "max_new_tokens"), (dict(max_steps=2), "max_steps"),
+        (dict(max_new_tokens=8), "max_new_tokens"), (dict(max_moves=2), "max_moves"),
         (dict(dtype="bfloat16"), "dtype"), (dict(device="cuda"), "device"), (dict(lookahead=0), "lookahead"),
         (dict(prefix_cache_mb=0), "prefix_cache_mb"), (dict(adapter=None), "adapter"), (dict(backend="openai"), "backend"),
     ])

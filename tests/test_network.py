@@ -14,6 +14,7 @@ SRC = str(Path(__file__).resolve().parents[1] / "src")
 
 def _finetune(tmp_path, name):
     (tmp_path / "model").mkdir(exist_ok=True)
+    (tmp_path / "model" / "config.json").write_text("{}")  # passes the model-folder check; never loaded
     env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"}
     env.update(PYTHONPATH=SRC, HF_HUB_OFFLINE="1", HF_DATASETS_OFFLINE="1")  # this machine has no Hub anyway
     return subprocess.run([sys.executable, "-m", "navcot_cli", "finetune", "--model", str(tmp_path / "model"),

@@ -202,7 +202,7 @@ def test_landmarks_file_drives_imagination_match(rollout, tmp_path, data_dir, ep
 
 
 def test_cli_json(navcot, rollout, tmp_path, data_dir, episodes):
-    code, out, err = navcot("report", "--predictions", rollout[0], "--reasoning", rollout[1], "--out", tmp_path / "r",
+    code, out, err = navcot("report", rollout[0], "--reasoning", rollout[1], "--out", tmp_path / "r",
                             "--data-dir", data_dir, "--episodes", f"{episodes[0].instr_id},{episodes[2].instr_id}", "--json")
     assert code == 0, err
     res = json.loads(out)
@@ -242,7 +242,7 @@ def _bad(tmp, rollout, what):
 def test_bad_input_is_one_line_and_writes_nothing(navcot, rollout, tmp_path, data_dir, what, needles):
     pred, reas = _bad(tmp_path, rollout, what)
     out = tmp_path / "r"
-    code, _, err = navcot("report", "--predictions", pred, "--reasoning", reas, "--out", out, "--data-dir", data_dir, "-q")
+    code, _, err = navcot("report", pred, "--reasoning", reas, "--out", out, "--data-dir", data_dir, "-q")
     assert code == 1
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error: ") and "Traceback" not in err, err
@@ -252,13 +252,13 @@ def test_bad_input_is_one_line_and_writes_nothing(navcot, rollout, tmp_path, dat
 
 
 def test_bad_selection_options(navcot, rollout, tmp_path, data_dir):
-    base = ("report", "--predictions", rollout[0], "--reasoning", rollout[1], "--out", tmp_path / "r", "--data-dir", data_dir)
+    base = ("report", rollout[0], "--reasoning", rollout[1], "--out", tmp_path / "r", "--data-dir", data_dir)
     code, _, err = navcot(*base, "--episodes", "nope_0")
     assert code == 1 and err.startswith("Error: --episodes: 'nope_0' is not in")
     code, _, err = navcot(*base, "--episodes", ",")
     assert code == 1 and "no episodes selected" in err
     code, _, err = navcot(*base, "--sample", "0")
-    assert code == 1 and err.startswith("Error: --sample must be at least 1")
+    assert code == 2 and "'--sample'" in err and len(err.splitlines()) == 1  # a range checked at parse time
     code, _, err = navcot(*base, "--sample", "1", "--episodes", "x")
     assert code == 1 and "not both" in err
     (tmp_path / "afile").write_text("x")
@@ -288,7 +288,7 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
                 if next(answers) % 5 else "no idea <b>bold</b>")
 
     pred, reas = tmp_path / "preds.json", tmp_path / "steps.jsonl"
-    res = run_rollout(data_dir, pred, RolloutConfig(limit=4, quiet=True, max_steps=6),
+    res = run_rollout(data_dir, pred, RolloutConfig(limit=4, quiet=True, max_moves=6),
                       FakeBackend(respond=respond, pick=lambda p, ls: ls[-1]), reasoning=reas)
     s = run(pred, reas, tmp_path / "rep", data_dir)
     for k in ("tl", "ne", "sr", "spl", "ndtw", "cls"):

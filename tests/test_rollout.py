@@ -22,7 +22,7 @@ from navcot_cli.models.openai_compat import OpenAIBackend
 from navcot_cli.navigation.rollout import RolloutConfig, merge_rollouts, run_rollout, work_path
 from navcot_cli.datasets.synthetic import make_synthetic_world
 
-SMALL = dict(split="val_unseen", limit=8, max_steps=4, max_new_tokens=12, batch_size=3)
+SMALL = dict(split="val_unseen", limit=8, max_moves=4, max_new_tokens=12, batch_size=3)
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_actions_are_offered_options_and_moves_are_edges(world, backend, tmp_pat
 def test_forced_stop_at_the_step_limit(world, tmp_path):
     # always take the first candidate: never stops on its own
     be = FakeBackend(respond=lambda p: "Imagination: door. Filtered observation: B matches the imagination. Action: B.")
-    res = _run(world, tmp_path / "p.json", be, max_steps=3)
+    res = _run(world, tmp_path / "p.json", be, max_moves=3)
     preds, steps = _read(tmp_path / "p.json")
     assert all(len(p["trajectory"]) == 4 for p in preds)  # start + 3 moves
     recs = [json.loads(x) for x in steps.splitlines()]
@@ -94,8 +94,8 @@ def test_forced_stop_at_the_step_limit(world, tmp_path):
     assert all(r["prompt"] is None for r in last)  # no model call at the limit
     assert res.resolutions == {"parsed": 24, "forced_stop": 8}
     # the R2R default limit is 15 moves
-    assert RolloutConfig().resolved().max_steps == 15 and RolloutConfig(dataset="r4r").resolved().max_steps == 30
-    assert RolloutConfig(dataset="rxr").resolved().max_steps == 20
+    assert RolloutConfig().resolved().max_moves == 15 and RolloutConfig(dataset="r4r").resolved().max_moves == 30
+    assert RolloutConfig(dataset="rxr").resolved().max_moves == 20
 
 
 def test_parse_failures_resolved_by_scoring_never_random(world, tmp_path):
@@ -106,7 +106,7 @@ def test_parse_failures_resolved_by_scoring_never_random(world, tmp_path):
         return letters[-1]
 
     be = FakeBackend(respond=lambda p: "I am not sure where to go", pick=pick)
-    res = _run(world, tmp_path / "p.json", be, max_steps=2)
+    res = _run(world, tmp_path / "p.json", be, max_moves=2)
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     asked = [r for r in recs if r["resolution"] != "forced_stop"]
     assert asked and all(r["resolution"] == "scored" for r in asked)
@@ -127,7 +127,7 @@ def test_batching_fills_freed_slots(world, tmp_path):
 
     be = Counting(respond=lambda p: "Imagination: x. Filtered observation: A matches the imagination. Action: A."
                   if "History: None" not in p else "Imagination: x. Filtered observation: B matches the imagination. Action: B.")
-    _run(world, tmp_path / "p.json", be, batch_size=4, max_steps=10)
+    _run(world, tmp_path / "p.json", be, batch_size=4, max_moves=10)
     assert max(calls) == 4 and sum(calls) == 16  # 8 episodes x (1 move + 1 stop), always 4 in flight
     assert calls[:4] == [4, 4, 4, 4]
 
@@ -277,7 +277,7 @@ def test_openai_backend_concurrent_and_scored(world, tmp_path):
     srv = _Server("Imagination: a door. Filtered observation: B matches the imagination. Action: B. Input: more")
     try:
         be = OpenAIBackend(srv.url, concurrency=4)
-        res = _run(world, tmp_path / "p.json", be, batch_size=8, max_steps=2)
+        res = _run(world, tmp_path / "p.json", be, batch_size=8, max_moves=2)
         assert srv.max_inflight > 1  # requests went out in parallel
         assert res.resolutions == {"parsed": 16, "forced_stop": 8}
         steps = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
@@ -301,7 +301,7 @@ def test_cli_rollout_and_bad_input(world, tiny_model, tmp_path):
     navcot = Path(sys.executable).parent / "navcot"
     out = tmp_path / "cli.json"
     cmd = [str(navcot), "rollout", "--split", "val_unseen", "--data-dir", str(world), "--model", str(tiny_model),
-           "--out", str(out), "--limit", "4", "--max-steps", "2", "--max-new-tokens", "8", "--threads", "1", "--quiet"]
+           "--out", str(out), "--limit", "4", "--max-moves", "2", "--max-new-tokens", "8", "--threads", "1", "--quiet"]
     r = subprocess.run(cmd + ["--json"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
@@ -315,7 +315,7 @@ def test_cli_rollout_and_bad_input(world, tiny_model, tmp_path):
                    check=True, capture_output=True, timeout=300)
     assert json.loads(plain.read_text()) == json.loads(out.read_text())
     bad = subprocess.run(cmd + ["--lookahead", "-1"], capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 1 and bad.stderr.startswith("Error: --lookahead") and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "'--lookahead'" in bad.stderr and "Traceback" not in bad.stderr  # parse time
 
 
 def test_sigkill_halfway_then_rerun_equals_unbroken(world, tiny_model, tmp_path):
@@ -328,7 +328,7 @@ def test_sigkill_halfway_then_rerun_equals_unbroken(world, tiny_model, tmp_path)
     def cmd(out):
         return [str(navcot), "rollout", "--split", "val_unseen", "--data-dir", str(world), "--model", str(tiny_model),
                 "--out", str(out), "--reasoning", str(out.with_suffix(".steps.jsonl")), "--limit", "8",
-                "--max-steps", "4", "--max-new-tokens", "12", "--batch-size", "1", "--threads", "1", "--quiet"]
+                "--max-moves", "4", "--max-new-tokens", "12", "--batch-size", "1", "--threads", "1", "--quiet"]
 
     subprocess.run(cmd(tmp_path / "full.json"), check=True, capture_output=True, timeout=300)
     out = tmp_path / "killed.json"
@@ -360,7 +360,7 @@ def test_llm_clip_picks_the_option_nearest_the_imagination(world, tmp_path):
         _, cap = _last_option_caption(p)
         return f"Imagination: {cap}. Filtered observation: B matches the imagination. Action: B."
 
-    _run(world, tmp_path / "p.json", FakeBackend(respond=respond), mode="llm-clip", max_steps=2)
+    _run(world, tmp_path / "p.json", FakeBackend(respond=respond), mode="llm-clip", max_moves=2)
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     asked = [r for r in recs if r["resolution"] != "forced_stop"]
     assert asked and all(r["resolution"] == "similarity" for r in asked)
@@ -373,7 +373,7 @@ def test_llm_clip_picks_the_option_nearest_the_imagination(world, tmp_path):
 
 
 def test_dap_mode_reads_the_bare_action(world, tmp_path):
-    res = _run(world, tmp_path / "p.json", FakeBackend(respond=lambda p: "Action: B."), mode="dap", max_steps=2)
+    res = _run(world, tmp_path / "p.json", FakeBackend(respond=lambda p: "Action: B."), mode="dap", max_moves=2)
     assert res.resolutions == {"parsed": 16, "forced_stop": 8}
     recs = [json.loads(x) for x in (tmp_path / "p.steps.jsonl").read_text().splitlines()]
     assert "Output: Action: " in recs[0]["prompt"]  # the DAP in-context example

@@ -156,7 +156,8 @@ def test_missing_files_and_no_partial_output(tiny, tmp_path, navcot):
     one_line_error(navcot("score", f, "--split", "nosuch", "--data-dir", d), "R2R_nosuch.json")
     per = tmp_path / "per.jsonl"
     r = navcot("score", f, "--split", "tiny", "--data-dir", d, "--spl-convention", "odd", "--per-episode", per)
-    assert r.returncode == 2 and "--spl-convention" in r.stderr and "'odd'" in r.stderr  # refused at parse time
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1  # a usage error, caught at parse time
+    assert "--spl-convention" in r.stderr and "'odd'" in r.stderr
     r = navcot("score", f, "--split", "tiny", "--data-dir", d, "--version", "v3")
     assert r.returncode == 2 and "--version" in r.stderr and "'v3'" in r.stderr
     bad = tmp_path / "bad.json"
@@ -376,7 +377,7 @@ def test_rxr_end_to_end_on_the_synthetic_world(synth, tmp_path, navcot):
     assert {r["language"] for r in raw} >= {"en-US", "en-IN"} and {r["language"] for r in raw} & {"hi-IN", "te-IN"}
     assert len(eps) == sum(r["language"] in ("en-US", "en-IN") for r in raw) < len(raw)
     out = tmp_path / "rxr.json"
-    res = run_rollout(synth, out, RolloutConfig(dataset="rxr", split="val_unseen", max_steps=3, max_new_tokens=8,
+    res = run_rollout(synth, out, RolloutConfig(dataset="rxr", split="val_unseen", max_moves=3, max_new_tokens=8,
                                                 batch_size=4, quiet=True), FakeBackend())
     scored = json.loads(navcot("score", out, "--dataset", "rxr", "--split", "val_unseen", "--data-dir", synth, "--json").stdout)
     assert scored["episodes"] == len(eps) == res.episodes

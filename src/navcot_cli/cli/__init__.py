@@ -3,7 +3,9 @@
 Each command module under `navcot_cli.cli` only parses options and calls one
 plain function from a stage module; heavy imports happen inside those calls so
 `navcot --help` stays fast. A `NavcotError` becomes `Error: ...` on stderr and
-exit code 1; set NAVCOT_DEBUG=1 to see the traceback instead.
+exit code 1, and so do usage errors (exit 2) and the operating system's refusals
+(a directory where a file is expected, an unwritable --out, bytes that are not text);
+set NAVCOT_DEBUG=1 to see the traceback instead.
 """
 
 from __future__ import annotations
@@ -12,15 +14,29 @@ import os
 import sys
 
 import typer
+from typer.core import TyperGroup
 
 from ..errors import NavcotError
 
+# `navcot --help` lists the commands in the order a run goes through them.
+PIPELINE = ("data", "caption", "extract-landmarks", "label-imagination", "label", "build-sft", "init-model",
+            "finetune", "rollout", "merge-rollouts", "score", "report")
+
+
+class PipelineOrder(TyperGroup):
+    def list_commands(self, ctx) -> list[str]:
+        names = list(self.commands)
+        rank = {n: i for i, n in enumerate(PIPELINE)}
+        return sorted(names, key=lambda n: (rank.get(n, len(PIPELINE)), names.index(n)))
+
+
 app = typer.Typer(
+    cls=PipelineOrder,
     name="navcot",
     help=(
         "Build, train and evaluate NavCoT-style LLM navigation agents on the Matterport3D "
         "navigation graphs, without the simulator. Stages pass JSONL files between them:\n\n"
-        "caption -> extract-landmarks -> label-imagination -> build-sft -> finetune -> rollout -> score"
+        "caption -> extract-landmarks -> label-imagination -> build-sft -> finetune -> rollout -> score -> report"
     ),
     no_args_is_help=True,
     add_completion=False,
@@ -28,11 +44,14 @@ app = typer.Typer(
     rich_markup_mode="rich",
 )
 
-data_app = typer.Typer(help="Data helpers: check a data folder, generate R4R, import captions.", no_args_is_help=True)
+data_app = typer.Typer(
+    help="Data helpers: check a data folder, make a synthetic one, generate R4R, import captions, baselines.",
+    no_args_is_help=True,
+)
 app.add_typer(data_app, name="data")
 
 # Command modules register themselves on import; each owns one stage's options.
-for _name in ("score", "data", "text", "labelling", "finetune", "rollout", "report"):
+for _name in ("data", "labelling", "finetune", "rollout", "score", "report"):
     try:
         __import__(f"{__name__}.{_name}")
     except ModuleNotFoundError as e:  # a stage not built yet
@@ -40,13 +59,68 @@ for _name in ("score", "data", "text", "labelling", "finetune", "rollout", "repo
             raise
 
 
-def main() -> None:
-    # Standalone mode lets click handle usage errors, --help and typer.Exit; our own
-    # user errors come through as NavcotError and become one line on stderr.
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _os_error(e: OSError) -> str:
+    """`path: reason` for what the operating system refused (no traceback: it is the user's file)."""
+    import errno as errnos
+
+    reason = e.strerror or _one_line(e) or type(e).__name__
+    if isinstance(e, IsADirectoryError):
+        reason = "is a directory, expected a file"
+    elif isinstance(e, NotADirectoryError):
+        reason = "a part of this path is a file, not a folder"
+    elif e.errno in (errnos.EACCES, errnos.EPERM):
+        reason = "permission denied"
+    where = e.filename if e.filename is not None else ""
+    if e.filename2 is not None:
+        where = f"{where} -> {e.filename2}"
+    return f"{where}: {reason}" if where else reason
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI; every error the user can cause ends as one `Error: ...` line on stderr."""
+    try:  # typer >= 0.2x vendors its own click
+        from typer._click import exceptions as cx
+    except ImportError:  # pragma: no cover
+        from click import exceptions as cx
+
+    debug = bool(os.environ.get("NAVCOT_DEBUG"))
     try:
-        app()
-    except NavcotError as e:
-        if os.environ.get("NAVCOT_DEBUG"):
+        code = app(args=argv, prog_name="navcot", standalone_mode=False)
+    except cx.NoArgsIsHelpError as e:
+        print(e.ctx.get_help())
+        sys.exit(0)
+    except cx.ClickException as e:  # usage errors: unknown option, bad choice, out of range
+        if debug:
             raise
-        print(f"Error: {e}", file=sys.stderr)
+        ctx = getattr(e, "ctx", None)
+        hint = f" (see {ctx.command_path} --help)" if isinstance(e, cx.UsageError) and ctx is not None else ""
+        msg = _one_line(e.format_message()).replace("Value error, ", "")
+        print(f"Error: {msg}{hint}", file=sys.stderr)
+        sys.exit(e.exit_code)
+    except typer.Abort:
+        print("Error: aborted", file=sys.stderr)
+        sys.exit(130)
+    except NavcotError as e:
+        if debug:
+            raise
+        print(f"Error: {_one_line(e)}", file=sys.stderr)
         sys.exit(1)
+    except BrokenPipeError:  # `navcot ... | head`
+        sys.stderr.close()
+        sys.exit(1)
+    except (OSError, EOFError) as e:
+        if debug:
+            raise
+        msg = _os_error(e) if isinstance(e, OSError) else f"unexpected end of file ({e})"
+        print(f"Error: {_one_line(msg)} (NAVCOT_DEBUG=1 shows where)", file=sys.stderr)
+        sys.exit(1)
+    except UnicodeDecodeError as e:
+        if debug:
+            raise
+        print(f"Error: a file is not UTF-8 text ({_one_line(e)}) (NAVCOT_DEBUG=1 shows which)", file=sys.stderr)
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)

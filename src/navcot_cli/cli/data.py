@@ -1,4 +1,8 @@
-"""`navcot data ...`: check a data folder, generate R4R, write oracle predictions."""
+"""`navcot data ...`: every data-folder helper in one place.
+
+check (what a data folder holds) -> synthetic (a world without real data) -> make-r4r ->
+import-captions -> oracle / random-walk (the yardsticks' predictions).
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,8 @@ from typing import Annotated, Optional
 import typer
 
 from . import data_app
-from .options import DataDir, Dataset, Json, R4RFile, ReverieVersion
+from .options import (CaptionFormat, DataDir, Dataset, DatasetName, Json, OutFile, OutFolder, OutPredictions, R4RFile,
+                      ReverieVersion, Seed, Split)
 
 
 @data_app.command("check")
@@ -18,7 +23,7 @@ def check(
     split: Annotated[
         Optional[list[str]], typer.Option("--split", help="A split that must be usable (repeatable), e.g. val_unseen.")
     ] = None,
-    dataset: Dataset = "r2r",
+    dataset: Dataset = DatasetName.r2r,
     deep: Annotated[bool, typer.Option("--deep", help="Read every caption file to count captioned views.")] = False,
     json_out: Json = False,
 ) -> None:
@@ -33,7 +38,7 @@ def check(
     from ..datadir import resolve_data_dir
     from ..datasets.datacheck import check_data
 
-    report = check_data(resolve_data_dir(data_dir), [(dataset, s) for s in split or []], deep_captions=deep)
+    report = check_data(resolve_data_dir(data_dir), [(dataset.value, s) for s in split or []], deep_captions=deep)
     if json_out:
         typer.echo(json.dumps({"rows": [r.__dict__ for r in report.rows], "failed": report.failed}))
     else:
@@ -54,10 +59,34 @@ def check(
         raise NavcotError(f"data check failed: {report.failed[0]}{more}")
 
 
+@data_app.command("synthetic")
+def synthetic(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder to write the synthetic data folder into.")],
+    scans: Annotated[int, typer.Option("--scans", min=3, help="Number of scans (the last two are val_unseen/test).")] = 6,
+    train_paths: Annotated[int, typer.Option("--train-paths", min=1, help="R2R train paths (3 instructions each).")] = 40,
+    val_paths: Annotated[int, typer.Option("--val-paths", min=1, help="Paths per validation/test split.")] = 10,
+    seed: Seed = 0,
+) -> None:
+    """Generate a small synthetic world in the official data layout (no real data needed).
+
+    Writes OUT/connectivity/, OUT/R2R/R2R_{train,val_seen,val_unseen,test}.json and
+    OUT/captions/langnav/ (captions naming each neighbour's room and object), so every navcot
+    stage runs on it with --data-dir OUT.
+
+    Example: navcot data synthetic --out /tmp/synth && navcot data check --data-dir /tmp/synth
+    """
+    from ..datasets.synthetic import make_synthetic_world
+    from ..io_guard import check_outputs
+
+    check_outputs(folders=[out])
+    stats = make_synthetic_world(out, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed)
+    typer.echo(json.dumps(stats))
+
+
 @data_app.command("make-r4r")
 def make_r4r(
     split: Annotated[str, typer.Option("--split", help="R2R split to join: train, val_seen or val_unseen.")],
-    out: Annotated[Path, typer.Option("--out", help="Output JSON file (r4r format: indent 2, sorted keys).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSON file (r4r format: indent 2, sorted keys).")],
     data_dir: DataDir = None,
 ) -> None:
     """Generate R4R from R2R (google-research r4r rules: join paths whose gap is <= 3 m).
@@ -70,16 +99,72 @@ def make_r4r(
     """
     from ..datadir import resolve_data_dir
     from ..datasets.r4r import write_r4r
+    from ..io_guard import check_outputs
 
-    counts = write_r4r(resolve_data_dir(data_dir), split, out)
+    dd = resolve_data_dir(data_dir)
+    check_outputs(files=[out], inputs=[dd / "R2R" / f"R2R_{split}.json"], data_dir=dd)
+    counts = write_r4r(dd, split, out)
     typer.echo(f"{out}: {counts['paths']} paths, {counts['instructions']} instructions (R4R {split})")
+
+
+@data_app.command("import-captions")
+def import_captions_cmd(
+    fmt: Annotated[CaptionFormat, typer.Option("--format", help="Source format.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Canonical captions JSONL {scan, viewpoint, view, caption}.")],
+    source: Annotated[
+        Optional[Path],
+        typer.Option("--source", help="The format's folder (file for jsonl). Default for langnav/navgpt: the data folder's copy."),
+    ] = None,
+    data_dir: DataDir = None,
+    scans: Annotated[Optional[str], typer.Option("--scans", help="Comma list of scans (default: all in the source).")] = None,
+    json_out: Json = False,
+) -> None:
+    """Convert per-view captions to the canonical captions JSONL.
+
+    Reads LangNav's captions/langnav/{scan}.json (global_cap per view),
+    NavCoT's {scan}/{vp}/{scan}_{vp}.json ("{scan}_{vp}_{ix}" -> caption)
+    or NavGPT's navgpt/observations_list/{scan}.json (8 sectors x
+    down/middle/top, mapped to the 36 views).
+
+    Writes --out atomically, one line per view:
+    {scan, viewpoint, view, caption}. Prints counts (a table, or JSON with
+    --json).
+
+    Example: navcot data import-captions --format langnav --out caps.jsonl
+    """
+    from ..io_guard import check_outputs
+    from ..text.captions import import_captions
+    from .options import split_list
+
+    dd = None
+    if source is None and fmt.value in ("langnav", "navgpt"):
+        from ..datadir import resolve_data_dir
+
+        dd = resolve_data_dir(data_dir)
+    if source is None and fmt.value not in ("langnav", "navgpt"):
+        from ..errors import NavcotError
+
+        raise NavcotError(f"--format {fmt.value} needs --source (the {fmt.value} folder or file)")
+    check_outputs(files=[out], inputs=[source] if source else [], data_dir=dd)
+    stats = import_captions(source or "", fmt.value, out, data_dir=dd, scans=list(split_list(scans)) or None)
+    if json_out:
+        typer.echo(json.dumps(stats))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"captions -> {stats['out']}")
+    for col in ("scans", "viewpoints", "views", "incomplete viewpoints"):
+        table.add_column(col, justify="right")
+    table.add_row(*(str(stats[k]) for k in ("scans", "viewpoints", "views", "incomplete_viewpoints")))
+    Console().print(table)
 
 
 @data_app.command("oracle")
 def oracle(
     split: Annotated[str, typer.Option("--split", help="Split with ground truth, e.g. val_unseen.")],
-    out: Annotated[Path, typer.Option("--out", help="Predictions file to write (R2R submission JSON).")],
-    dataset: Dataset = "r2r",
+    out: OutPredictions,
+    dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
     follow_reference: Annotated[
         bool, typer.Option("--follow-reference", help="Walk the annotated path instead of the shortest path to the "
@@ -98,9 +183,40 @@ def oracle(
     Example: navcot data oracle --split val_unseen --out oracle.json && navcot score oracle.json --split val_unseen
     """
     from ..datadir import resolve_data_dir
+    from ..io_guard import check_outputs
     from ..navigation.oracle import OracleConfig, write_oracle
 
-    cfg = OracleConfig(dataset=dataset, split=split, turns=turns, follow_reference=follow_reference, version=version,
-                       r4r_file=r4r)
-    n = write_oracle(resolve_data_dir(data_dir), out, cfg)
-    typer.echo(f"{out}: {n} oracle trajectories ({dataset} {split})")
+    dd = resolve_data_dir(data_dir)
+    check_outputs(files=[out], inputs=[r4r], data_dir=dd)
+    cfg = OracleConfig(dataset=dataset.value, split=split, turns=turns, follow_reference=follow_reference,
+                       version=version, r4r_file=r4r)
+    n = write_oracle(dd, out, cfg)
+    typer.echo(f"{out}: {n} oracle trajectories ({dataset.value} {split})")
+
+
+@data_app.command("random-walk")
+def random_walk(
+    split: Split,
+    out: OutPredictions,
+    dataset: Dataset = DatasetName.r2r,
+    data_dir: DataDir = None,
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Random moves before stopping.")] = 5,
+    seed: Seed = 0,
+) -> None:
+    """Write the random-walk baseline's predictions (a yardstick for `navcot rollout`).
+
+    Reads the split and connectivity/; writes OUT: each episode makes --steps moves to random
+    neighbours (not straight back where it can), seeded by (seed, instr_id), then stops.
+
+    Example: navcot data random-walk --split val_unseen --out random.json && navcot score random.json --split val_unseen
+    """
+    from ..datadir import resolve_data_dir
+    from ..io_guard import check_outputs
+    from ..jsonl import write_json
+    from ..navigation.rollout import random_walk_predictions
+
+    dd = resolve_data_dir(data_dir)
+    check_outputs(files=[out], data_dir=dd)
+    preds = random_walk_predictions(dd, dataset.value, split, steps, seed)
+    write_json(out, preds)
+    typer.echo(f"{len(preds)} episodes -> {out}")

@@ -1,4 +1,4 @@
-"""`navcot finetune` and `navcot init-model`: train the navigator LLM on build-sft records."""
+"""`navcot build-sft`, `navcot init-model` and `navcot finetune`: make the training data, train the navigator LLM."""
 
 from __future__ import annotations
 
@@ -10,44 +10,130 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .options import (Captions, DataDir, Dataset, DatasetName, DirectionStyle, History, HistoryMode, Json, Method,
+                      ModelSize, Precision, Quiet, ReleasedStartBug, Seed, Split, Style, Tasks, Template, TemplateName,
+                      _tasks as _check_tasks, fraction, non_negative_float, positive_float, split_list)
 from .tables import print_fields
-from .options import Json, Quiet, Seed
 
 
 def _tasks(s: Optional[str]):
-    return tuple(t.strip() for t in s.split(",") if t.strip()) if s else None
+    return split_list(s) or None
+
+
+@app.command("build-sft")
+def build_sft_cmd(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSONL of {id, instr_id, step, task, prompt, completion} (and OUT.card.json, its settings).")],
+    split: Split = "train",
+    dataset: Dataset = DatasetName.r2r,
+    data_dir: DataDir = None,
+    tasks: Tasks = "cot",
+    labels: Annotated[
+        Optional[Path], typer.Option("--labels", help="Imagination labels JSONL {instr_id, step, label} (label-imagination).")
+    ] = None,
+    captions: Captions = "langnav",
+    template: Template = TemplateName.navcot,
+    style: DirectionStyle = Style.navcot,
+    history: History = HistoryMode.last,
+    released_start_bug: ReleasedStartBug = False,
+    extra_episodes: Annotated[
+        Optional[Path], typer.Option("--extra-episodes", help="More episodes in R2R format (augmentation data).")
+    ] = None,
+    n_paths: Annotated[Optional[int], typer.Option("--n-paths", min=1, help="Low-resource: keep N trajectories (all their instructions).")] = None,
+    n_scans: Annotated[Optional[int], typer.Option("--n-scans", min=1, help="Low-resource, with --n-paths: draw the trajectories from M scans.")] = None,
+    seed: Seed = 0,
+    tokenizer: Annotated[
+        Optional[Path], typer.Option("--tokenizer", help="Local tokenizer folder: also report prompt lengths in tokens.")
+    ] = None,
+    hf_dataset: Annotated[Optional[Path], typer.Option("--hf-dataset", help="Also save a `datasets` dataset in DIR.")] = None,
+    json_out: Json = False,
+    quiet: Quiet = False,
+) -> None:
+    """Write instruction-following (SFT) data from a split's expert paths.
+
+    Teacher forcing: at each step the agent stands on the next viewpoint
+    of the expert path, facing the way it came; the target is the option
+    leading to the following viewpoint, `A. stop` at the last one.
+
+    Reads the split's episodes (and --extra-episodes), connectivity/, the
+    captions and, for cot/fi/vif/ap, the imagination labels.
+
+    Writes --out, one JSON line per step and task:
+    {id, instr_id, step, task, prompt, completion}, and OUT.card.json with
+    the settings (the prompt flags finetune carries into its run card, so
+    rollout can refuse other prompts); with --hf-dataset also a `datasets`
+    folder. Prints counts and prompt lengths (a table, or one JSON object
+    with --json).
+
+    Example: navcot build-sft --split train --tasks cot
+    --labels labels.jsonl --out sft.jsonl
+    """
+    from ..datadir import resolve_data_dir
+    from ..io_guard import check_inputs, check_outputs
+    from ..training.build_sft import BuildSFTConfig, build_sft, sft_card_path
+
+    cfg = BuildSFTConfig(
+        dataset=dataset.value, split=split, tasks=split_list(tasks), captions=captions, labels=labels,
+        template=template.value if template else "navcot", style=style.value, history=history.value,
+        released_start_bug=released_start_bug, extra_episodes=extra_episodes, n_paths=n_paths, n_scans=n_scans,
+        seed=seed, tokenizer=tokenizer, quiet=quiet or json_out,
+    )
+    dd = resolve_data_dir(data_dir)
+    caption_file = None if captions in ("langnav", "navgpt") or captions.startswith("navcot:") else Path(captions)
+    check_inputs(folders=[tokenizer])
+    check_outputs(files=[out, sft_card_path(out)], folders=[hf_dataset],
+                  inputs=[labels, extra_episodes, caption_file, tokenizer], data_dir=dd)
+    stats = build_sft(dd, out, cfg, hf_dataset=hf_dataset)
+    if json_out:
+        typer.echo(json.dumps(stats))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"build-sft {dataset.value} {split}: {stats['episodes']} episodes, {stats['steps']} steps -> {stats['out']}")
+    for col in ("task", "samples", "prompt chars min/p50/p95/max"):
+        table.add_column(col, justify="right")
+    pc = stats["prompt_chars"]
+    fmt = lambda c: f"{c.get('min')}/{c.get('p50')}/{c.get('p95')}/{c.get('max')}"  # noqa: E731
+    for task, n in stats["per_task"].items():
+        table.add_row(task, str(n), fmt(stats["prompt_chars_per_task"][task]))
+    table.add_row("all", str(stats["samples"]), fmt(pc))
+    Console().print(table)
+    if "prompt_tokens" in stats:
+        pt = stats["prompt_tokens"]
+        Console().print(f"prompt tokens min/p50/p95/max: {pt['min']}/{pt['p50']}/{pt['p95']}/{pt['max']} (mean {pt['mean']})")
+    Console(stderr=True).print(f"wall time {stats['wall_s']} s")
 
 
 @app.command("finetune")
 def finetune_cmd(
     model: Annotated[Path, typer.Option("--model", help="Base model folder (HF format: LLaMA-2-7B, or one from init-model).")],
-    out: Annotated[Path, typer.Option("--out", help="Output run folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output run folder.")],
     train: Annotated[Optional[Path], typer.Option("--train", help="build-sft JSONL to train on.")] = None,
     hf_dataset: Annotated[Optional[str], typer.Option("--hf-dataset", help="Or a `datasets` folder (save_to_disk) / name.")] = None,
     hf_split: Annotated[str, typer.Option("--hf-split", help="Split of --hf-dataset.")] = "train",
     eval_file: Annotated[Optional[Path], typer.Option("--eval", help="Held-out build-sft JSONL evaluated at the end.")] = None,
-    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Keep only these tasks, e.g. cot or fi,vif,ap or dap.")] = None,
-    method: Annotated[str, typer.Option("--method", help="bias | adapter | lora | full.")] = "bias",
-    adapter_len: Annotated[int, typer.Option("--adapter-len", help="adapter: prompt length.")] = 10,
-    adapter_layers: Annotated[int, typer.Option("--adapter-layers", help="adapter: top layers with prompts.")] = 30,
-    lora_r: Annotated[int, typer.Option("--lora-r", help="lora: rank.")] = 8,
-    lr: Annotated[float, typer.Option("--lr", help="Peak learning rate.")] = 1e-3,
-    min_lr: Annotated[float, typer.Option("--min-lr", help="Final learning rate of the cosine.")] = 5e-6,
-    weight_decay: Annotated[float, typer.Option("--weight-decay", help="AdamW weight decay (not on biases/norms).")] = 0.02,
-    warmup_frac: Annotated[float, typer.Option("--warmup-frac", help="Fraction of steps of linear warm-up.")] = 0.5,
-    grad_clip: Annotated[float, typer.Option("--grad-clip", help="Gradient norm clip (0: off).")] = 2.0,
-    max_length: Annotated[int, typer.Option("--max-length", help="Max tokens per sample (prompt cut from the left).")] = 400,
-    global_batch: Annotated[int, typer.Option("--global-batch", help="Samples per optimizer step, all processes.")] = 16,
-    micro_batch: Annotated[int, typer.Option("--micro-batch", help="Samples per forward pass per process.")] = 4,
-    epochs: Annotated[float, typer.Option("--epochs", help="Epochs (ignored with --max-steps).")] = 2.0,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", help="Optimizer steps (a fixed budget).")] = None,
-    max_episodes: Annotated[Optional[int], typer.Option("--max-episodes", help="Low-resource: train on this many instr_ids.")] = None,
-    save_every: Annotated[int, typer.Option("--save-every", help="Checkpoint every N steps (0: never).")] = 0,
+    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Keep only these tasks, e.g. cot or fi,vif,ap or dap.", callback=_check_tasks)] = None,
+    method: Annotated[Method, typer.Option("--method", help="Which parameters train.")] = Method.bias,
+    adapter_len: Annotated[int, typer.Option("--adapter-len", min=1, help="adapter: prompt length.")] = 10,
+    adapter_layers: Annotated[int, typer.Option("--adapter-layers", min=1, help="adapter: top layers with prompts.")] = 30,
+    lora_r: Annotated[int, typer.Option("--lora-r", min=1, help="lora: rank.")] = 8,
+    lr: Annotated[float, positive_float("--lr", "Peak learning rate.")] = 1e-3,
+    min_lr: Annotated[float, non_negative_float("--min-lr", "Final learning rate of the cosine.")] = 5e-6,
+    weight_decay: Annotated[float, non_negative_float("--weight-decay", "AdamW weight decay (not on biases/norms).")] = 0.02,
+    warmup_frac: Annotated[float, fraction("--warmup-frac", "Fraction of steps of linear warm-up.")] = 0.5,
+    grad_clip: Annotated[float, non_negative_float("--grad-clip", "Gradient norm clip (0: off).")] = 2.0,
+    max_length: Annotated[int, typer.Option("--max-length", min=2, help="Max tokens per sample (prompt cut from the left).")] = 400,
+    global_batch: Annotated[int, typer.Option("--global-batch", min=1, help="Samples per optimizer step, all processes.")] = 16,
+    micro_batch: Annotated[int, typer.Option("--micro-batch", min=1, help="Samples per forward pass per process.")] = 4,
+    epochs: Annotated[float, positive_float("--epochs", "Epochs (ignored with --max-steps).")] = 2.0,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Optimizer steps (a fixed budget).")] = None,
+    max_episodes: Annotated[Optional[int], typer.Option("--max-episodes", min=1, help="Low-resource: train on this many instr_ids.")] = None,
+    save_every: Annotated[int, typer.Option("--save-every", min=0, help="Checkpoint every N steps (0: never).")] = 0,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the latest checkpoint in --out.")] = False,
     init_from: Annotated[Optional[Path], typer.Option("--init-from", help="Start from a previous run's adapter/model.")] = None,
-    eval_limit: Annotated[int, typer.Option("--eval-limit", help="Evaluate on this many held-out samples (0: all).")] = 500,
-    gen_tokens: Annotated[int, typer.Option("--gen-tokens", help="Max new tokens per greedy eval answer.")] = 64,
-    precision: Annotated[str, typer.Option("--precision", help="auto (bf16 on CUDA) | no | bf16 | fp16.")] = "auto",
+    eval_limit: Annotated[int, typer.Option("--eval-limit", min=0, help="Evaluate on this many held-out samples (0: all).")] = 500,
+    gen_tokens: Annotated[int, typer.Option("--gen-tokens", min=1, help="Max new tokens per greedy eval answer.")] = 64,
+    precision: Annotated[Precision, typer.Option("--precision", help="Mixed precision: auto (bf16 on CUDA), no, bf16, fp16.")] = Precision.auto,
     grad_ckpt: Annotated[Optional[bool], typer.Option("--gradient-checkpointing/--no-gradient-checkpointing",
                                                       help="Default: on with CUDA.")] = None,
     seed: Seed = 0,
@@ -67,17 +153,22 @@ def finetune_cmd(
     Example: navcot finetune --model runs/small --train sft_train.jsonl --eval sft_val_unseen.jsonl
     --tasks cot --method bias --max-steps 200 --out runs/ft_cot
     """
-    from ..training.finetune import FinetuneConfig, finetune
+    from ..io_guard import check_inputs, check_model, check_outputs
     from ..models.peft_methods import MethodConfig
+    from ..training.finetune import FinetuneConfig, finetune
 
+    check_model(model)
+    check_inputs(files=[train, eval_file], folders=[init_from])
+    run_files = [out / "run_card.json", out / "loss_curve.png"]
+    check_outputs(files=run_files, folders=[out], inputs=[model, train, eval_file, init_from])
     cfg = FinetuneConfig(
         model=str(model), out=str(out), train=str(train) if train else None, hf_dataset=hf_dataset, hf_split=hf_split,
         eval=str(eval_file) if eval_file else None, tasks=_tasks(tasks),
-        method=MethodConfig(method=method, adapter_len=adapter_len, adapter_layers=adapter_layers, lora_r=lora_r, lora_alpha=2 * lora_r),
+        method=MethodConfig(method=method.value, adapter_len=adapter_len, adapter_layers=adapter_layers, lora_r=lora_r, lora_alpha=2 * lora_r),
         lr=lr, min_lr=min_lr, weight_decay=weight_decay, warmup_frac=warmup_frac, grad_clip=grad_clip,
         max_length=max_length, global_batch=global_batch, micro_batch=micro_batch, epochs=epochs, max_steps=max_steps,
         max_episodes=max_episodes, seed=seed, save_every=save_every, resume=resume,
-        init_from=str(init_from) if init_from else None, eval_limit=eval_limit or None, gen_tokens=gen_tokens, precision=precision,
+        init_from=str(init_from) if init_from else None, eval_limit=eval_limit or None, gen_tokens=gen_tokens, precision=precision.value,
         gradient_checkpointing=grad_ckpt, quiet=quiet, command=" ".join(["navcot"] + sys.argv[1:]),
     )
     card = finetune(cfg)
@@ -88,16 +179,16 @@ def finetune_cmd(
     if json_out:
         typer.echo(json.dumps(summary))
         return
-    print_fields(f"finetune {method} -> {out}", summary, header="metric",
+    print_fields(f"finetune {method.value} -> {out}", summary, header="metric",
                  value=lambda v: f"{v:.4f}" if isinstance(v, float) else str(v))
 
 
 @app.command("init-model")
 def init_model_cmd(
     sft: Annotated[list[Path], typer.Option("--sft", help="build-sft JSONL(s) whose texts train the tokenizer.")],
-    out: Annotated[Path, typer.Option("--out", help="Output model folder (HF format).")],
-    size: Annotated[str, typer.Option("--size", help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments).")] = "small",
-    bench_steps: Annotated[int, typer.Option("--bench-steps", help="Timed training steps for tokens/s (0: skip).")] = 3,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output model folder (HF format).")],
+    size: Annotated[ModelSize, typer.Option("--size", help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments).")] = ModelSize.small,
+    bench_steps: Annotated[int, typer.Option("--bench-steps", min=0, help="Timed training steps for tokens/s (0: skip).")] = 3,
     seed: Seed = 0,
     json_out: Json = False,
 ) -> None:
@@ -109,11 +200,14 @@ def init_model_cmd(
 
     Example: navcot init-model --sft sft_train.jsonl --out runs/small --size small
     """
+    from ..io_guard import check_outputs
     from ..training.init_model import InitModelConfig, init_model
 
-    info = init_model(InitModelConfig(sft=tuple(str(p) for p in sft), out=str(out), size=size, seed=seed, bench_steps=bench_steps))
+    check_outputs(files=[out / "config.json"], folders=[out], inputs=sft)
+    info = init_model(InitModelConfig(sft=tuple(str(p) for p in sft), out=str(out), size=size.value, seed=seed,
+                                      bench_steps=bench_steps))
     if json_out:
         typer.echo(json.dumps(info))
         return
     flat = {**{k: v for k, v in info.items() if k != "train_speed"}, **(info["train_speed"] or {})}
-    print_fields(f"init-model {size} -> {out}", flat, header="field")
+    print_fields(f"init-model {size.value} -> {out}", flat, header="field")

@@ -9,13 +9,9 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
+from .options import (BaseUrl, BatchSize, Captions, ClipKind, DataDir, Dataset, DatasetName, Device, ImageLayout, Json,
+                      LabelMode, LandmarkBackend, Limit, MaxNewTokens, OutJsonl, Overwrite, Quiet, ServedModel, Split, split_list)
 from .tables import print_fields
-from .options import DataDir, Dataset, Json, Overwrite, Quiet, Split
-
-Out = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists).")]
-Device = Annotated[str, typer.Option("--device", help="torch device: cpu, cuda, cuda:1 ...")]
-BatchSize = Annotated[int, typer.Option("--batch-size", help="Items per model call.")]
-Limit = Annotated[Optional[int], typer.Option("--limit", help="Only the first N episodes (for a quick look).")]
 
 
 def _show(title: str, stats: dict, as_json: bool) -> None:
@@ -28,15 +24,15 @@ def _show(title: str, stats: dict, as_json: bool) -> None:
 @app.command("caption")
 def caption_cmd(
     images: Annotated[Path, typer.Option("--images", help="Folder of rendered views or of Matterport scans.")],
-    out: Out,
+    out: OutJsonl,
     model: Annotated[Path, typer.Option("--model", help="Local BLIP checkpoint folder (BlipForConditionalGeneration).")],
-    layout: Annotated[str, typer.Option("--layout", help="views: IMAGES/{scan}/{viewpoint}/{view}.jpg; skybox: IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg (navcot renders the 36 views).")] = "views",
+    layout: Annotated[ImageLayout, typer.Option("--layout", help="views: IMAGES/{scan}/{viewpoint}/{view}.jpg; skybox: IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg (navcot renders the 36 views).")] = ImageLayout.views,
     scans: Annotated[Optional[str], typer.Option("--scans", help="Comma-separated scan ids (default: every scan in IMAGES).")] = None,
     only_candidate_views: Annotated[bool, typer.Option("--only-candidate-views", help="Caption only the views that can become options: each viewpoint's views of its navigable neighbours.")] = False,
-    dataset: Dataset = "r2r",
+    dataset: Dataset = DatasetName.r2r,
     split: Annotated[str, typer.Option("--split", help="Comma-separated splits: only scans with episodes in them (default: all scans in IMAGES).")] = "",
     prompt: Annotated[str, typer.Option("--prompt", help="Conditional captioning prefix ('' for none).")] = "",
-    max_new_tokens: Annotated[int, typer.Option("--max-new-tokens")] = 30,
+    max_new_tokens: MaxNewTokens = 30,
     batch_size: BatchSize = 16,
     device: Device = "cpu",
     data_dir: DataDir = None,
@@ -48,32 +44,37 @@ def caption_cmd(
 
     Reads view images (or skyboxes, rendered with the simulator's camera: 60 deg vertical FOV, 640x480, headings k*30 deg, elevations -30/0/+30 deg) and writes canonical captions JSONL, one line per view {"scan","viewpoint","view","caption"}. Resumes after a kill; a rerun with everything done loads no model.
 
-    Example: navcot caption --images mp3d/v1/scans --layout skybox --model blip-large --only-candidate-views --split val_unseen --device cuda --out captions.jsonl 
+    Example: navcot caption --images mp3d/v1/scans --layout skybox --model blip-large --only-candidate-views --split val_unseen --device cuda --out captions.jsonl
     """
     from ..datadir import resolve_data_dir
+    from ..io_guard import check_inputs, check_outputs
     from ..labelling.caption import CaptionConfig, caption_views
 
     cfg = CaptionConfig(
-        layout=layout, scans=tuple(s for s in (scans or "").split(",") if s), only_candidate_views=only_candidate_views,
-        dataset=dataset, splits=tuple(s for s in split.split(",") if s), prompt=prompt, max_new_tokens=max_new_tokens,
+        layout=layout.value, scans=split_list(scans), only_candidate_views=only_candidate_views,
+        dataset=dataset.value, splits=split_list(split), prompt=prompt, max_new_tokens=max_new_tokens,
         batch_size=batch_size, device=device, quiet=quiet, overwrite=overwrite,
     )
-    need_data = only_candidate_views or layout == "skybox" or bool(split)
-    stats = caption_views(images, model, out, cfg, data_dir=resolve_data_dir(data_dir) if need_data else data_dir)
+    need_data = only_candidate_views or layout.value == "skybox" or bool(split)
+    dd = resolve_data_dir(data_dir) if need_data else data_dir
+    check_inputs(folders=[images, model])
+    check_outputs(files=[out], inputs=[images, model], data_dir=dd)
+    stats = caption_views(images, model, out, cfg, data_dir=dd)
     _show("caption", stats, as_json)
 
 
 @app.command("extract-landmarks")
 def landmarks_cmd(
-    out: Out,
-    backend: Annotated[str, typer.Option("--backend", help="offline (no model), hf (local transformers LM), openai (OpenAI-compatible server).")] = "offline",
-    model: Annotated[Optional[str], typer.Option("--model", help="hf: local model folder; openai: the served model name.")] = None,
-    base_url: Annotated[Optional[str], typer.Option("--base-url", help="openai: server URL, e.g. http://localhost:8000/v1 (key from $OPENAI_API_KEY).")] = None,
-    cache: Annotated[Optional[Path], typer.Option("--cache", help="Request cache JSONL (default: OUT.cache.jsonl).")] = None,
-    dataset: Dataset = "r2r",
+    out: OutJsonl,
+    backend: Annotated[LandmarkBackend, typer.Option("--backend", help="offline (no model: Matterport and COCO names), hf (a local transformers LM), openai (an OpenAI-compatible server).")] = LandmarkBackend.offline,
+    model: Annotated[Optional[str], typer.Option("--model", help="hf backend: the model (a local folder or a hub id).")] = None,
+    served_model: ServedModel = None,
+    base_url: BaseUrl = None,
+    cache: Annotated[Optional[Path], typer.Option("--cache", help="Request cache JSONL of the hf/openai backends (default: OUT.cache.jsonl).")] = None,
+    dataset: Dataset = DatasetName.r2r,
     split: Split = "val_unseen",
     batch_size: BatchSize = 8,
-    max_new_tokens: Annotated[int, typer.Option("--max-new-tokens")] = 64,
+    max_new_tokens: MaxNewTokens = 64,
     device: Device = "cpu",
     limit: Limit = None,
     data_dir: DataDir = None,
@@ -85,33 +86,35 @@ def landmarks_cmd(
 
     Reads the dataset split; writes JSONL, one line per instruction {"instr_id","instruction","landmarks"}. LLM answers are cached by request hash. The offline backend matches Matterport object names (REVERIE BBox), Matterport region names and COCO classes; it needs no model.
 
-    Example: navcot extract-landmarks --split train --out labels/landmarks_train.jsonl 
+    Example: navcot extract-landmarks --split train --out labels/landmarks_train.jsonl
     """
     from ..datadir import resolve_data_dir
+    from ..io_guard import check_outputs
     from ..labelling.landmarks import LandmarkConfig, extract_landmarks
 
     cfg = LandmarkConfig(
-        dataset=dataset, split=split, backend=backend,
-        model_path=model if backend == "hf" else None, base_url=base_url,
-        model_name=model if backend == "openai" and model else "gpt-3.5-turbo",
-        device=device, batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit, quiet=quiet,
-        overwrite=overwrite,
+        dataset=dataset.value, split=split, backend=backend.value, model_path=model, base_url=base_url,
+        served_model=served_model, device=device, batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit,
+        quiet=quiet, overwrite=overwrite,
     )
-    stats = extract_landmarks(resolve_data_dir(data_dir), out, cfg, cache_path=cache)
+    dd = resolve_data_dir(data_dir)
+    cache_file = cache or (None if backend.value == "offline" else out.with_name(out.name + ".cache.jsonl"))
+    check_outputs(files=[out, cache_file], data_dir=dd)
+    stats = extract_landmarks(dd, out, cfg, cache_path=cache)
     _show("extract-landmarks", stats, as_json)
 
 
 def label_cmd(
     landmarks: Annotated[Path, typer.Option("--landmarks", help="Landmarks JSONL from extract-landmarks.")],
-    out: Out,
-    mode: Annotated[str, typer.Option("--mode", help="text: sentence embeddings of captions; image: CLIP on view images.")] = "text",
+    out: OutJsonl,
+    mode: Annotated[LabelMode, typer.Option("--mode", help="text: sentence embeddings of captions; image: CLIP on view images.")] = LabelMode.text,
     captions: Annotated[str, typer.Option("--captions", help="text mode: captions JSONL, or langnav / navgpt (read from the data folder).")] = "langnav",
     model: Annotated[Optional[str], typer.Option("--model", help="text: sentence-transformers folder (default: the bundled all-MiniLM-L6-v2); image: CLIP folder (hf) or checkpoint file (open_clip).")] = None,
-    clip: Annotated[str, typer.Option("--clip", help="image mode: hf or open_clip.")] = "hf",
+    clip: Annotated[ClipKind, typer.Option("--clip", help="image mode: which CLIP library loads --model.")] = ClipKind.hf,
     clip_arch: Annotated[str, typer.Option("--clip-arch", help="open_clip architecture name.")] = "ViT-B-32",
     images: Annotated[Optional[str], typer.Option("--images", help="image mode: folder of views or of Matterport scans.")] = None,
-    layout: Annotated[str, typer.Option("--layout", help="image mode: views or skybox (see navcot caption).")] = "views",
-    dataset: Dataset = "r2r",
+    layout: Annotated[ImageLayout, typer.Option("--layout", help="image mode: views or skybox (see navcot caption).")] = ImageLayout.views,
+    dataset: Dataset = DatasetName.r2r,
     split: Split = "val_unseen",
     batch_size: BatchSize = 64,
     device: Device = "cpu",
@@ -125,17 +128,21 @@ def label_cmd(
 
     Reads the dataset split, the landmarks JSONL and captions (text mode) or images (image mode); writes JSONL, one line per (instr_id, step) {"instr_id","step","label","scores","view"}; the last step is "stop". Resumes after a kill.
 
-    Example: navcot label-imagination --landmarks labels/landmarks_val_unseen.jsonl --captions langnav --split val_unseen --out labels/imagination_val_unseen.jsonl 
+    Example: navcot label-imagination --landmarks labels/landmarks_val_unseen.jsonl --captions langnav --split val_unseen --out labels/imagination_val_unseen.jsonl
     """
     from ..datadir import resolve_data_dir
+    from ..io_guard import check_outputs
     from ..labelling.label import LabelConfig, label_distribution, label_imagination
 
     cfg = LabelConfig(
-        dataset=dataset, split=split, mode=mode, captions=captions, model_path=model, clip=clip, clip_arch=clip_arch,
-        images=images, image_layout=layout, batch_size=batch_size, device=device, limit=limit, quiet=quiet,
-        overwrite=overwrite,
+        dataset=dataset.value, split=split, mode=mode.value, captions=captions, model_path=model, clip=clip.value,
+        clip_arch=clip_arch, images=images, image_layout=layout.value, batch_size=batch_size, device=device,
+        limit=limit, quiet=quiet, overwrite=overwrite,
     )
-    stats = label_imagination(resolve_data_dir(data_dir), landmarks, out, cfg)
+    dd = resolve_data_dir(data_dir)
+    caption_file = None if captions in ("langnav", "navgpt") or captions.startswith("navcot:") else Path(captions)
+    check_outputs(files=[out], inputs=[landmarks, caption_file], data_dir=dd)
+    stats = label_imagination(dd, landmarks, out, cfg)
     dist = label_distribution(out, top=10)
     stats.update(steps_in_file=dist["steps"], distinct_labels=dist["distinct"], top_labels=dist["top"])
     _show("label-imagination", stats, as_json)

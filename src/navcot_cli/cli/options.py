@@ -1,18 +1,203 @@
-"""Option types shared by every command (typer `Annotated` aliases)."""
+"""Option types shared by every command (typer `Annotated` aliases), and the choices they take.
+
+One dialect for every command:
+- `--backend hf|openai|offline`; `--model` is always the model (a folder or a hub id),
+  `--served-model` the name an OpenAI-compatible server knows it by.
+- `--out/-o` on every command that writes.
+- Every choice is an Enum, so a typo (`--method bais`) fails at parse time, listing the choices,
+  before anything loads. `tests/test_cli_dialect.py` checks each Enum against the list its stage uses.
+- Numbers carry their range (batch sizes >= 1, `--limit` >= 1, `--lr` finite and > 0, ...).
+- `--max-steps` is always optimizer steps (finetune); a rollout's step cap is `--max-moves`.
+
+Nothing here imports a stage: the CLI must start without torch.
+"""
 
 from __future__ import annotations
 
+import math
+import re
+from enum import Enum
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 import typer
 
+
+# ----------------------------------------------------------------------------- choices
+class _Choice(str, Enum):
+    def __str__(self) -> str:  # help shows the value, not Enum.NAME
+        return self.value
+
+
+class DatasetName(_Choice):
+    r2r = "r2r"
+    r4r = "r4r"
+    rxr = "rxr"
+    reverie = "reverie"
+
+
+class LMBackend(_Choice):
+    """A causal LM: local transformers (hf) or an OpenAI-compatible server."""
+
+    hf = "hf"
+    openai = "openai"
+
+
+class LandmarkBackend(_Choice):
+    offline = "offline"
+    hf = "hf"
+    openai = "openai"
+
+
+class Mode(_Choice):
+    navcot = "navcot"
+    dap = "dap"
+    zero_shot = "zero-shot"
+    llm_clip = "llm-clip"
+
+
+class TemplateName(_Choice):
+    navcot = "navcot"
+    navcot_released = "navcot-released"
+    dap = "dap"
+    zero_shot_cot = "zero-shot-cot"
+
+
+class Style(_Choice):
+    navcot = "navcot"
+    mapgpt = "mapgpt"
+    navcot_released = "navcot-released"
+
+
+class HistoryMode(_Choice):
+    last = "last"
+    full = "full"
+
+
+class Dtype(_Choice):
+    float32 = "float32"
+    bfloat16 = "bfloat16"
+    float16 = "float16"
+
+
+class Precision(_Choice):
+    auto = "auto"
+    no = "no"
+    bf16 = "bf16"
+    fp16 = "fp16"
+
+
+class Method(_Choice):
+    bias = "bias"
+    adapter = "adapter"
+    lora = "lora"
+    full = "full"
+
+
+class SplConvention(_Choice):
+    hamt = "hamt"
+    anderson = "anderson"
+
+
+class ImageLayout(_Choice):
+    views = "views"
+    skybox = "skybox"
+
+
+class LabelMode(_Choice):
+    text = "text"
+    image = "image"
+
+
+class ClipKind(_Choice):
+    hf = "hf"
+    open_clip = "open_clip"
+
+
+class CaptionFormat(_Choice):
+    langnav = "langnav"
+    navcot = "navcot"
+    navgpt = "navgpt"
+    jsonl = "jsonl"
+
+
+class ModelSize(_Choice):
+    tiny = "tiny"
+    small = "small"
+
+
+TASKS = ("cot", "fi", "vif", "ap", "dap")
+
+
+def value(choice: Enum | None) -> str | None:
+    """The plain string a stage config takes."""
+    return None if choice is None else choice.value
+
+
+# ----------------------------------------------------------------------------- parse-time checks
+def _finite_positive(v: Optional[float]) -> Optional[float]:
+    if v is not None and not (math.isfinite(v) and v > 0):
+        raise typer.BadParameter(f"{v} is not a finite number > 0")
+    return v
+
+
+def _finite_non_negative(v: Optional[float]) -> Optional[float]:
+    if v is not None and not (math.isfinite(v) and v >= 0):
+        raise typer.BadParameter(f"{v} is not a finite number >= 0")
+    return v
+
+
+def _fraction(v: Optional[float]) -> Optional[float]:
+    if v is not None and not (math.isfinite(v) and 0 <= v <= 1):
+        raise typer.BadParameter(f"{v} is not a number in [0, 1]")
+    return v
+
+
+_DEVICE = re.compile(r"^(cpu|mps|cuda(:\d+)?)$")
+
+
+def _device(v: str) -> str:
+    if not _DEVICE.match(v):
+        raise typer.BadParameter(f"{v!r} is not a torch device (cpu, cuda, cuda:N or mps)")
+    return v
+
+
+def _tasks(v: Optional[str]) -> Optional[str]:
+    if v is None:
+        return v
+    tasks = [t.strip() for t in v.split(",") if t.strip()]
+    bad = [t for t in tasks if t not in TASKS]
+    if bad or not tasks:
+        raise typer.BadParameter(f"{', '.join(bad) or '(none)'}: not a task (a comma list of {', '.join(TASKS)})")
+    if len(set(tasks)) != len(tasks):
+        raise typer.BadParameter(f"{v!r} names a task twice")
+    return v
+
+
+def split_list(v: Optional[str]) -> tuple[str, ...]:
+    """'a, b,,c' -> ('a', 'b', 'c')."""
+    return tuple(t.strip() for t in (v or "").split(",") if t.strip())
+
+
+def positive_float(name: str, help: str, *aliases: str):
+    return typer.Option(name, *aliases, help=help, callback=_finite_positive)
+
+
+def non_negative_float(name: str, help: str):
+    return typer.Option(name, help=help, callback=_finite_non_negative)
+
+
+def fraction(name: str, help: str):
+    return typer.Option(name, help=help, callback=_fraction)
+
+
+# ----------------------------------------------------------------------------- shared aliases
 DataDir = Annotated[
     Optional[Path],
     typer.Option("--data-dir", help="Data folder (connectivity/, R2R/, ...). Default: $NAVCOT_DATA, else ./data."),
 ]
 Split = Annotated[str, typer.Option("--split", help="Dataset split, e.g. train, val_seen, val_unseen, test.")]
-Dataset = Annotated[str, typer.Option("--dataset", help="r2r, r4r, rxr or reverie.")]
+Dataset = Annotated[DatasetName, typer.Option("--dataset", help="Which dataset the split belongs to.")]
 Json = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout instead of a table.")]
 Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")]
 Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
@@ -29,3 +214,40 @@ R4RFile = Annotated[
 Overwrite = Annotated[bool, typer.Option(
     "--overwrite", help="Start the output again. Without it a rerun resumes, and refuses an output made with "
                         "other settings (it names the first that differs; the settings are in OUT.run.json).")]
+
+# Outputs: every command that writes takes --out/-o.
+OutFile = Annotated[Path, typer.Option("--out", "-o", help="Output file.")]
+OutJsonl = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists).")]
+OutFolder = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
+OutPredictions = Annotated[Path, typer.Option("--out", "-o", help="Predictions file to write (R2R submission JSON).")]
+
+# Inputs named the same way everywhere.
+Predictions = Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory}.")]
+
+# Models and backends.
+Device = Annotated[str, typer.Option("--device", help="torch device: cpu, cuda, cuda:N or mps.", callback=_device)]
+ServedModel = Annotated[
+    Optional[str], typer.Option("--served-model", help="openai backend: the model name the server knows (default: the server's).")
+]
+BaseUrl = Annotated[
+    Optional[str],
+    typer.Option("--base-url", help="openai backend: server URL, e.g. http://127.0.0.1:8000/v1 (key from $OPENAI_API_KEY)."),
+]
+ModelDtype = Annotated[Dtype, typer.Option("--dtype", help="Weights' dtype (hf backend).")]
+
+# Sizes and counts.
+BatchSize = Annotated[int, typer.Option("--batch-size", min=1, help="Items per model call.")]
+Limit = Annotated[Optional[int], typer.Option("--limit", min=1, help="Only the first N episodes of the split (for a quick look).")]
+MaxNewTokens = Annotated[int, typer.Option("--max-new-tokens", min=1, help="Token budget per model answer.")]
+
+# Prompt settings: the same four flags on build-sft and rollout (a finetuned model remembers them).
+Template = Annotated[Optional[TemplateName], typer.Option("--template", help="Prompt template (default: navcot; rollout: from --mode).")]
+DirectionStyle = Annotated[Style, typer.Option("--style", help="Direction wording (mapgpt says 'turn around').")]
+History = Annotated[HistoryMode, typer.Option("--history", help="History field: last (the released code) or full.")]
+ReleasedStartBug = Annotated[
+    bool, typer.Option("--released-start-bug", help="Measure step-0 directions from heading 0, as the released code.")
+]
+Tasks = Annotated[Optional[str], typer.Option("--tasks", help=f"Comma list of {', '.join(TASKS)}.", callback=_tasks)]
+Captions = Annotated[
+    str, typer.Option("--captions", help="Caption source: a canonical captions JSONL, 'langnav', 'navgpt' or 'navcot:DIR'.")
+]

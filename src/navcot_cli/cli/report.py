@@ -10,23 +10,23 @@ import typer
 
 from . import app
 from .tables import print_metrics
-from .options import DataDir, Dataset, Json, Quiet, Seed, Split
+from .options import DataDir, Dataset, DatasetName, Json, OutFolder, Predictions, Quiet, Seed, Split
 
 
 @app.command("report")
 def report(
-    predictions: Annotated[Path, typer.Option("--predictions", help="Rollout predictions, R2R submission JSON.")],
+    predictions: Predictions,
     reasoning: Annotated[Path, typer.Option("--reasoning", help="Rollout reasoning JSONL (one line per step).")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for report.html, summary.json and plots/.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for report.html, summary.json and plots/.")],
     split: Split = "val_unseen",
-    dataset: Dataset = "r2r",
+    dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
     landmarks: Annotated[Optional[Path], typer.Option("--landmarks", help="extract-landmarks JSONL; without it the imagination is matched against the instruction text.")] = None,
     episodes: Annotated[Optional[str], typer.Option("--episodes", help="Only these instr_ids, comma-separated.")] = None,
-    sample: Annotated[Optional[int], typer.Option("--sample", help="Only a random sample of N episodes (with --seed).")] = None,
+    sample: Annotated[Optional[int], typer.Option("--sample", min=1, help="Only a random sample of N episodes (with --seed).")] = None,
     seed: Seed = 0,
     title: Annotated[str, typer.Option("--title", help="Page title.")] = "navcot report",
-    dpi: Annotated[int, typer.Option("--dpi", help="Resolution of the plots (90 keeps a full split's page small; 200+ for papers).")] = 90,
+    dpi: Annotated[int, typer.Option("--dpi", min=10, max=1200, help="Resolution of the plots (90 keeps a full split's page small; 200+ for papers).")] = 90,
     json_out: Json = False,
     quiet: Quiet = False,
 ) -> None:
@@ -35,21 +35,22 @@ def report(
     agent, start, goal) next to the step-by-step reasoning (options, imagination, filtered
     observation, action, and whether the action left the ground-truth path).
 
-    Reads: --predictions (R2R submission JSON), --reasoning (rollout JSONL), the split's
+    Reads: PREDICTIONS (R2R submission JSON), --reasoning (rollout JSONL), the split's
     ground truth and connectivity from the data folder, optionally --landmarks.
     Writes: OUT/report.html (no network needed: CSS, script and images inline),
     OUT/summary.json, OUT/plots/*.png and OUT/plots/episodes/<instr_id>.png.
 
     Example:
-      navcot report --predictions runs/val_unseen.json --reasoning runs/val_unseen.steps.jsonl \\
+      navcot report runs/val_unseen.json --reasoning runs/val_unseen.steps.jsonl \\
         --split val_unseen --out runs/report --sample 50 --seed 0
     """
     from ..datadir import resolve_data_dir
     from ..evaluation.report import ReportConfig, build_report
+    from ..io_guard import check_inputs, check_outputs
 
     cfg = ReportConfig(
         split=split,
-        dataset=dataset,
+        dataset=dataset.value,
         episodes=tuple(e.strip() for e in episodes.split(",") if e.strip()) if episodes is not None else None,
         sample=sample,
         seed=seed,
@@ -58,7 +59,11 @@ def report(
         dpi=dpi,
         progress=not quiet and not json_out,
     )
-    summary = build_report(predictions, reasoning, out, resolve_data_dir(data_dir), cfg)
+    dd = resolve_data_dir(data_dir)
+    check_inputs(files=[predictions, reasoning, landmarks])
+    check_outputs(files=[out / "report.html", out / "summary.json"], folders=[out],
+                  inputs=[predictions, reasoning, landmarks], data_dir=dd)
+    summary = build_report(predictions, reasoning, out, dd, cfg)
     if json_out:
         keep = ("report", "episodes", "metrics", "steps", "parse_failures", "imagination_match_rate",
                 "fo_action_disagreements", "fo_action_checked", "fo_disagree_fo_right",

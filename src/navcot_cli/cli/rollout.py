@@ -1,4 +1,4 @@
-"""`navcot rollout`, `navcot merge-rollouts` and `navcot data synthetic`."""
+"""`navcot rollout` and `navcot merge-rollouts`: run the navigator over a split."""
 
 from __future__ import annotations
 
@@ -9,9 +9,11 @@ from typing import Annotated, Optional
 
 import typer
 
-from . import app, data_app
+from . import app
+from .options import (BaseUrl, Captions, DataDir, Dataset, DatasetName, Device, DirectionStyle, History, HistoryMode,
+                      Json, LMBackend, Limit, Mode, ModelDtype, Dtype, OutPredictions, Quiet, ReleasedStartBug, Seed,
+                      ServedModel, Split, Style, Template, Overwrite, value)
 from .tables import print_metrics
-from .options import DataDir, Dataset, Json, Overwrite, Quiet, Seed, Split
 
 from ..errors import NavcotError
 
@@ -27,31 +29,32 @@ def _shard(text: str) -> tuple[int, int]:
 @app.command("rollout")
 def rollout(
     split: Split,
-    out: Annotated[Path, typer.Option("--out", help="Predictions file to write (R2R submission JSON).")],
-    model: Annotated[Optional[Path], typer.Option("--model", help="Local causal LM folder (transformers backend).")] = None,
-    adapter: Annotated[Optional[Path], typer.Option("--adapter", help="peft adapter (or full model) folder from `navcot finetune`.")] = None,
+    out: OutPredictions,
+    model: Annotated[Optional[str], typer.Option("--model", help="hf backend: the base model (a local folder or a hub id).")] = None,
+    adapter: Annotated[Optional[Path], typer.Option("--adapter", help="hf backend: a `navcot finetune` run (its adapter/ or model/ folder).")] = None,
     reasoning: Annotated[Optional[Path], typer.Option("--reasoning", help="Also write one JSON line per step (options, raw output, parsed CoT, action).")] = None,
-    mode: Annotated[str, typer.Option("--mode", help="navcot (CoT), dap (direct action), zero-shot, llm-clip (imagination picks the option by text similarity).")] = "navcot",
-    dataset: Dataset = "r2r",
+    mode: Annotated[Mode, typer.Option("--mode", help="navcot (CoT), dap (direct action), zero-shot, llm-clip (imagination picks the option by text similarity).")] = Mode.navcot,
+    dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
-    captions: Annotated[str, typer.Option("--captions", help="Caption source: langnav, navgpt, navcot:DIR or a canonical captions JSONL.")] = "langnav",
-    template: Annotated[Optional[str], typer.Option("--template", help="Prompt template (default from the mode): navcot, navcot-released, dap, zero-shot-cot.")] = None,
-    style: Annotated[str, typer.Option("--style", help="Direction wording: navcot, mapgpt, navcot-released.")] = "navcot",
-    history: Annotated[str, typer.Option("--history", help="History field: last (released code) or full.")] = "last",
-    batch_size: Annotated[int, typer.Option("--batch-size", help="Episodes in flight at once.")] = 64,
-    max_new_tokens: Annotated[Optional[int], typer.Option("--max-new-tokens", help="Token budget per step (default: navcot 64, dap 8, zero-shot 128).")] = None,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", help="Stop forced after this many moves (default R2R 15, R4R 30, RxR 20).")] = None,
+    captions: Captions = "langnav",
+    template: Template = None,
+    style: DirectionStyle = Style.navcot,
+    history: History = HistoryMode.last,
+    released_start_bug: ReleasedStartBug = False,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Episodes in flight at once.")] = 64,
+    max_new_tokens: Annotated[Optional[int], typer.Option("--max-new-tokens", min=1, help="Token budget per step (default: navcot 64, dap 8, zero-shot 128).")] = None,
+    max_moves: Annotated[Optional[int], typer.Option("--max-moves", min=1, help="Stop forced after this many moves (default R2R 15, R4R 30, RxR 20).")] = None,
     shard: Annotated[str, typer.Option("--shard", help="Take episodes i, i+n, ... of the split: i/n.")] = "0/1",
-    limit: Annotated[Optional[int], typer.Option("--limit", help="Only the first N episodes of the split.")] = None,
-    backend: Annotated[str, typer.Option("--backend", help="transformers (local --model) or openai (--base-url server).")] = "transformers",
-    base_url: Annotated[Optional[str], typer.Option("--base-url", help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1 (vLLM, llama.cpp).")] = None,
-    model_name: Annotated[Optional[str], typer.Option("--model-name", help="Model name sent to the server.")] = None,
-    concurrency: Annotated[int, typer.Option("--concurrency", help="Parallel requests to the server.")] = 8,
-    dtype: Annotated[str, typer.Option("--dtype", help="float32, bfloat16 or float16 (transformers backend).")] = "float32",
-    device: Annotated[str, typer.Option("--device", help="cpu, cuda, cuda:1 ...")] = "cpu",
-    threads: Annotated[Optional[int], typer.Option("--threads", help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).")] = None,
-    prefix_cache_mb: Annotated[float, typer.Option("--prefix-cache-mb", help="Memory for reusing the key/value states of prompt prefixes seen before (transformers backend); 0 turns it off.")] = 1024,
-    lookahead: Annotated[int, typer.Option("--lookahead", help="Draft tokens (prompt lookup) the model checks per decoding step (transformers backend); 0: one token a step. Same answers either way.")] = 8,
+    limit: Limit = None,
+    backend: Annotated[LMBackend, typer.Option("--backend", help="hf (local --model [--adapter]) or openai (a server at --base-url).")] = LMBackend.hf,
+    base_url: BaseUrl = None,
+    served_model: ServedModel = None,
+    concurrency: Annotated[int, typer.Option("--concurrency", min=1, help="openai backend: parallel requests to the server.")] = 8,
+    dtype: ModelDtype = Dtype.float32,
+    device: Device = "cpu",
+    threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).")] = None,
+    prefix_cache_mb: Annotated[float, typer.Option("--prefix-cache-mb", min=0, help="hf backend: memory for reusing the key/value states of prompt prefixes seen before; 0 turns it off.")] = 1024,
+    lookahead: Annotated[int, typer.Option("--lookahead", min=0, help="hf backend: draft tokens (prompt lookup) the model checks per decoding step; 0: one token a step. Same answers either way.")] = 8,
     sim_model: Annotated[Optional[Path], typer.Option("--sim-model", help="llm-clip: sentence-embedding model folder (default: the installed MiniLM).")] = None,
     seed: Seed = 0,
     overwrite: Overwrite = False,
@@ -62,6 +65,8 @@ def rollout(
 
     Reads the split's episodes, connectivity/ and captions from the data folder and the model
     (--model [--adapter], or an OpenAI-compatible server with --backend openai --base-url).
+    The prompt flags (--template, --style, --history, --released-start-bug) are build-sft's: a
+    finetuned model whose run card names other prompt settings is refused.
     Writes OUT (R2R submission format: a JSON list of {instr_id, trajectory}, each step (viewpoint, heading, elevation)),
     OUT.episodes.jsonl (one line per finished episode: a rerun skips those) and, with --reasoning,
     one JSON line per step. Decoding is greedy; the action is always one of the offered options
@@ -69,21 +74,32 @@ def rollout(
 
     Example: navcot rollout --split val_unseen --model runs/tiny --adapter runs/ft --out preds.json --reasoning steps.jsonl
     """
-    import torch
-
     from ..datadir import resolve_data_dir
-    from ..navigation.rollout import RolloutConfig, make_rollout_backend, run_rollout
+    from ..io_guard import check_inputs, check_model, check_outputs
+    from ..navigation.rollout import (RolloutConfig, check_prompts_match_training, make_rollout_backend, run_rollout,
+                                      work_path)
 
-    torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
-    cfg = RolloutConfig(split=split, dataset=dataset, mode=mode, template=template, captions=captions, style=style,
-                        history=history, batch_size=batch_size, max_new_tokens=max_new_tokens, max_steps=max_steps,
+    cfg = RolloutConfig(split=split, dataset=dataset.value, mode=mode.value, template=value(template), captions=captions,
+                        style=style.value, history=history.value, released_start_bug=released_start_bug,
+                        batch_size=batch_size, max_new_tokens=max_new_tokens, max_moves=max_moves,
                         shard=_shard(shard), limit=limit, quiet=quiet, overwrite=overwrite,
                         sim_model=str(sim_model) if sim_model else None)
     cfg.resolved()  # check options before loading a model
-    be = make_rollout_backend(backend, model_path=model, adapter=adapter, dtype=dtype, device=device, threads=threads,
-                              prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, base_url=base_url, model_name=model_name,
-                              api_key=os.environ.get("OPENAI_API_KEY"), concurrency=concurrency)
-    result = run_rollout(resolve_data_dir(data_dir), out, cfg, be, reasoning=reasoning)
+    dd = resolve_data_dir(data_dir)
+    caption_file = None if captions in ("langnav", "navgpt") or captions.startswith("navcot:") else Path(captions)
+    check_inputs(folders=[adapter, sim_model])
+    if backend.value == "hf" and model:
+        check_model(model, "--model")
+    check_outputs(files=[out, work_path(out), reasoning], inputs=[caption_file, adapter, model], data_dir=dd)
+    check_prompts_match_training(cfg, model_path=model, adapter=adapter)
+    be = make_rollout_backend(backend.value, model_path=model, adapter=adapter, dtype=dtype.value, device=device,
+                              threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, base_url=base_url,
+                              served_model=served_model, api_key=os.environ.get("OPENAI_API_KEY"),
+                              concurrency=concurrency)
+    import torch
+
+    torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
+    result = run_rollout(dd, out, cfg, be, reasoning=reasoning)
     if json_out:
         typer.echo(json.dumps(result.as_dict()))
         return
@@ -94,13 +110,13 @@ def rollout(
     if result.failures:
         typer.echo(f"parse failures -> resolution: {json.dumps(result.failures)}", err=True)
     if result.scores:
-        print_metrics(f"{dataset} {split}: {result.scores['episodes']} episodes", [(mode, result.scores)])
+        print_metrics(f"{dataset.value} {split}: {result.scores['episodes']} episodes", [(mode.value, result.scores)])
 
 
 @app.command("merge-rollouts")
 def merge(
     parts: Annotated[list[Path], typer.Argument(help="Shard outputs: predictions files (their .episodes.jsonl beside them) or the .episodes.jsonl files.")],
-    out: Annotated[Path, typer.Option("--out", help="Merged predictions file to write.")],
+    out: OutPredictions,
     reasoning: Annotated[Optional[Path], typer.Option("--reasoning", help="Also write the merged per-step reasoning JSONL.")] = None,
     json_out: Json = False,
 ) -> None:
@@ -111,54 +127,10 @@ def merge(
 
     Example: navcot merge-rollouts shard0.json shard1.json --out preds.json --reasoning steps.jsonl
     """
-    from ..navigation.rollout import merge_rollouts
+    from ..io_guard import check_outputs
+    from ..navigation.rollout import merge_rollouts, work_path
 
+    inputs = [p for part in parts for p in (part, part if part.name.endswith(".episodes.jsonl") else work_path(part))]
+    check_outputs(files=[out, reasoning], inputs=inputs)
     stats = merge_rollouts(parts, out, reasoning)
     typer.echo(json.dumps(stats) if json_out else f"{stats['episodes']} episodes -> {out}")
-
-
-@data_app.command("synthetic")
-def synthetic(
-    out: Annotated[Path, typer.Option("--out", help="Folder to write the synthetic data folder into.")],
-    scans: Annotated[int, typer.Option("--scans", help="Number of scans (the last two are val_unseen/test).")] = 6,
-    train_paths: Annotated[int, typer.Option("--train-paths", help="R2R train paths (3 instructions each).")] = 40,
-    val_paths: Annotated[int, typer.Option("--val-paths", help="Paths per validation/test split.")] = 10,
-    seed: Seed = 0,
-) -> None:
-    """Generate a small synthetic world in the official data layout (no real data needed).
-
-    Writes OUT/connectivity/, OUT/R2R/R2R_{train,val_seen,val_unseen,test}.json and
-    OUT/captions/langnav/ (captions naming each neighbour's room and object), so every navcot
-    stage runs on it with --data-dir OUT.
-
-    Example: navcot data synthetic --out /tmp/synth && navcot data check --data-dir /tmp/synth
-    """
-    from ..datasets.synthetic import make_synthetic_world
-
-    stats = make_synthetic_world(out, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed)
-    typer.echo(json.dumps(stats))
-
-
-@data_app.command("random-walk")
-def random_walk(
-    split: Split,
-    out: Annotated[Path, typer.Option("--out", help="Predictions file to write (R2R submission JSON).")],
-    dataset: Dataset = "r2r",
-    data_dir: DataDir = None,
-    steps: Annotated[int, typer.Option("--steps", help="Random moves before stopping.")] = 5,
-    seed: Seed = 0,
-) -> None:
-    """Write the random-walk baseline's predictions (a yardstick for `navcot rollout`).
-
-    Reads the split and connectivity/; writes OUT: each episode makes --steps moves to random
-    neighbours (not straight back where it can), seeded by (seed, instr_id), then stops.
-
-    Example: navcot data random-walk --split val_unseen --out random.json && navcot score random.json --split val_unseen
-    """
-    from ..datadir import resolve_data_dir
-    from ..jsonl import write_json
-    from ..navigation.rollout import random_walk_predictions
-
-    preds = random_walk_predictions(resolve_data_dir(data_dir), dataset, split, steps, seed)
-    write_json(out, preds)
-    typer.echo(f"{len(preds)} episodes -> {out}")

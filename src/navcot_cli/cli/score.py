@@ -9,18 +9,18 @@ from typing import Annotated, Literal, Optional
 import typer
 
 from . import app
-from .options import DataDir, Dataset, Json, R4RFile, ReverieVersion
+from .options import DataDir, Dataset, DatasetName, Json, Predictions, R4RFile, ReverieVersion, SplConvention
 from .tables import print_metrics
 
 
 @app.command("score")
 def score(
-    predictions: Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory}.")],
+    predictions: Predictions,
     split: Annotated[
         Optional[str],
         typer.Option("--split", help="Split to score against, e.g. val_unseen. With --subset: narrow the subset to this split."),
     ] = None,
-    dataset: Dataset = "r2r",
+    dataset: Dataset = DatasetName.r2r,
     subset: Annotated[
         Optional[str],
         typer.Option("--subset", help="A published evaluation subset by name (mapgpt72: NavGPT/MapGPT's 72 scenes, "
@@ -42,13 +42,13 @@ def score(
         Optional[Path], typer.Option("--per-episode", help="Also write one JSON line per episode to this file.")
     ] = None,
     spl_convention: Annotated[
-        Literal["hamt", "anderson"],
+        SplConvention,
         typer.Option(
             "--spl-convention",
             help="hamt: L = ground-truth path length, max(TL, L, 0.01) (HAMT/DUET, NavCoT); "
             "anderson: L = shortest start-goal distance (Matterport3DSimulator eval.py).",
         ),
-    ] = "hamt",
+    ] = SplConvention.hamt,
     allow_teleport: Annotated[
         bool, typer.Option("--allow-teleport", help="Accept moves between non-adjacent viewpoints.")
     ] = False,
@@ -66,16 +66,21 @@ def score(
     from ..datadir import resolve_data_dir
     from ..errors import NavcotError
     from ..evaluation.scorer import ScoreConfig, run_score
+    from ..io_guard import check_inputs, check_outputs
 
     if split is None and subset is None:
         raise NavcotError("name a split (--split val_unseen) or a published subset (--subset mapgpt72)")
-    cfg = ScoreConfig(dataset=dataset, split=split, allow_teleport=allow_teleport, spl_convention=spl_convention,
-                      partial=partial, collapse_turns=collapse_turns, subset=subset, version=version, r4r_file=r4r)
-    summary = run_score(predictions, resolve_data_dir(data_dir), cfg, per_episode)
+    cfg = ScoreConfig(dataset=dataset.value, split=split, allow_teleport=allow_teleport,
+                      spl_convention=spl_convention.value, partial=partial, collapse_turns=collapse_turns, subset=subset,
+                      version=version, r4r_file=r4r)
+    dd = resolve_data_dir(data_dir)
+    check_inputs(files=[predictions, r4r])
+    check_outputs(files=[per_episode], inputs=[predictions, r4r], data_dir=dd, flag="--per-episode")
+    summary = run_score(predictions, dd, cfg, per_episode)
     if json_out:
         typer.echo(json.dumps(summary))
         return
-    what = summary.get("scored") or (f"{dataset} {subset}" if subset else f"{dataset} {split}")
+    what = summary.get("scored") or (f"{dataset.value} {subset}" if subset else f"{dataset.value} {split}")
     count = f"{summary['episodes']} of {summary['of']} episodes (--partial)" if partial else f"{summary['episodes']} episodes"
     turns = ", turns collapsed" if collapse_turns else ""
     print_metrics(f"{what}: {count}{turns}", [(None, summary)])

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from ..errors import NavcotError, where
 
 
 @dataclass
@@ -32,3 +35,26 @@ class Episode:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+def checked_heading(value: Any, source, line: int) -> float:
+    """A start heading in radians: a finite number (not a string, a bool or NaN)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise NavcotError(f"{where(source, line, 'heading')} must be a finite number (radians), got {value!r}")
+    return float(value)
+
+
+def checked_path(value: Any, source, line: int, field_name: str = "path") -> list[str]:
+    """A path: a non-empty list of viewpoint ids."""
+    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
+        raise NavcotError(f"{where(source, line, field_name)} must be a non-empty list of viewpoint ids")
+    return list(value)
+
+
+def check_unique(episodes: list["Episode"], source) -> None:
+    """The same instruction (or the same R2R path entry) twice in one split is a broken file."""
+    seen: set[str] = set()
+    for e in episodes:
+        if e.instr_id in seen:
+            raise NavcotError(f"{source}: instr_id {e.instr_id} appears twice (the same path entry listed twice?)")
+        seen.add(e.instr_id)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..errors import NavcotError, where
 from ..jsonl import load_json
-from .episodes import Episode
+from .episodes import Episode, check_unique, checked_heading, checked_path
 
 R2R_FIELDS = ("scan", "path_id", "path", "heading", "instructions")
 
@@ -17,23 +17,31 @@ def expand_r2r_entries(entries: list, source: Path, dataset: str = "r2r") -> lis
         raise NavcotError(f"{source}: expected a JSON list of R2R entries")
     out = []
     for i, item in enumerate(entries, 1):
+        if not isinstance(item, dict):
+            raise NavcotError(f"{where(source, i)}: entry {i} is not a JSON object")
         for f in R2R_FIELDS:
             if f not in item:
                 raise NavcotError(f"{where(source, i, f)} is missing (entry {i})")
+        if not isinstance(item["scan"], str) or not item["scan"]:
+            raise NavcotError(f"{where(source, i, 'scan')} must be a scan id")
+        path, heading = checked_path(item["path"], source, i), checked_heading(item["heading"], source, i)
+        if not isinstance(item["instructions"], list) or not all(isinstance(t, str) for t in item["instructions"]):
+            raise NavcotError(f"{where(source, i, 'instructions')} must be a list of texts")
         extras = {k: v for k, v in item.items() if k not in R2R_FIELDS}
         for j, instr in enumerate(item["instructions"]):
             out.append(
                 Episode(
                     instr_id=f"{item['path_id']}_{j}",
                     scan=item["scan"],
-                    path=list(item["path"]),
-                    heading=float(item["heading"]),
+                    path=path,
+                    heading=heading,
                     instruction=instr,
                     dataset=dataset,
                     path_id=item["path_id"],
                     extras=extras,
                 )
             )
+    check_unique(out, source)
     return out
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from ..errors import NavcotError
 from ..jsonl import load_json
-from .episodes import Episode
+from .episodes import Episode, checked_heading
 
 REVERIE_FIELDS = ("id", "scan", "path", "heading", "instructions")
 VERSIONS = ("v1", "v2")
@@ -95,7 +95,7 @@ def load_reverie(data_dir: Path, split: str, version: str | None = None) -> list
                     instr_id=f"{item['id']}_{j}",
                     scan=item["scan"],
                     path=list(item["path"]),
-                    heading=float(item["heading"]),
+                    heading=checked_heading(item["heading"], path, i),
                     instruction=instr,
                     dataset="reverie",
                     path_id=item.get("path_id", item["id"]),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from ..errors import NavcotError, where
 from ..jsonl import read_jsonl
-from .episodes import Episode
+from .episodes import Episode, checked_heading
 
 ENGLISH = ("en-IN", "en-US")
 RXR_FIELDS = ("instruction_id", "scan", "path", "heading", "instruction", "language")
@@ -39,7 +39,7 @@ def load_rxr(data_dir: Path, split: str, languages: tuple[str, ...] = ENGLISH) -
                 instr_id=instr_id,
                 scan=rec["scan"],
                 path=list(rec["path"]),
-                heading=float(rec["heading"]),
+                heading=checked_heading(rec["heading"], path, lineno),
                 instruction=rec["instruction"],
                 dataset="rxr",
                 path_id=rec.get("path_id"),

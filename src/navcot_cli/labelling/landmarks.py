@@ -92,13 +92,32 @@ class LandmarkConfig:
     backend: str = "offline"  # offline | hf | openai | fake
     model_path: str | None = None  # hf
     base_url: str | None = None  # openai
-    model_name: str = "gpt-3.5-turbo"  # openai
+    served_model: str | None = None  # openai: the model name the server knows (None: gpt-3.5-turbo)
     device: str = "cpu"
     batch_size: int = 8
     max_new_tokens: int = 64
     limit: int | None = None  # first N episodes only
     quiet: bool = False
     overwrite: bool = False  # start the output (and the answer cache) again instead of resuming
+
+    def __post_init__(self):
+        """Options that cannot work together fail here, before any data or model is read."""
+        if self.backend not in ("offline", "hf", "openai", "fake"):
+            raise NavcotError(f"unknown landmark backend {self.backend!r} (offline, hf, openai)")
+        if self.backend == "hf" and not self.model_path:
+            raise NavcotError("--backend hf needs --model PATH (a local transformers model folder or hub id)")
+        if self.backend == "openai" and not self.base_url:
+            raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
+        if self.model_path and self.backend != "hf":
+            raise NavcotError(f"--model needs --backend hf (the {self.backend} backend takes no model folder)")
+        if self.base_url and self.backend != "openai":
+            raise NavcotError("--base-url needs --backend openai")
+        if self.served_model and self.backend != "openai":
+            raise NavcotError("--served-model needs --backend openai (hf takes the model itself with --model)")
+        if self.batch_size < 1 or self.max_new_tokens < 1:
+            raise NavcotError("--batch-size and --max-new-tokens must be >= 1")
+        if self.limit is not None and self.limit < 1:
+            raise NavcotError(f"--limit must be >= 1, got {self.limit}")
 
 
 def _singular(w: str) -> str:
@@ -198,15 +217,12 @@ def parse_landmarks(text: str) -> list[str]:
 def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
     """The registry arguments of cfg's backend and its cache name (checked, nothing loaded)."""
     if cfg.backend == "hf":
-        if not cfg.model_path:
-            raise NavcotError("--backend hf needs --model PATH (a local transformers model folder)")
         kw = dict(model_path=cfg.model_path, device=cfg.device, batch_size=cfg.batch_size)
         return kw, f"hf:{Path(cfg.model_path).resolve()}"
     if cfg.backend == "openai":
-        if not cfg.base_url:
-            raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
-        kw = dict(base_url=cfg.base_url, model=cfg.model_name, chat=True)
-        return kw, f"openai:{cfg.base_url.rstrip('/')}:{cfg.model_name}:chat"
+        served = cfg.served_model or "gpt-3.5-turbo"
+        kw = dict(base_url=cfg.base_url, model=served, chat=True)
+        return kw, f"openai:{cfg.base_url.rstrip('/')}:{served}:chat"
     if cfg.backend == "fake":
         return {}, "fake"
     raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")

@@ -38,7 +38,7 @@ from ..fingerprint import digest, normalise
 from ..jsonl import ResumableWriter, read_jsonl, write_json, write_jsonl
 from ..progress import progress
 
-MAX_STEPS = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
+MAX_MOVES = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
 MODES = {"navcot": "navcot", "dap": "dap", "zero-shot": "zero-shot-cot", "llm-clip": "navcot"}  # mode -> template
 DEFAULT_NEW_TOKENS = {"navcot": 64, "dap": 8, "zero-shot": 128, "llm-clip": 64}
 
@@ -55,7 +55,7 @@ class RolloutConfig:
     released_start_bug: bool = False  # step 0 directions from heading 0, as the released code
     batch_size: int = 64
     max_new_tokens: int | None = None  # default per mode
-    max_steps: int | None = None  # default per dataset
+    max_moves: int | None = None  # moves before a forced stop; default per dataset
     shard: tuple[int, int] = (0, 1)
     limit: int | None = None  # only the first N episodes of the split (before sharding)
     quiet: bool = False
@@ -70,10 +70,16 @@ class RolloutConfig:
             raise NavcotError(f"--shard {i}/{n}: expected i/n with 0 <= i < n")
         if self.batch_size < 1:
             raise NavcotError(f"--batch-size must be >= 1, got {self.batch_size}")
-        steps = self.max_steps or MAX_STEPS.get(self.dataset.lower(), 15)
+        if self.limit is not None and self.limit < 1:
+            raise NavcotError(f"--limit must be >= 1, got {self.limit}")
+        if self.max_moves is not None and self.max_moves < 1:
+            raise NavcotError(f"--max-moves must be >= 1, got {self.max_moves}")
+        if self.max_new_tokens is not None and self.max_new_tokens < 1:
+            raise NavcotError(f"--max-new-tokens must be >= 1, got {self.max_new_tokens}")
+        steps = self.max_moves or MAX_MOVES.get(self.dataset.lower(), 15)
         from dataclasses import replace
 
-        return replace(self, template=self.template or MODES[self.mode], max_steps=steps,
+        return replace(self, template=self.template or MODES[self.mode], max_moves=steps,
                        max_new_tokens=self.max_new_tokens or DEFAULT_NEW_TOKENS[self.mode])
 
     def settings(self, backend, episodes: list, data_dir: Path) -> dict:
@@ -239,7 +245,7 @@ def step_batch(builder: StepBuilder, backend, running: list[_Running], cfg: Roll
     asked, opts_l, prompts = [], [], []
     for r in running:
         opts = builder.options(r)
-        if len(r.steps) >= cfg.max_steps:  # the step limit: stop, no model call
+        if len(r.steps) >= cfg.max_moves:  # the step limit: stop, no model call
             builder.apply(r, opts, None, Decision("", NO_PARSE, "A", "forced_stop"))
             continue
         asked.append(r)
@@ -338,24 +344,60 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
 def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "float32", device: str = "cpu",
                          threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
                          base_url: str | None = None,
-                         model_name: str | None = None, api_key: str | None = None, concurrency: int = 8):
+                         served_model: str | None = None, api_key: str | None = None, concurrency: int = 8):
     """The backend `navcot rollout` asked for, with its options checked; the model loads on the first
     call, after run_rollout has checked the work file's settings (a refused resume loads nothing)."""
     from ..models.base import LazyBackend
 
     if name in ("transformers", "hf"):
         if not model_path:
-            raise NavcotError("--model is required for the transformers backend")
+            raise NavcotError("--backend hf needs --model (a local model folder or hub id)")
+        if base_url or served_model:
+            raise NavcotError(f"{'--base-url' if base_url else '--served-model'} needs --backend openai")
         if lookahead < 0 or prefix_cache_mb < 0:
             raise NavcotError(f"--lookahead ({lookahead}) and --prefix-cache-mb ({prefix_cache_mb}) must be >= 0")
         return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
                            prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":
         if not base_url:
-            raise NavcotError("--base-url is required for the openai backend")
-        return LazyBackend("openai", base_url=base_url, model=model_name or "default", api_key=api_key,
+            raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
+        if model_path or adapter:
+            raise NavcotError(f"{'--model' if model_path else '--adapter'} needs --backend hf (a server knows its model "
+                              "by --served-model)")
+        return LazyBackend("openai", base_url=base_url, model=served_model or "default", api_key=api_key,
                            concurrency=concurrency)
-    raise NavcotError(f"unknown backend {name!r} (choose transformers or openai)")
+    raise NavcotError(f"unknown backend {name!r} (choose hf or openai)")
+
+
+def trained_prompt_settings(*folders) -> tuple[Path, dict] | None:
+    """(run card, its prompt settings) of the finetune run a model or adapter folder came from, if any."""
+    from ..jsonl import load_json
+
+    for folder in folders:
+        if folder is None:
+            continue
+        folder = Path(folder)
+        cards = [folder / "run_card.json"] + ([folder.parent / "run_card.json"] if folder.name in ("adapter", "model") else [])
+        for card in cards:
+            if card.is_file():
+                obj = load_json(card)
+                prompt = obj.get("prompt") if isinstance(obj, dict) else None
+                return (card, prompt) if isinstance(prompt, dict) else None
+    return None
+
+
+def check_prompts_match_training(cfg: RolloutConfig, model_path=None, adapter=None) -> None:
+    """Refuse a finetuned model whose run card says it was trained on other prompt settings."""
+    from ..text.prompts import prompt_mismatch, prompt_settings
+
+    found = trained_prompt_settings(adapter, model_path)
+    if found is None:
+        return
+    card, trained = found
+    hint = prompt_mismatch(trained, prompt_settings(cfg.resolved()), tuple(trained.get("tasks") or ()))
+    if hint:
+        raise NavcotError(f"{card}: field 'prompt': the model was trained on other prompts ({hint}); "
+                          "give rollout the prompt flags build-sft had")
 
 
 def write_outputs(records: list[dict], out: Path, reasoning: Path | None) -> dict:

@@ -122,3 +122,33 @@ def cot_target(label: str, letter: str) -> str:
 
 def dap_target(letter: str) -> str:
     return f"Action: {letter}."
+
+
+# ------------------------------------------------------------------ prompt settings
+# The flags that change what a prompt says. build-sft records them beside its output, finetune
+# carries them into its run card, and rollout refuses a finetuned model that was trained on
+# prompts other than the ones it would be shown.
+PROMPT_SETTINGS = ("template", "style", "history", "released_start_bug")
+
+
+def prompt_settings(cfg) -> dict:
+    """{template, style, history, released_start_bug} of a BuildSFTConfig or a resolved RolloutConfig."""
+    return {k: getattr(cfg, k) for k in PROMPT_SETTINGS}
+
+
+def prompt_mismatch(trained: dict, used: dict, tasks=()) -> str | None:
+    """The first prompt setting in which `used` differs from what a model was `trained` on, as a hint; else None.
+
+    The template is compared only where it applies: a dap rollout reads the `dap` template, which
+    build-sft uses for its dap task whatever --template says.
+    """
+    for key in PROMPT_SETTINGS:
+        if key not in trained:
+            continue
+        if key == "template" and used.get("template") == "dap" and "dap" in (tasks or ("dap",)):
+            continue
+        if trained[key] != used.get(key):
+            flag = "--" + key.replace("_", "-")
+            show = (lambda v: "on" if v else "off") if isinstance(trained[key], bool) else str
+            return f"{flag} {show(trained[key])} in training, {show(used.get(key))} here"
+    return None

@@ -32,7 +32,7 @@ from typing import Iterator
 from ..datasets import Episode, load_episodes
 from ..env.geometry import AgentState, Candidate, candidates, move_to, start_state
 from ..errors import NavcotError, where
-from ..jsonl import atomic_dir, atomic_open, read_jsonl
+from ..jsonl import atomic_dir, atomic_open, read_jsonl, write_json
 from ..text.captions import CaptionStore
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
@@ -58,6 +58,9 @@ class BuildSFTConfig:
     seed: int = 0
     tokenizer: Path | None = None  # local tokenizer folder: also report prompt lengths in tokens
     quiet: bool = False
+
+    def __post_init__(self):
+        _check_config(self)
 
 
 @dataclass
@@ -203,6 +206,11 @@ def _check_config(cfg: BuildSFTConfig) -> None:
         raise NavcotError(f"unknown history mode {cfg.history!r} (last or full)")
     if LABEL_TASKS & set(cfg.tasks) and cfg.labels is None:
         raise NavcotError(f"--tasks {','.join(cfg.tasks)} needs imagination labels (--labels FILE)")
+    if cfg.n_scans is not None and cfg.n_paths is None:
+        raise NavcotError("--n-scans needs --n-paths (how many trajectories to draw from those scans)")
+    for flag, n in (("--n-paths", cfg.n_paths), ("--n-scans", cfg.n_scans)):
+        if n is not None and n < 1:
+            raise NavcotError(f"{flag} must be >= 1, got {n}")
 
 
 def _length_stats(xs: list[int]) -> dict:
@@ -218,7 +226,6 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     from ..env.graph import NavGraphs
 
     t0 = time.perf_counter()
-    _check_config(cfg)
     data_dir = Path(data_dir)
     eps = load_all_episodes(data_dir, cfg)
     labels = load_labels(cfg.labels) if LABEL_TASKS & set(cfg.tasks) else {}
@@ -269,11 +276,34 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     }
     if cfg.tokenizer is not None:
         stats["prompt_tokens"] = _length_stats(count_tokens(cfg.tokenizer, prompts_for_tokens))
+    write_json(sft_card_path(out), sft_card(cfg, stats), indent=1)
     if hf_dataset is not None:
         save_hf_dataset(out, hf_dataset, quiet=cfg.quiet)
         stats["hf_dataset"] = str(hf_dataset)
     stats["wall_s"] = round(time.perf_counter() - t0, 2)  # including tokens and the HF copy
     return stats
+
+
+def sft_card_path(out: str | Path) -> Path:
+    """The settings card written beside an SFT file: OUT.card.json."""
+    out = Path(out)
+    return out.with_name(out.name + ".card.json")
+
+
+def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
+    """What finetune carries into its run card: the prompt settings (rollout checks them) and the data's origin."""
+    from ..text.prompts import prompt_settings
+
+    return {
+        "stage": "build-sft",
+        "prompt": {**prompt_settings(cfg), "tasks": list(cfg.tasks)},
+        "data": {"dataset": cfg.dataset, "split": cfg.split, "captions": cfg.captions,
+                 "labels": str(cfg.labels) if cfg.labels else None,
+                 "extra_episodes": str(cfg.extra_episodes) if cfg.extra_episodes else None,
+                 "n_paths": cfg.n_paths, "n_scans": cfg.n_scans, "seed": cfg.seed},
+        "samples": stats["samples"],
+        "per_task": stats["per_task"],
+    }
 
 
 def count_tokens(tokenizer_dir: str | Path, texts: list[str]) -> list[int]:

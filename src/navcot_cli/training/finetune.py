@@ -73,6 +73,33 @@ class FinetuneConfig:
     quiet: bool = False
     command: str = ""
 
+    def __post_init__(self):
+        """Settings that cannot train fail here, before the data or the model is read."""
+        if self.train is not None and self.hf_dataset is not None:
+            raise NavcotError("give exactly one of --train FILE or --hf-dataset NAME, not both")
+        # (--lr 0 is refused by the CLI; from Python it evaluates a start point without moving it)
+        for flag, v in (("--lr", self.lr), ("--min-lr", self.min_lr), ("--weight-decay", self.weight_decay), ("--grad-clip", self.grad_clip)):
+            if not (math.isfinite(v) and v >= 0):
+                raise NavcotError(f"{flag} must be a finite number >= 0, got {v}")
+        if self.min_lr > self.lr:
+            raise NavcotError(f"--min-lr {self.min_lr} is above --lr {self.lr}")
+        if not (math.isfinite(self.warmup_frac) and 0 <= self.warmup_frac <= 1):
+            raise NavcotError(f"--warmup-frac must be in [0, 1], got {self.warmup_frac}")
+        if not (math.isfinite(self.epochs) and self.epochs > 0):
+            raise NavcotError(f"--epochs must be a finite number > 0, got {self.epochs}")
+        for flag, v in (("--global-batch", self.global_batch), ("--micro-batch", self.micro_batch),
+                        ("--max-length", self.max_length), ("--gen-tokens", self.gen_tokens)):
+            if v < 1:
+                raise NavcotError(f"{flag} must be >= 1, got {v}")
+        for flag, v in (("--max-steps", self.max_steps), ("--max-episodes", self.max_episodes),
+                        ("--eval-limit", self.eval_limit)):
+            if v is not None and v < 1:
+                raise NavcotError(f"{flag} must be >= 1, got {v}")
+        if self.save_every < 0:
+            raise NavcotError(f"--save-every must be >= 0, got {self.save_every}")
+        if self.precision not in ("auto", "no", "bf16", "fp16"):
+            raise NavcotError(f"--precision {self.precision!r}: expected auto, no, bf16 or fp16")
+
 
 def _select_episodes(examples, n, seed):
     import numpy as np
@@ -153,6 +180,22 @@ def _plot(history: list, path: Path, title: str) -> None:
     with atomic_open(path, "wb") as f:
         fig.savefig(f, dpi=100, format="png")
     plt.close(fig)
+
+
+def _trained_prompt_settings(cfg: FinetuneConfig) -> dict | None:
+    """The prompt settings build-sft recorded beside the train file (OUT.card.json), if it did."""
+    from ..jsonl import load_json
+    from .build_sft import sft_card_path
+
+    src = cfg.train if cfg.train else (Path(cfg.hf_dataset) / "card.json" if cfg.hf_dataset else None)
+    card = sft_card_path(src) if cfg.train else src
+    if card is None or not Path(card).is_file():
+        return None
+    obj = load_json(card)
+    prompt = obj.get("prompt") if isinstance(obj, dict) else None
+    if isinstance(prompt, dict) and cfg.tasks:
+        prompt = {**prompt, "tasks": [t for t in prompt.get("tasks", []) if t in cfg.tasks]}
+    return prompt if isinstance(prompt, dict) else None
 
 
 def finetune(cfg: FinetuneConfig) -> dict:
@@ -305,6 +348,9 @@ def finetune(cfg: FinetuneConfig) -> dict:
         "history": history,
         **make_card(key),  # navcot version, fingerprint and the settings it hashes
     }
+    prompt = _trained_prompt_settings(cfg)
+    if prompt is not None:  # rollout refuses other prompt settings than these
+        card["prompt"] = prompt
     from ..jsonl import write_json
 
     write_json(out / "run_card.json", card, indent=1)

@@ -207,6 +207,7 @@ def test_cli_caption_errors(tmp_path):
     from pathlib import Path
 
     navcot = str(Path(sys.executable).parent / "navcot")
+    (tmp_path / "config.json").write_text("{}")  # passes the model-folder check; never loaded
     r = subprocess.run([navcot, "caption", "--images", str(tmp_path / "nope"), "--model", str(tmp_path),
                         "--out", str(tmp_path / "c.jsonl"), "--quiet"], capture_output=True, text=True)
     assert r.returncode == 1 and r.stderr.strip() == f"Error: {tmp_path / 'nope'}: image folder not found"

@@ -104,10 +104,10 @@ def check_outputs(
     """
     out_files, out_folders = _paths(files), _paths(folders)
     ins = _paths(inputs)
+    for p in out_folders:  # first, so a folder that is a file is named as such
+        _check_writable(p, flag, folder=True)
     for p in out_files:
         _check_writable(p, flag, folder=False)
-    for p in out_folders:
-        _check_writable(p, flag, folder=True)
     check_inputs(files=[p for p in ins if not p.is_dir()])
 
     for i, a in enumerate(out_files):

@@ -25,16 +25,37 @@ from .errors import NavcotError, where
 def _open_text(path: Path, mode: str = "rt"):
     if str(path).endswith(".gz"):
         return gzip.open(path, mode, encoding="utf-8")
+    if "r" in mode and Path(path).is_file():
+        with open(path, "rb") as f:
+            magic = f.read(2)
+        if magic == b"\x1f\x8b":  # a gzip file under a plain name: say so instead of a decode error
+            raise NavcotError(f"{path}: holds gzip bytes but its name does not end in .gz (rename it or gunzip it)")
     return open(path, mode, encoding="utf-8")
+
+
+def _check_file(path: Path) -> None:
+    if not path.exists():
+        raise NavcotError(f"{path}: file not found")
+    if path.is_dir():
+        raise NavcotError(f"{path}: is a directory, expected a file")
+
+
+def _not_text(path: Path, e: UnicodeDecodeError) -> NavcotError:
+    return NavcotError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})")
 
 
 def read_jsonl(path: str | os.PathLike, required: Iterable[str] = ()) -> Iterator[tuple[int, dict]]:
     """Yield (line number, record) for each non-empty line; check `required` fields exist."""
     path = Path(path)
-    if not path.exists():
-        raise NavcotError(f"{path}: file not found")
+    _check_file(path)
     required = tuple(required)
     with _open_text(path) as f:
+        yield from _checked_lines(path, f, required)
+
+
+def _checked_lines(path: Path, f, required: tuple) -> Iterator[tuple[int, dict]]:
+    lineno = 0
+    try:
         for lineno, line in enumerate(f, 1):
             if not line.strip():
                 continue
@@ -48,15 +69,19 @@ def read_jsonl(path: str | os.PathLike, required: Iterable[str] = ()) -> Iterato
                 if field not in rec:
                     raise NavcotError(f"{where(path, lineno, field)} is missing")
             yield lineno, rec
+    except UnicodeDecodeError as e:
+        raise NavcotError(f"{where(path, lineno + 1)}: not UTF-8 text ({e.reason})") from None
 
 
 def read_json_or_jsonl(path: str | os.PathLike) -> list[tuple[int, Any]]:
     """A JSON list (line numbers are item indices + 1) or JSON lines."""
     path = Path(path)
-    if not path.exists():
-        raise NavcotError(f"{path}: file not found")
-    with _open_text(path) as f:
-        text = f.read()
+    _check_file(path)
+    try:
+        with _open_text(path) as f:
+            text = f.read()
+    except UnicodeDecodeError as e:
+        raise _not_text(path, e) from None
     stripped = text.lstrip()
     if stripped.startswith("["):
         try:
@@ -77,13 +102,14 @@ def read_json_or_jsonl(path: str | os.PathLike) -> list[tuple[int, Any]]:
 
 def load_json(path: str | os.PathLike) -> Any:
     path = Path(path)
-    if not path.exists():
-        raise NavcotError(f"{path}: file not found")
+    _check_file(path)
     try:
         with _open_text(path) as f:
             return json.load(f)
     except json.JSONDecodeError as e:
         raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None
+    except UnicodeDecodeError as e:
+        raise _not_text(path, e) from None
 
 
 TMP_SUFFIX = ".navcot.tmp"  # `<name>.<random>.navcot.tmp` beside its target

@@ -157,6 +157,10 @@ def finetune_cmd(
     from ..models.peft_methods import MethodConfig
     from ..training.finetune import FinetuneConfig, finetune
 
+    if train is None and hf_dataset is None:
+        from ..errors import NavcotError
+
+        raise NavcotError("finetune needs its data: --train FILE (from build-sft) or --hf-dataset FOLDER")
     check_model(model)
     check_inputs(files=[train, eval_file], folders=[init_from])
     run_files = [out / "run_card.json", out / "loss_curve.png"]

@@ -47,7 +47,7 @@ def caption_cmd(
     Example: navcot caption --images mp3d/v1/scans --layout skybox --model blip-large --only-candidate-views --split val_unseen --device cuda --out captions.jsonl
     """
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_inputs, check_outputs
+    from ..io_guard import check_inputs, check_model, check_outputs
     from ..labelling.caption import CaptionConfig, caption_views
 
     cfg = CaptionConfig(
@@ -57,7 +57,8 @@ def caption_cmd(
     )
     need_data = only_candidate_views or layout.value == "skybox" or bool(split)
     dd = resolve_data_dir(data_dir) if need_data else data_dir
-    check_inputs(folders=[images, model])
+    check_inputs(folders=[images])
+    check_model(model)
     check_outputs(files=[out], inputs=[images, model], data_dir=dd)
     stats = caption_views(images, model, out, cfg, data_dir=dd)
     _show("caption", stats, as_json)
@@ -89,7 +90,7 @@ def landmarks_cmd(
     Example: navcot extract-landmarks --split train --out labels/landmarks_train.jsonl
     """
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_outputs
+    from ..io_guard import check_model, check_outputs
     from ..labelling.landmarks import LandmarkConfig, extract_landmarks
 
     cfg = LandmarkConfig(
@@ -97,6 +98,8 @@ def landmarks_cmd(
         served_model=served_model, device=device, batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit,
         quiet=quiet, overwrite=overwrite,
     )
+    if backend.value == "hf" and model:
+        check_model(model)
     dd = resolve_data_dir(data_dir)
     cache_file = cache or (None if backend.value == "offline" else out.with_name(out.name + ".cache.jsonl"))
     check_outputs(files=[out, cache_file], data_dir=dd)
@@ -131,7 +134,7 @@ def label_cmd(
     Example: navcot label-imagination --landmarks labels/landmarks_val_unseen.jsonl --captions langnav --split val_unseen --out labels/imagination_val_unseen.jsonl
     """
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_outputs
+    from ..io_guard import check_inputs, check_model, check_outputs
     from ..labelling.label import LabelConfig, label_distribution, label_imagination
 
     cfg = LabelConfig(
@@ -141,7 +144,10 @@ def label_cmd(
     )
     dd = resolve_data_dir(data_dir)
     caption_file = None if captions in ("langnav", "navgpt") or captions.startswith("navcot:") else Path(captions)
-    check_outputs(files=[out], inputs=[landmarks, caption_file], data_dir=dd)
+    check_inputs(files=[landmarks, caption_file])
+    if model and (mode.value == "text" or clip.value == "hf"):  # an open_clip checkpoint is one file
+        check_model(model)
+    check_outputs(files=[out], inputs=[landmarks, caption_file, model], data_dir=dd)
     stats = label_imagination(dd, landmarks, out, cfg)
     dist = label_distribution(out, top=10)
     stats.update(steps_in_file=dist["steps"], distinct_labels=dist["distinct"], top_labels=dist["top"])

@@ -305,6 +305,11 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
     selected = select_episodes(data_dir, cfg, split)
     if not selected:
         raise NavcotError(f"{cfg.dataset} {cfg.split}: no episodes selected")
+    for _, e in selected:  # an unknown scan or start fails here, before any model loads
+        try:
+            graphs[e.scan].ix(e.start)
+        except NavcotError as err:
+            raise NavcotError(f"{cfg.dataset} {cfg.split}: instr_id {e.instr_id}: {err}") from None
     settings = cfg.settings(backend, split, data_dir)
     fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 

@@ -1,0 +1,380 @@
+"""Bad input, tried as a new user would, across every subcommand.
+
+Each case must end in: a non-zero exit, exactly one `Error: ...` line on stderr (naming the file,
+line or field where there is one), no traceback, nothing created in the output folder, and every
+input byte-identical afterwards. All of it happens before a model would load, so the cases run in
+a second each on the synthetic world. `--out` onto each input of a command is refused.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha1(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _variant(world: Path, dest: Path, edit) -> Path:
+    """A copy of the world whose R2R val_unseen split went through `edit(entries) -> entries | bytes`."""
+    shutil.copytree(world, dest)
+    split = dest / "R2R" / "R2R_val_unseen.json"
+    new = edit(json.loads(split.read_text()))
+    split.write_bytes(new if isinstance(new, bytes) else json.dumps(new).encode())
+    return dest
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    from navcot_cli.datasets import load_episodes
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+    from navcot_cli.jsonl import write_json, write_jsonl
+    from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
+    from navcot_cli.navigation.oracle import OracleConfig, oracle_predictions
+    from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
+
+    root = tmp_path_factory.mktemp("inputs")
+    w = root / "world"
+    make_synthetic_world(w, scans=4, train_paths=4, val_paths=3)
+    p = SimpleNamespace(root=root, world=w, split=w / "R2R" / "R2R_val_unseen.json",
+                        train_split=w / "R2R" / "R2R_train.json")
+    p.conn = next((w / "connectivity").glob("*_connectivity.json"))
+    p.landmarks = root / "landmarks.jsonl"
+    extract_landmarks(w, p.landmarks, LandmarkConfig(split="val_unseen", quiet=True))
+    eps = load_episodes(w, "r2r", "val_unseen")
+    p.labels = root / "labels.jsonl"
+    write_jsonl(p.labels, [{"instr_id": e.instr_id, "step": s, "label": "stop" if s == len(e.path) - 1 else "kitchen"}
+                           for e in eps for s in range(len(e.path))])
+    p.bad_labels = root / "bad_labels.jsonl"
+    p.bad_labels.write_text(json.dumps({"instr_id": eps[0].instr_id, "step": "one", "label": "x"}) + "\n")
+    p.sft = root / "sft.jsonl"
+    build_sft(w, p.sft, BuildSFTConfig(split="train", tasks=("dap",), quiet=True))
+    p.bad_sft = root / "bad_sft.jsonl"
+    good = json.loads(p.sft.read_text().splitlines()[0])
+    p.bad_sft.write_text(json.dumps(good) + "\n" + json.dumps({**good, "completion": 3}) + "\n")
+    p.preds = root / "preds.json"
+    write_json(p.preds, oracle_predictions(w, OracleConfig(split="val_unseen")))
+    p.preds_badline = root / "preds_badline.jsonl"
+    p.preds_badline.write_text(json.dumps({"instr_id": eps[0].instr_id, "trajectory": [[eps[0].start, 0, 0]]})
+                               + "\n{not json\n")
+    p.gz_json = root / "preds_gz.json"  # gzip bytes under a .json name
+    p.gz_json.write_bytes(gzip.compress(p.preds.read_bytes()))
+    p.gz_landmarks = root / "landmarks_gz.jsonl"
+    p.gz_landmarks.write_bytes(gzip.compress(p.landmarks.read_bytes()))
+    p.captions = root / "captions.jsonl"
+    scan, vp = json.loads(p.split.read_text())[0]["scan"], json.loads(p.split.read_text())[0]["path"][0]
+    write_jsonl(p.captions, [{"scan": scan, "viewpoint": vp, "view": v, "caption": "a kitchen"} for v in range(36)])
+    p.a_dir = root / "a_dir"
+    p.a_dir.mkdir()
+    p.a_file = root / "a_file.txt"
+    p.a_file.write_text("not a folder\n")
+    p.not_model = root / "not_a_model"  # a folder, but no config.json
+    p.not_model.mkdir()
+    (p.not_model / "weights.bin").write_bytes(b"\0" * 16)
+    p.model = root / "model"  # passes the folder check; never loaded, the cases fail first
+    p.model.mkdir()
+    (p.model / "config.json").write_text("{}")
+    p.run = root / "run_mapgpt"  # a finetune run trained on mapgpt-style prompts
+    (p.run / "adapter").mkdir(parents=True)
+    (p.run / "run_card.json").write_text(json.dumps({"prompt": {
+        "template": "navcot", "style": "mapgpt", "history": "last", "released_start_bug": False, "tasks": ["cot"]}}))
+    # split files that are broken in one way each
+    p.w_heading_str = _variant(w, root / "w_heading_str", lambda es: [{**es[0], "heading": "north"}, *es[1:]])
+    p.w_heading_nan = _variant(w, root / "w_heading_nan",
+                               lambda es: json.dumps([{**es[0], "heading": float("nan")}, *es[1:]]).encode())
+    p.w_twice = _variant(w, root / "w_twice", lambda es: [*es, es[0]])
+    p.w_scan = _variant(w, root / "w_scan", lambda es: [{**es[0], "scan": "noSuchScan"}, *es[1:]])
+    p.w_gzip = _variant(w, root / "w_gzip", lambda es: gzip.compress(json.dumps(es).encode()))
+    p.w_notlist = _variant(w, root / "w_notlist", lambda es: {"entries": es})
+    p.w_dir_split = root / "w_dir_split"  # a directory where the split file should be
+    shutil.copytree(w, p.w_dir_split)
+    (p.w_dir_split / "R2R" / "R2R_val_unseen.json").unlink()
+    (p.w_dir_split / "R2R" / "R2R_val_unseen.json").mkdir()
+    return p
+
+
+def D(w):
+    return ("--data-dir", w)
+
+
+# (id, argv(p, out) -> tuple, a needle the one line must contain)
+CASES = [
+    # navcot data ...
+    ("check-no-folder", lambda p, o: ("data", "check", "--data-dir", p.root / "nowhere"), "nowhere"),
+    ("check-unknown-split", lambda p, o: ("data", "check", *D(p.world), "--split", "val_nope"), "val_nope"),
+    ("synthetic-out-is-file", lambda p, o: ("data", "synthetic", "--out", p.a_file), "is a file"),
+    ("synthetic-scans-1", lambda p, o: ("data", "synthetic", "--out", o / "w", "--scans", "1"), "--scans"),
+    ("make-r4r-onto-r2r", lambda p, o: ("data", "make-r4r", *D(p.world), "--split", "train", "--out", p.train_split),
+     "R2R_train.json"),
+    ("make-r4r-unknown-split", lambda p, o: ("data", "make-r4r", *D(p.world), "--split", "nope", "--out", o / "r.json"),
+     "nope"),
+    ("make-r4r-out-dir", lambda p, o: ("data", "make-r4r", *D(p.world), "--split", "train", "--out", p.a_dir),
+     "is a directory"),
+    ("import-captions-no-source", lambda p, o: ("data", "import-captions", "--format", "jsonl", "--out", o / "c.jsonl"),
+     "--source"),
+    ("import-captions-onto-source", lambda p, o: ("data", "import-captions", "--format", "jsonl", "--source",
+                                                  p.captions, "--out", p.captions), "captions.jsonl"),
+    ("import-captions-bad-format", lambda p, o: ("data", "import-captions", "--format", "blip", "--out", o / "c.jsonl"),
+     "'blip' is not one of"),
+    ("oracle-out-under-file", lambda p, o: ("data", "oracle", *D(p.world), "--split", "val_unseen", "--out",
+                                            p.a_file / "x.json"), "is a file, not a folder"),
+    ("oracle-bad-dataset", lambda p, o: ("data", "oracle", "--dataset", "r3r", "--split", "x", "--out", o / "x.json"),
+     "'r3r'"),
+    ("oracle-onto-split", lambda p, o: ("data", "oracle", *D(p.world), "--split", "val_unseen", "--out", p.split),
+     "R2R_val_unseen.json"),
+    ("random-walk-steps-0", lambda p, o: ("data", "random-walk", *D(p.world), "--split", "val_unseen", "--out",
+                                          o / "r.json", "--steps", "0"), "--steps"),
+    ("random-walk-onto-connectivity", lambda p, o: ("data", "random-walk", *D(p.world), "--split", "val_unseen",
+                                                    "--out", p.conn), "_connectivity.json"),
+    # caption
+    ("caption-no-images", lambda p, o: ("caption", "--images", p.root / "noimg", "--model", p.model, "--out",
+                                        o / "c.jsonl"), "noimg"),
+    ("caption-images-is-file", lambda p, o: ("caption", "--images", p.a_file, "--model", p.model, "--out",
+                                             o / "c.jsonl"), "a_file.txt"),
+    ("caption-not-a-model", lambda p, o: ("caption", "--images", p.a_dir, "--model", p.not_model, "--out",
+                                          o / "c.jsonl"), "not a model folder"),
+    ("caption-batch-0", lambda p, o: ("caption", "--images", p.a_dir, "--model", p.model, "--out", o / "c.jsonl",
+                                      "--batch-size", "0"), "--batch-size"),
+    ("caption-layout", lambda p, o: ("caption", "--images", p.a_dir, "--model", p.model, "--out", o / "c.jsonl",
+                                     "--layout", "cubes"), "'cubes'"),
+    ("caption-device", lambda p, o: ("caption", "--images", p.a_dir, "--model", p.model, "--out", o / "c.jsonl",
+                                     "--device", "gpu0"), "'gpu0'"),
+    # extract-landmarks
+    ("landmarks-heading-string", lambda p, o: ("extract-landmarks", *D(p.w_heading_str), "--out", o / "l.jsonl"),
+     "R2R_val_unseen.json:1: field 'heading'"),
+    ("landmarks-heading-nan", lambda p, o: ("extract-landmarks", *D(p.w_heading_nan), "--out", o / "l.jsonl"),
+     "R2R_val_unseen.json:1: field 'heading'"),
+    ("landmarks-path-twice", lambda p, o: ("extract-landmarks", *D(p.w_twice), "--out", o / "l.jsonl"),
+     "appears twice"),
+    ("landmarks-split-gzip", lambda p, o: ("extract-landmarks", *D(p.w_gzip), "--out", o / "l.jsonl"),
+     "R2R_val_unseen.json"),
+    ("landmarks-split-not-list", lambda p, o: ("extract-landmarks", *D(p.w_notlist), "--out", o / "l.jsonl"),
+     "R2R_val_unseen.json"),
+    ("landmarks-split-is-dir", lambda p, o: ("extract-landmarks", *D(p.w_dir_split), "--out", o / "l.jsonl"),
+     "R2R_val_unseen.json"),
+    ("landmarks-limit-0", lambda p, o: ("extract-landmarks", *D(p.world), "--out", o / "l.jsonl", "--limit", "0"),
+     "--limit"),
+    ("landmarks-limit-negative", lambda p, o: ("extract-landmarks", *D(p.world), "--out", o / "l.jsonl",
+                                               "--limit", "-2"), "--limit"),
+    ("landmarks-onto-split", lambda p, o: ("extract-landmarks", *D(p.world), "--out", p.split), "R2R_val_unseen.json"),
+    ("landmarks-out-dir", lambda p, o: ("extract-landmarks", *D(p.world), "--out", p.a_dir), "is a directory"),
+    ("landmarks-cache-is-out", lambda p, o: ("extract-landmarks", *D(p.world), "--backend", "hf", "--model", p.model,
+                                             "--out", o / "l.jsonl", "--cache", o / "l.jsonl"), "same file"),
+    ("landmarks-cache-onto-split", lambda p, o: ("extract-landmarks", *D(p.world), "--backend", "hf", "--model",
+                                                 p.model, "--out", o / "l.jsonl", "--cache", p.split),
+     "R2R_val_unseen.json"),
+    ("landmarks-not-a-model", lambda p, o: ("extract-landmarks", *D(p.world), "--backend", "hf", "--model",
+                                            p.not_model, "--out", o / "l.jsonl"), "not a model folder"),
+    ("landmarks-onto-sft", lambda p, o: ("extract-landmarks", *D(p.world), "--out", p.sft), "sft.jsonl"),
+    ("landmarks-onto-labels", lambda p, o: ("extract-landmarks", *D(p.world), "--out", p.labels), "labels.jsonl"),
+    ("landmarks-other-split", lambda p, o: ("extract-landmarks", *D(p.world), "--split", "train", "--out", p.landmarks),
+     "val_unseen"),
+    # label-imagination
+    ("label-no-landmarks", lambda p, o: ("label", *D(p.world), "--landmarks", p.root / "none.jsonl", "--out",
+                                         o / "x.jsonl"), "none.jsonl"),
+    ("label-landmarks-dir", lambda p, o: ("label", *D(p.world), "--landmarks", p.a_dir, "--out", o / "x.jsonl"),
+     "a_dir"),
+    ("label-landmarks-gzip", lambda p, o: ("label", *D(p.world), "--landmarks", p.gz_landmarks, "--out",
+                                           o / "x.jsonl"), "landmarks_gz.jsonl"),
+    ("label-landmarks-not-landmarks", lambda p, o: ("label", *D(p.world), "--landmarks", p.labels, "--out",
+                                                    o / "x.jsonl"), "labels.jsonl:1"),
+    ("label-onto-landmarks", lambda p, o: ("label", *D(p.world), "--landmarks", p.landmarks, "--out", p.landmarks),
+     "landmarks.jsonl"),
+    ("label-onto-captions", lambda p, o: ("label", *D(p.world), "--landmarks", p.landmarks, "--captions", p.captions,
+                                          "--out", p.captions), "captions.jsonl"),
+    ("label-image-no-images", lambda p, o: ("label", *D(p.world), "--landmarks", p.landmarks, "--mode", "image",
+                                            "--out", o / "x.jsonl"), "--images"),
+    ("label-batch-0", lambda p, o: ("label", *D(p.world), "--landmarks", p.landmarks, "--out", o / "x.jsonl",
+                                    "--batch-size", "0"), "--batch-size"),
+    ("label-clip", lambda p, o: ("label", *D(p.world), "--landmarks", p.landmarks, "--out", o / "x.jsonl",
+                                 "--clip", "siglip"), "'siglip'"),
+    # build-sft
+    ("build-sft-onto-labels", lambda p, o: ("build-sft", *D(p.world), "--split", "val_unseen", "--labels", p.labels,
+                                            "--out", p.labels), "labels.jsonl"),
+    ("build-sft-onto-extra", lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--extra-episodes",
+                                           p.train_split, "--out", p.train_split), "R2R_train.json"),
+    ("build-sft-onto-captions", lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--captions", p.captions,
+                                              "--out", p.captions), "captions.jsonl"),
+    ("build-sft-no-labels", lambda p, o: ("build-sft", *D(p.world), "--out", o / "s.jsonl"), "--labels"),
+    ("build-sft-n-scans-alone", lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--n-scans", "2", "--out",
+                                              o / "s.jsonl"), "--n-scans needs --n-paths"),
+    ("build-sft-bad-label-step", lambda p, o: ("build-sft", *D(p.world), "--split", "val_unseen", "--labels",
+                                               p.bad_labels, "--out", o / "s.jsonl"), "bad_labels.jsonl:1: field 'step'"),
+    ("build-sft-extra-is-dir", lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--extra-episodes", p.a_dir,
+                                             "--out", o / "s.jsonl"), "a_dir"),
+    ("build-sft-template", lambda p, o: ("build-sft", "--template", "llama", "--out", o / "s.jsonl"), "'llama'"),
+    ("build-sft-captions-missing", lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--captions",
+                                                 p.root / "nocaps.jsonl", "--out", o / "s.jsonl"), "nocaps.jsonl"),
+    ("build-sft-unknown-scan", lambda p, o: ("build-sft", *D(p.w_scan), "--split", "val_unseen", "--tasks", "dap",
+                                             "--out", o / "s.jsonl"), "noSuchScan"),
+    # init-model
+    ("init-model-no-sft", lambda p, o: ("init-model", "--sft", p.root / "nosft.jsonl", "--out", o / "m"), "nosft.jsonl"),
+    ("init-model-size", lambda p, o: ("init-model", "--sft", p.sft, "--out", o / "m", "--size", "huge"), "'huge'"),
+    ("init-model-onto-sft", lambda p, o: ("init-model", "--sft", p.sft, "--out", p.sft), "is a file"),
+    # finetune
+    ("finetune-not-a-model", lambda p, o: ("finetune", "--model", p.not_model, "--train", p.sft, "--out", o / "r"),
+     "not a model folder"),
+    ("finetune-model-missing", lambda p, o: ("finetune", "--model", p.root / "nomodel", "--train", p.sft, "--out",
+                                             o / "r"), "nomodel"),
+    ("finetune-max-steps-0", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                           "--max-steps", "0"), "--max-steps"),
+    ("finetune-lr-nan", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r", "--lr", "nan"),
+     "--lr"),
+    ("finetune-lr-inf", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r", "--lr", "inf"),
+     "--lr"),
+    ("finetune-micro-0", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                       "--micro-batch", "0"), "--micro-batch"),
+    ("finetune-global-0", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                        "--global-batch", "0"), "--global-batch"),
+    ("finetune-warmup-2", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                        "--warmup-frac", "2"), "--warmup-frac"),
+    ("finetune-method", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                      "--method", "bais"), "'bais' is not one of 'bias', 'adapter', 'lora', 'full'"),
+    ("finetune-precision", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", o / "r",
+                                         "--precision", "fp8"), "'fp8'"),
+    ("finetune-train-and-hf", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--hf-dataset", "x/y",
+                                            "--out", o / "r"), "exactly one"),
+    ("finetune-no-train", lambda p, o: ("finetune", "--model", p.model, "--out", o / "r"), "--train FILE"),
+    ("finetune-train-is-dir", lambda p, o: ("finetune", "--model", p.model, "--train", p.a_dir, "--out", o / "r"),
+     "a_dir"),
+    ("finetune-out-is-model", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", p.model),
+     "input"),
+    ("finetune-out-is-file", lambda p, o: ("finetune", "--model", p.model, "--train", p.sft, "--out", p.a_file),
+     "a_file.txt: is a file, expected a folder"),
+    # rollout
+    ("rollout-onto-split", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model,
+                                         "--out", p.split), "R2R_val_unseen.json"),
+    ("rollout-reasoning-is-out", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model,
+                                               "--out", o / "p.json", "--reasoning", o / "p.json"), "same file"),
+    ("rollout-reasoning-onto-captions", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model",
+                                                      p.model, "--captions", p.captions, "--out", o / "p.json",
+                                                      "--reasoning", p.captions), "captions.jsonl"),
+    ("rollout-openai-no-url", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--backend", "openai",
+                                            "--out", o / "p.json"), "--base-url"),
+    ("rollout-not-a-model", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.not_model,
+                                          "--out", o / "p.json"), "not a model folder"),
+    ("rollout-shard", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model, "--out",
+                                    o / "p.json", "--shard", "3/2"), "--shard"),
+    ("rollout-max-moves-0", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model,
+                                          "--out", o / "p.json", "--max-moves", "0"), "--max-moves"),
+    ("rollout-adapter-is-file", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model,
+                                              "--adapter", p.a_file, "--out", o / "p.json"), "a_file.txt"),
+    ("rollout-other-prompts", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model,
+                                            "--adapter", p.run, "--out", o / "p.json"), "--style mapgpt in training"),
+    ("rollout-unknown-scan", lambda p, o: ("rollout", *D(p.w_scan), "--split", "val_unseen", "--model", p.model,
+                                           "--out", o / "p.json"), "noSuchScan"),
+    ("rollout-batch-0", lambda p, o: ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model, "--out",
+                                      o / "p.json", "--batch-size", "0"), "--batch-size"),
+    # merge-rollouts
+    ("merge-missing-part", lambda p, o: ("merge-rollouts", p.root / "shard0.json", "--out", o / "m.json"), "shard0"),
+    ("merge-onto-part", lambda p, o: ("merge-rollouts", p.preds, "--out", p.preds), "preds.json"),
+    # score
+    ("score-missing", lambda p, o: ("score", p.root / "nopreds.json", *D(p.world), "--split", "val_unseen"),
+     "nopreds.json"),
+    ("score-dir", lambda p, o: ("score", p.a_dir, *D(p.world), "--split", "val_unseen"), "a_dir"),
+    ("score-gzip-json", lambda p, o: ("score", p.gz_json, *D(p.world), "--split", "val_unseen"), "preds_gz.json"),
+    ("score-bad-line", lambda p, o: ("score", p.preds_badline, *D(p.world), "--split", "val_unseen"),
+     "preds_badline.jsonl:2"),
+    ("score-per-episode-onto-preds", lambda p, o: ("score", p.preds, *D(p.world), "--split", "val_unseen",
+                                                   "--per-episode", p.preds), "preds.json"),
+    ("score-unknown-split", lambda p, o: ("score", p.preds, *D(p.world), "--split", "val_nope"), "val_nope"),
+    # report
+    ("report-no-reasoning", lambda p, o: ("report", p.preds, "--reasoning", p.root / "noreason.jsonl", *D(p.world),
+                                          "--out", o / "r"), "noreason.jsonl"),
+    ("report-out-is-file", lambda p, o: ("report", p.preds, "--reasoning", p.labels, *D(p.world), "--out", p.a_file),
+     "is a file"),
+    ("report-sample-0", lambda p, o: ("report", p.preds, "--reasoning", p.labels, "--out", o / "r", "--sample", "0"),
+     "--sample"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_and_touches_nothing(navcot, inputs, tmp_path, monkeypatch, case):
+    name, argv, needle = case
+    out = tmp_path / "out"
+    out.mkdir()
+    monkeypatch.chdir(out)  # a stray relative path would land here and be seen
+    monkeypatch.setenv("NAVCOT_DATA", str(inputs.root / "no_default_data"))
+    before = _snapshot(inputs.root)
+    r = navcot(*argv(inputs, out))
+    lines = r.err.strip().splitlines()
+    if os.environ.get("SHOW_ERRORS"):
+        print(f"\n{name}: {r.code} {r.err.strip()}", file=sys.__stderr__)
+    assert r.code != 0, f"{name}: exit 0\n{r.out}{r.err}"
+    assert "Traceback" not in r.err and len(lines) == 1 and lines[0].startswith("Error: "), f"{name}:\n{r.err}"
+    assert needle in lines[0], f"{name}: {lines[0]!r} does not name {needle!r}"
+    assert list(out.iterdir()) == [], f"{name} created {[p.name for p in out.iterdir()]}"
+    assert _snapshot(inputs.root) == before, f"{name} changed an input"
+
+
+def test_at_least_fifty_kinds_over_every_subcommand():
+    import typer.main
+
+    from navcot_cli.cli import app
+
+    assert len(CASES) >= 50
+    root = typer.main.get_command(app)
+    commands = {n for n, c in root.commands.items() if not hasattr(c, "commands")} - {"label-imagination"}
+    commands |= {f"data {n}" for n in root.commands["data"].commands}
+    tried = set()
+    for _, argv, _ in CASES:
+        args = argv(_Any(), Path("o"))
+        tried.add(" ".join(args[:2]) if args[0] == "data" else args[0])
+    known = {"score", "data check", "data synthetic", "data make-r4r", "data import-captions", "data oracle",
+             "data random-walk", "caption", "extract-landmarks", "label", "build-sft", "init-model", "finetune",
+             "rollout", "merge-rollouts", "report"}
+    assert known <= tried, sorted(known - tried)
+    assert not (commands & known) - tried
+
+
+class _Any:
+    """Stands in for the inputs namespace when only the command names are wanted."""
+
+    def __getattr__(self, name):
+        return Path(name)
+
+
+def test_debug_shows_the_traceback(inputs, tmp_path, monkeypatch, capsys):
+    import sys
+
+    from navcot_cli.cli import main
+    from navcot_cli.errors import NavcotError
+
+    monkeypatch.setenv("NAVCOT_DEBUG", "1")
+    monkeypatch.setattr(sys, "argv", ["navcot", "score", str(tmp_path / "none.json"), "--split", "val_unseen",
+                                      "--data-dir", str(inputs.world)])
+    with pytest.raises(NavcotError):
+        main()
+
+
+def test_an_unwritable_place_is_one_line(navcot, inputs, tmp_path):
+    """An OSError that no check foresaw is still one line naming the path: a folder that cannot be
+    made (under /proc) and, when not root, a folder without write permission."""
+    import os
+
+    targets = [Path("/proc") / f"navcot-{os.getpid()}" / "x.json"] if Path("/proc/self").is_dir() else []
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    if not os.access(ro, os.W_OK):  # root may write anywhere
+        targets.append(ro / "x.json")
+    try:
+        for target in targets:
+            r = navcot("data", "oracle", "--data-dir", inputs.world, "--split", "val_unseen", "--out", target)
+            lines = r.err.strip().splitlines()
+            assert r.code == 1 and len(lines) == 1 and "Traceback" not in r.err, r.err
+            assert lines[0].startswith("Error: ") and str(target.parent) in lines[0], lines[0]
+            assert not target.exists()
+    finally:
+        ro.chmod(0o700)
+    assert list(ro.iterdir()) == []

@@ -335,21 +335,21 @@ class ResumableWriter:
 
     _needs_newline = False
 
+    def _remove_if_new_and_empty(self) -> None:
+        """A file this writer created and wrote nothing to goes again (with its card); the lock is still held."""
+        if self.created and self.written == 0:
+            for p in (self.path, self.card):
+                if p is not None:
+                    try:
+                        os.unlink(p)
+                    except FileNotFoundError:
+                        pass
+
     def _abandon(self) -> None:
-        """Release the lock; remove the file (and card) if this writer created it and wrote nothing."""
         try:
-            if self.created and self.written == 0:
-                for p in (self.path, self.card):
-                    if p is not None:
-                        try:
-                            os.unlink(p)
-                        except FileNotFoundError:
-                            pass
+            self._remove_if_new_and_empty()
         finally:
-            try:
-                os.close(self._fd)
-            except OSError:
-                pass
+            os.close(self._fd)
 
     def write(self, rec: dict) -> None:
         line = json.dumps(rec, ensure_ascii=False) + "\n"
@@ -368,15 +368,8 @@ class ResumableWriter:
         return self
 
     def __exit__(self, exc_type, *exc):
-        if exc_type is not None and self.created and self.written == 0 and not self._f.closed:
-            self._f.close()
-            for p in (self.path, self.card):
-                if p is not None:
-                    try:
-                        os.unlink(p)
-                    except FileNotFoundError:
-                        pass
-            return
+        if exc_type is not None and not self._f.closed:
+            self._remove_if_new_and_empty()  # a stage that failed before its first record leaves nothing
         self.close()
 
 

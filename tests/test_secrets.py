@@ -55,7 +55,7 @@ def test_the_key_appears_nowhere(server, synth_world, tmp_path, status):
     out.parent.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"} | {"OPENAI_API_KEY": KEY}
     r = subprocess.run([sys.executable, "-m", "navcot_cli", "extract-landmarks", "--backend", "openai", "--base-url",
-                        server, "--model", "gpt-x", "--split", "val_unseen", "--limit", "2", "--data-dir",
+                        server, "--served-model", "gpt-x", "--split", "val_unseen", "--limit", "2", "--data-dir",
                         str(synth_world), "--out", str(out), "--quiet", "--json"],
                        capture_output=True, text=True, env=env, timeout=120)
     assert KEY.lower() not in (r.stdout + r.stderr).lower()

@@ -75,3 +75,49 @@ def synth_world(tmp_path_factory):
     d = tmp_path_factory.mktemp("world")
     make_synthetic_world(d, seed=1)
     return d
+
+
+class _EchoCompletions(_Echo):
+    """/completions (rollout): a 401 quoting the key, or answers and top logprobs that contain it."""
+
+    def do_POST(self):
+        if type(self).status == 401:
+            return super().do_POST()
+        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        key = self.headers.get("Authorization", "").removeprefix("Bearer ")
+        if body.get("logprobs"):
+            resp = {"choices": [{"text": "A", "logprobs": {"top_logprobs": [{" A": -0.1, key: -0.2}]}}]}
+        else:
+            resp = {"choices": [{"text": f" Imagination: the {key} room. Filtered observation: none. Action: A."}]}
+        data = json.dumps(resp).encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+
+@pytest.mark.parametrize("status", [401, 200])
+def test_rollout_the_key_appears_nowhere(synth_world, tmp_path, status):
+    _EchoCompletions.status = status
+    srv = ThreadingHTTPServer(("127.0.0.1", 0), _EchoCompletions)
+    threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        out = tmp_path / "run" / "preds.json"
+        env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"} | {"OPENAI_API_KEY": KEY}
+        r = subprocess.run([sys.executable, "-m", "navcot_cli", "rollout", "--backend", "openai", "--base-url",
+                            f"http://127.0.0.1:{srv.server_address[1]}/v1", "--served-model", "gpt-x", "--split",
+                            "val_unseen", "--limit", "2", "--max-moves", "2", "--data-dir", str(synth_world),
+                            "--out", str(out), "--reasoning", str(tmp_path / "run" / "steps.jsonl"), "--quiet",
+                            "--json"], capture_output=True, text=True, env=env, timeout=120)
+    finally:
+        srv.shutdown()
+    assert KEY.lower() not in (r.stdout + r.stderr).lower()
+    assert KEY.lower().encode() not in _everything_written(tmp_path).lower()  # predictions, steps, work file, run card
+    if status == 401:
+        assert r.returncode == 1 and "HTTP 401" in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    else:
+        assert r.returncode == 0, r.stderr
+        assert "[API key removed]" in (tmp_path / "run" / "steps.jsonl").read_text()
+        assert (tmp_path / "run" / "preds.json.episodes.jsonl.run.json").exists()

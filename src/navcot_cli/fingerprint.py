@@ -86,23 +86,30 @@ def _stat_key(path: Path) -> str:
     return f"{path}|{st.st_size}|{st.st_mtime_ns}|{st.st_ctime_ns}|{st.st_ino}"
 
 
-def file_sha256(path: str | os.PathLike) -> str:
-    """sha256 of a file's bytes, cached by (resolved path, size, mtime, ctime, inode)."""
+def file_sha256(path: str | os.PathLike, _new: dict | None = None) -> str:
+    """sha256 of a file's bytes, cached by (resolved path, size, mtime, ctime, inode).
+
+    New big entries are saved to the disk cache at once, or collected into `_new` for the
+    caller to save in one go (a folder of many files)."""
     path = Path(path).resolve()
     key = _stat_key(path)
     if key in _memo:
         return _memo[key]
-    disk = _load_disk_cache()
-    if key in disk:
-        _memo[key] = disk[key]
-        return disk[key]
+    if not _memo.get("_disk_loaded"):
+        _memo.update(_load_disk_cache())
+        _memo["_disk_loaded"] = "1"
+        if key in _memo:
+            return _memo[key]
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     _memo[key] = h.hexdigest()
     if path.stat().st_size >= 1 << 20:  # only big files are worth a disk entry
-        _save_disk_cache({key: _memo[key]})
+        if _new is None:
+            _save_disk_cache({key: _memo[key]})
+        else:
+            _new[key] = _memo[key]
     return _memo[key]
 
 
@@ -121,9 +128,11 @@ def content_hash(path: str | os.PathLike) -> str:
     """"sha256:<hex>" of a file, or of a folder (every file's relative name and bytes hash)."""
     path = Path(path)
     if path.is_dir():
-        h = hashlib.sha256()
+        h, new = hashlib.sha256(), {}
         for f in _model_files(path):
-            h.update(f"{f.relative_to(path).as_posix()}\0{file_sha256(f)}\n".encode())
+            h.update(f"{f.relative_to(path).as_posix()}\0{file_sha256(f, new)}\n".encode())
+        if new:
+            _save_disk_cache(new)
         return "sha256:" + h.hexdigest()
     return "sha256:" + file_sha256(path)
 

@@ -22,7 +22,7 @@ def _tasks(s: Optional[str]):
 
 @app.command("build-sft")
 def build_sft_cmd(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSONL of {id, instr_id, step, task, prompt, completion} (and OUT.card.json, its settings).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSONL of {id, instr_id, step, task, prompt, completion} (and OUT.run.json, its run card).")],
     split: Split = "train",
     dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
@@ -58,7 +58,7 @@ def build_sft_cmd(
     captions and, for cot/fi/vif/ap, the imagination labels.
 
     Writes --out, one JSON line per step and task:
-    {id, instr_id, step, task, prompt, completion}, and OUT.card.json with
+    {id, instr_id, step, task, prompt, completion}, and OUT.run.json with
     the settings (the prompt flags finetune carries into its run card, so
     rollout can refuse other prompts); with --hf-dataset also a `datasets`
     folder. Prints counts and prompt lengths (a table, or one JSON object

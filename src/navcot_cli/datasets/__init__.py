@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..errors import NavcotError
-from .episodes import Episode
+from .episodes import Episode, check_unique
 from .r2r import load_r2r
 
 # name -> loader(data_dir, split); other datasets add themselves below.
@@ -48,7 +48,9 @@ def load_episodes(data_dir: str | Path, dataset: str, split: str, *, version: st
         return loader(Path(data_dir), split, version=version)
     if file is not None:
         return loader(Path(data_dir), split, file=Path(file))
-    return loader(Path(data_dir), split)
+    episodes = loader(Path(data_dir), split)
+    check_unique(episodes, f"{dataset} {split}")  # the same path entry twice is a broken split, in every dataset
+    return episodes
 
 
 __all__ = ["Episode", "load_episodes", "LOADERS"]

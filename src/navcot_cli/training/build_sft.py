@@ -285,25 +285,25 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
 
 
 def sft_card_path(out: str | Path) -> Path:
-    """The settings card written beside an SFT file: OUT.card.json."""
-    out = Path(out)
-    return out.with_name(out.name + ".card.json")
+    """The run card beside an SFT file: OUT.run.json, like every stage's."""
+    from ..fingerprint import card_path
+
+    return card_path(out)
 
 
 def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
-    """What finetune carries into its run card: the prompt settings (rollout checks them) and the data's origin."""
+    """The SFT file's run card. Its `prompt` is what finetune carries into its own run card (rollout
+    checks it); `settings` say where the data came from (another stage resuming onto this file sees
+    a card of another stage and refuses)."""
+    from ..fingerprint import make_card
     from ..text.prompts import prompt_settings
 
-    return {
-        "stage": "build-sft",
-        "prompt": {**prompt_settings(cfg), "tasks": list(cfg.tasks)},
-        "data": {"dataset": cfg.dataset, "split": cfg.split, "captions": cfg.captions,
-                 "labels": str(cfg.labels) if cfg.labels else None,
-                 "extra_episodes": str(cfg.extra_episodes) if cfg.extra_episodes else None,
-                 "n_paths": cfg.n_paths, "n_scans": cfg.n_scans, "seed": cfg.seed},
-        "samples": stats["samples"],
-        "per_task": stats["per_task"],
-    }
+    settings = {"stage": "build-sft", "dataset": cfg.dataset, "split": cfg.split, "tasks": list(cfg.tasks),
+                "captions": cfg.captions, "labels": str(cfg.labels) if cfg.labels else None,
+                "extra_episodes": str(cfg.extra_episodes) if cfg.extra_episodes else None,
+                "n_paths": cfg.n_paths, "n_scans": cfg.n_scans, "seed": cfg.seed, **prompt_settings(cfg)}
+    return {**make_card(settings), "prompt": {**prompt_settings(cfg), "tasks": list(cfg.tasks)},
+            "samples": stats["samples"], "per_task": stats["per_task"]}
 
 
 def count_tokens(tokenizer_dir: str | Path, texts: list[str]) -> list[int]:

@@ -183,19 +183,21 @@ def _plot(history: list, path: Path, title: str) -> None:
 
 
 def _trained_prompt_settings(cfg: FinetuneConfig) -> dict | None:
-    """The prompt settings build-sft recorded beside the train file (OUT.card.json), if it did."""
+    """The prompt settings build-sft recorded in the train file's run card (OUT.run.json), if it did.
+    (A --hf-dataset carries none: rollout then cannot check the prompts.)"""
     from ..jsonl import load_json
     from .build_sft import sft_card_path
 
-    src = cfg.train if cfg.train else (Path(cfg.hf_dataset) / "card.json" if cfg.hf_dataset else None)
-    card = sft_card_path(src) if cfg.train else src
-    if card is None or not Path(card).is_file():
+    card = sft_card_path(cfg.train) if cfg.train else None
+    if card is None or not card.is_file():
         return None
     obj = load_json(card)
     prompt = obj.get("prompt") if isinstance(obj, dict) else None
-    if isinstance(prompt, dict) and cfg.tasks:
+    if not isinstance(prompt, dict):
+        return None
+    if cfg.tasks:  # only the tasks this run trained on
         prompt = {**prompt, "tasks": [t for t in prompt.get("tasks", []) if t in cfg.tasks]}
-    return prompt if isinstance(prompt, dict) else None
+    return prompt
 
 
 def finetune(cfg: FinetuneConfig) -> dict:

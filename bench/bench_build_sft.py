@@ -119,7 +119,7 @@ def main() -> None:
 
     if not args.no_tokens:
         recs = [json.loads(x) for x in (tmp / "ours.jsonl").read_text().splitlines()]
-        caps = [r["caption"] for r in store.records(scans)]
+        caps = [r.caption for r in store.records(scans)]
         t_tok, tok_dir = timed(lambda: train_bpe([e.instruction for e in eps] + caps, tmp / "bpe32k"))
         from transformers import AutoTokenizer
 

@@ -15,7 +15,7 @@ from navcot_cli.datasets import load_episodes
 from navcot_cli.datasets.sampling import sample_low_resource
 from navcot_cli.env.geometry import candidates, start_state
 from navcot_cli.errors import NavcotError
-from navcot_cli.training.build_sft import BuildSFTConfig, StepBuilder, build_sft, step_samples
+from navcot_cli.training.build_sft import BuildSFTConfig, TeacherForcing, build_sft, step_samples
 from navcot_cli.text.captions import CaptionStore
 from navcot_cli.text.options import build_options
 from navcot_cli.text.parser import parse_cot
@@ -51,7 +51,7 @@ def _read(path):
 
 
 def test_teacher_forcing_states_and_targets(data_dir, graphs):
-    builder = StepBuilder(graphs, CaptionStore.open("langnav", data_dir=data_dir))
+    builder = TeacherForcing(graphs, CaptionStore.open("langnav", data_dir=data_dir))
     for ep in _episodes(data_dir):
         g = graphs[ep.scan]
         steps = list(builder.expert_steps(ep))
@@ -84,9 +84,15 @@ def test_cot_samples_one_per_step_with_parseable_targets(tmp_path, data_dir):
         assert f"Input: Instruction: {e.instruction.strip()} Observation: [A. stop, " in first["prompt"]
         assert first["completion"].startswith("Imagination: landmark 0. ")
     for r in recs:
-        assert set(r) == {"id", "instr_id", "step", "task", "prompt", "completion"}
-        letters = [line.split(".")[0] for line in r["prompt"].rsplit("Observation: [", 1)[1].split("]")[0].split(", ")]
-        assert parse_cot(r["completion"], letters).status == "ok"
+        assert set(r) == {"id", "instr_id", "step", "task", "prompt", "completion", "letters", "action"}
+        # the record's letters are the ones the prompt offers, and its action the one the target names
+        # (splitting the prompt at ", " would not do: captions hold commas too)
+        obs = r["prompt"].rsplit("Observation: [", 1)[1]
+        letters = r["letters"]
+        assert obs.startswith("A. stop, ") and letters == [chr(65 + i) for i in range(len(letters))]
+        assert all(f", {L}. " in obs for L in letters[1:]) and f", {chr(65 + len(letters))}. " not in obs
+        parsed = parse_cot(r["completion"], letters)
+        assert parsed.status == "ok" and parsed.action == r["action"]
         assert r["prompt"].endswith("\nOutput: ")
 
 
@@ -150,7 +156,7 @@ def test_missing_caption_is_a_clear_error(tmp_path, data_dir):
     caps = tmp_path / "caps.jsonl"
     with open(caps, "w") as f:
         for rec in store.records([eps[0].scan]):
-            f.write(json.dumps(rec) + "\n")
+            f.write(json.dumps(rec.to_json()) + "\n")
     full = build_sft(data_dir, tmp_path / "ok.jsonl", BuildSFTConfig(**{**cfg.__dict__, "captions": str(caps)}))
     assert full["samples"] > 0
     lines = [x for x in caps.read_text().splitlines() if json.loads(x)["viewpoint"] != victim]
@@ -223,11 +229,11 @@ def test_golden_episode(data_dir, graphs):
     md = (FIXTURES / "golden_r2r_episode.md").read_text()
     ep = next(e for e in load_episodes(data_dir, gold["dataset"], gold["split"]) if e.instr_id == gold["instr_id"])
     assert ep.path == gold["path"] and ep.instruction == gold["instruction"]
-    builder = StepBuilder(graphs, CaptionStore.open(gold["captions"], data_dir=data_dir), gold["style"], gold["history"])
+    builder = TeacherForcing(graphs, CaptionStore.open(gold["captions"], data_dir=data_dir), gold["style"], gold["history"])
     steps = list(builder.expert_steps(ep))
     assert len(steps) == len(gold["steps"])
     for st, g in zip(steps, gold["steps"]):
-        recs = {r["task"]: r for r in step_samples(ep, st, ("cot", "dap"), g["label"], gold["template"])}
+        recs = {r.task: r.to_json() for r in step_samples(ep, st, ("cot", "dap"), g["label"], gold["template"])}
         assert st.state.view_index == g["agent_view"]
         assert [(o.letter, o.viewpoint, o.view_index, o.direction) for o in st.options[1:]] == [
             (c["letter"], c["viewpoint"], c["view"], c["direction"]) for c in g["candidates"]
@@ -266,7 +272,7 @@ def test_released_start_bug_measures_step0_from_heading_zero(data_dir, graphs):
     from navcot_cli.text.options import direction_phrase
 
     caps = CaptionStore.open("langnav", data_dir=data_dir)
-    fixed, buggy = StepBuilder(graphs, caps), StepBuilder(graphs, caps, released_start_bug=True)
+    fixed, buggy = TeacherForcing(graphs, caps), TeacherForcing(graphs, caps, released_start_bug=True)
     differs = 0
     for ep in _episodes(data_dir, n_paths=20):
         a, b = list(fixed.expert_steps(ep)), list(buggy.expert_steps(ep))

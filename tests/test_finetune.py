@@ -34,7 +34,8 @@ def _records(n, seed):
             comp = (f" Imagination: {views[g]}. Filtered observation: {letter} matches the imagination. Action: {letter}."
                     if task == "cot" else f" Action: {letter}.")
             out.append({"id": f"{i}_{task}", "instr_id": f"{i // 2}_0", "step": i % 2, "task": task,
-                        "prompt": prompt, "completion": comp})
+                        "prompt": prompt, "completion": comp,
+                        "letters": [chr(65 + k) for k in range(len(opts))], "action": letter})
     return out
 
 
@@ -316,7 +317,7 @@ def test_cli_bad_record_is_one_line_error(assets, tmp_path, monkeypatch, capsys)
         main()
     assert e.value.code == 1
     err = capsys.readouterr().err.strip()
-    assert err == f"Error: {bad}:2: field 'completion' must be a non-empty string"
+    assert err == f"Error: {bad}:2: field 'completion' must be a non-empty string, got integer"
     assert not (tmp_path / "o").exists()
 
 

@@ -123,12 +123,12 @@ def test_bad_predictions_give_one_line_errors(tiny, tmp_path, navcot):
         "unknown id": (good + [{"instr_id": "999999_0", "trajectory": [start]}], ["preds.json:3", "unknown instr_id '999999_0'"]),
         "unknown vp": ([{**good[0], "trajectory": [start, "nope"]}, good[1]], ["preds.json:1", "unknown viewpoint 'nope'"]),
         "teleport": ([{**good[0], "trajectory": [start, far]}, good[1]], ["preds.json:1", "not adjacent", "--allow-teleport"]),
-        "empty": ([{**good[0], "trajectory": []}, good[1]], ["preds.json:1", "trajectory is empty"]),
+        "empty": ([{**good[0], "trajectory": []}, good[1]], ["preds.json:1", "field 'trajectory' is empty"]),
         "not a list": ([{**good[0], "trajectory": "abc"}, good[1]], ["preds.json:1", "must be a list"]),
-        "bad step": ([{**good[0], "trajectory": [[start, "x", 1.0, 2]]}, good[1]], ["step 0"]),
+        "bad step": ([{**good[0], "trajectory": [[start, "x", 1.0, 2]]}, good[1]], ["field 'trajectory[0]'"]),
         "wrong start": ([{**good[0], "trajectory": [second]}, good[1]], ["episode starts at"]),
         "no field": ([{"instr_id": good[0]["instr_id"]}, good[1]], ["preds.json:1", "field 'trajectory' is missing"]),
-        "not object": ([5, good[1]], ["preds.json:1", "expected an object"]),
+        "not object": ([5, good[1]], ["preds.json:1", "expected a JSON object"]),
     }
     for name, (preds, needles) in cases.items():
         r, _ = _score(navcot, d, preds, tmp_path)
@@ -228,13 +228,13 @@ def test_partial_scores_only_the_predicted_episodes(data_dir, tmp_path):
 
     preds = oracle_predictions(data_dir)
     sub = tmp_path / "sub.json"
-    sub.write_text(json.dumps(preds[::7]))
+    sub.write_text(json.dumps([p.to_json() for p in preds[::7]]))
     with pytest.raises(Exception, match="have no prediction"):
         score_predictions(sub, data_dir, ScoreConfig(split="val_unseen"))
     summary, rows = score_predictions(sub, data_dir, ScoreConfig(split="val_unseen", partial=True))
     assert summary["episodes"] == len(rows) == len(preds[::7])
     for k in ("tl", "ne"):
-        assert abs(summary[k] - sum(r[k] for r in rows) / len(rows)) < 1e-9
+        assert abs(summary[k] - sum(getattr(r, k) for r in rows) / len(rows)) < 1e-9
 
 
 # --- turn conventions, --partial, --subset ------------------------------------------------

@@ -110,7 +110,7 @@ def make_r4r(
 @data_app.command("import-captions")
 def import_captions_cmd(
     fmt: Annotated[CaptionFormat, typer.Option("--format", help="Source format.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Canonical captions JSONL {scan, viewpoint, view, caption}.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Canonical captions JSONL {scan, viewpoint, view, caption} ('-': standard output).")],
     source: Annotated[
         Optional[Path],
         typer.Option("--source", help="The format's folder (file for jsonl). Default for langnav/navgpt: the data folder's copy."),
@@ -147,8 +147,9 @@ def import_captions_cmd(
         raise NavcotError(f"--format {fmt.value} needs --source (the {fmt.value} folder or file)")
     check_outputs(files=[out], inputs=[source] if source else [], data_dir=dd)
     stats = import_captions(source or "", fmt.value, out, data_dir=dd, scans=list(split_list(scans)) or None)
+    err = str(out) == "-"
     if json_out:
-        typer.echo(json.dumps(stats))
+        typer.echo(json.dumps(stats), err=err)
         return
     from rich.console import Console
     from rich.table import Table
@@ -157,7 +158,7 @@ def import_captions_cmd(
     for col in ("scans", "viewpoints", "views", "incomplete viewpoints"):
         table.add_column(col, justify="right")
     table.add_row(*(str(stats[k]) for k in ("scans", "viewpoints", "views", "incomplete_viewpoints")))
-    Console().print(table)
+    Console(stderr=err).print(table)
 
 
 @data_app.command("oracle")
@@ -191,7 +192,7 @@ def oracle(
     cfg = OracleConfig(dataset=dataset.value, split=split, turns=turns, follow_reference=follow_reference,
                        version=version, r4r_file=r4r)
     n = write_oracle(dd, out, cfg)
-    typer.echo(f"{out}: {n} oracle trajectories ({dataset.value} {split})")
+    typer.echo(f"{out}: {n} oracle trajectories ({dataset.value} {split})", err=str(out) == "-")
 
 
 @data_app.command("random-walk")
@@ -212,11 +213,9 @@ def random_walk(
     """
     from ..datadir import resolve_data_dir
     from ..io_guard import check_outputs
-    from ..jsonl import write_json
-    from ..navigation.rollout import random_walk_predictions
+    from ..navigation.rollout import write_random_walk
 
     dd = resolve_data_dir(data_dir)
     check_outputs(files=[out], data_dir=dd)
-    preds = random_walk_predictions(dd, dataset.value, split, steps, seed)
-    write_json(out, preds)
-    typer.echo(f"{len(preds)} episodes -> {out}")
+    n = write_random_walk(dd, out, dataset.value, split, steps, seed)
+    typer.echo(f"{n} episodes -> {out}", err=str(out) == "-")

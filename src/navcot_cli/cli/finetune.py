@@ -22,13 +22,13 @@ def _tasks(s: Optional[str]):
 
 @app.command("build-sft")
 def build_sft_cmd(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSONL of {id, instr_id, step, task, prompt, completion} (and OUT.run.json, its run card).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output JSONL of {id, instr_id, step, task, prompt, completion, letters, action} (and OUT.run.json, its run card; '-': standard output, no card).")],
     split: Split = "train",
     dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
     tasks: Tasks = "cot",
     labels: Annotated[
-        Optional[Path], typer.Option("--labels", help="Imagination labels JSONL {instr_id, step, label} (label-imagination).")
+        Optional[Path], typer.Option("--labels", help="Imagination labels JSONL {instr_id, step, label} (label-imagination; '-': standard input).")
     ] = None,
     captions: Captions = "langnav",
     template: Template = TemplateName.navcot,
@@ -83,8 +83,9 @@ def build_sft_cmd(
     check_outputs(files=[out, sft_card_path(out)], folders=[hf_dataset],
                   inputs=[labels, extra_episodes, caption_file, tokenizer], data_dir=dd)
     stats = build_sft(dd, out, cfg, hf_dataset=hf_dataset)
+    err = str(out) == "-"  # the samples went to stdout: counts go to stderr
     if json_out:
-        typer.echo(json.dumps(stats))
+        typer.echo(json.dumps(stats), err=err)
         return
     from rich.console import Console
     from rich.table import Table
@@ -97,10 +98,10 @@ def build_sft_cmd(
     for task, n in stats["per_task"].items():
         table.add_row(task, str(n), fmt(stats["prompt_chars_per_task"][task]))
     table.add_row("all", str(stats["samples"]), fmt(pc))
-    Console().print(table)
+    Console(stderr=err).print(table)
     if "prompt_tokens" in stats:
         pt = stats["prompt_tokens"]
-        Console().print(f"prompt tokens min/p50/p95/max: {pt['min']}/{pt['p50']}/{pt['p95']}/{pt['max']} (mean {pt['mean']})")
+        Console(stderr=err).print(f"prompt tokens min/p50/p95/max: {pt['min']}/{pt['p50']}/{pt['p95']}/{pt['max']} (mean {pt['mean']})")
     Console(stderr=True).print(f"wall time {stats['wall_s']} s")
 
 

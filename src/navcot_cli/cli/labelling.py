@@ -14,11 +14,14 @@ from .options import (BaseUrl, BatchSize, Captions, ClipKind, DataDir, Dataset, 
 from .tables import print_fields
 
 
-def _show(title: str, stats: dict, as_json: bool) -> None:
+def _show(title: str, stats: dict, as_json: bool, out: Path) -> None:
+    """Counts as a table or JSON: on stdout, or on stderr when the data went to stdout (--out -)."""
+    err = str(out) == "-"
     if as_json:
-        typer.echo(json.dumps(stats, ensure_ascii=False))
+        typer.echo(json.dumps(stats, ensure_ascii=False), err=err)
         return
-    print_fields(title, stats, value=lambda v: json.dumps(v, ensure_ascii=False) if isinstance(v, (list, dict)) else str(v))
+    print_fields(title, stats, value=lambda v: json.dumps(v, ensure_ascii=False) if isinstance(v, (list, dict)) else str(v),
+                 err=err)
 
 
 @app.command("caption")
@@ -61,7 +64,7 @@ def caption_cmd(
     check_model(model)
     check_outputs(files=[out], inputs=[images, model], data_dir=dd)
     stats = caption_views(images, model, out, cfg, data_dir=dd)
-    _show("caption", stats, as_json)
+    _show("caption", stats, as_json, out)
 
 
 @app.command("extract-landmarks")
@@ -101,14 +104,14 @@ def landmarks_cmd(
     if backend.value == "hf" and model:
         check_model(model)
     dd = resolve_data_dir(data_dir)
-    cache_file = cache or (None if backend.value == "offline" else out.with_name(out.name + ".cache.jsonl"))
+    cache_file = cache or (None if backend.value == "offline" or str(out) == "-" else out.with_name(out.name + ".cache.jsonl"))
     check_outputs(files=[out, cache_file], data_dir=dd)
     stats = extract_landmarks(dd, out, cfg, cache_path=cache)
-    _show("extract-landmarks", stats, as_json)
+    _show("extract-landmarks", stats, as_json, out)
 
 
 def label_cmd(
-    landmarks: Annotated[Path, typer.Option("--landmarks", help="Landmarks JSONL from extract-landmarks.")],
+    landmarks: Annotated[Path, typer.Option("--landmarks", help="Landmarks JSONL from extract-landmarks ('-': standard input).")],
     out: OutJsonl,
     mode: Annotated[LabelMode, typer.Option("--mode", help="text: sentence embeddings of captions; image: CLIP on view images.")] = LabelMode.text,
     captions: Annotated[str, typer.Option("--captions", help="text mode: captions JSONL, or langnav / navgpt (read from the data folder).")] = "langnav",
@@ -132,6 +135,8 @@ def label_cmd(
     Reads the dataset split, the landmarks JSONL and captions (text mode) or images (image mode); writes JSONL, one line per (instr_id, step) {"instr_id","step","label","scores","view"}; the last step is "stop". Resumes after a kill.
 
     Example: navcot label-imagination --landmarks labels/landmarks_val_unseen.jsonl --captions langnav --split val_unseen --out labels/imagination_val_unseen.jsonl
+
+    As a pipe: navcot extract-landmarks --split val_unseen -o - | navcot label --landmarks - --split val_unseen -o labels.jsonl
     """
     from ..datadir import resolve_data_dir
     from ..io_guard import check_inputs, check_model, check_outputs
@@ -149,9 +154,10 @@ def label_cmd(
         check_model(model)
     check_outputs(files=[out], inputs=[landmarks, caption_file, model], data_dir=dd)
     stats = label_imagination(dd, landmarks, out, cfg)
-    dist = label_distribution(out, top=10)
-    stats.update(steps_in_file=dist["steps"], distinct_labels=dist["distinct"], top_labels=dist["top"])
-    _show("label-imagination", stats, as_json)
+    if str(out) != "-":  # standard output cannot be read back
+        dist = label_distribution(out, top=10)
+        stats.update(steps_in_file=dist["steps"], distinct_labels=dist["distinct"], top_labels=dist["top"])
+    _show("label-imagination", stats, as_json, out)
 
 
 app.command("label-imagination")(label_cmd)

@@ -217,12 +217,12 @@ Overwrite = Annotated[bool, typer.Option(
 
 # Outputs: every command that writes takes --out/-o.
 OutFile = Annotated[Path, typer.Option("--out", "-o", help="Output file.")]
-OutJsonl = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists).")]
+OutJsonl = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists; '-': standard output, never resumed).")]
 OutFolder = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
-OutPredictions = Annotated[Path, typer.Option("--out", "-o", help="Predictions file to write (R2R submission JSON).")]
+OutPredictions = Annotated[Path, typer.Option("--out", "-o", help="Predictions file to write (R2R submission JSON; '-': standard output).")]
 
 # Inputs named the same way everywhere.
-Predictions = Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory}.")]
+Predictions = Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory} ('-': standard input).")]
 
 # Models and backends.
 Device = Annotated[str, typer.Option("--device", help="torch device: cpu, cuda, cuda:N or mps.", callback=_device)]

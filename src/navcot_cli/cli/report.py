@@ -16,12 +16,12 @@ from .options import DataDir, Dataset, DatasetName, Json, OutFolder, Predictions
 @app.command("report")
 def report(
     predictions: Predictions,
-    reasoning: Annotated[Path, typer.Option("--reasoning", help="Rollout reasoning JSONL (one line per step).")],
+    reasoning: Annotated[Path, typer.Option("--reasoning", help="Rollout reasoning JSONL (one line per step; '-': standard input).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for report.html, summary.json and plots/.")],
     split: Split = "val_unseen",
     dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
-    landmarks: Annotated[Optional[Path], typer.Option("--landmarks", help="extract-landmarks JSONL; without it the imagination is matched against the instruction text.")] = None,
+    landmarks: Annotated[Optional[Path], typer.Option("--landmarks", help="extract-landmarks JSONL ('-': standard input); without it the imagination is matched against the instruction text.")] = None,
     episodes: Annotated[Optional[str], typer.Option("--episodes", help="Only these instr_ids, comma-separated.")] = None,
     sample: Annotated[Optional[int], typer.Option("--sample", min=1, help="Only a random sample of N episodes (with --seed).")] = None,
     seed: Seed = 0,

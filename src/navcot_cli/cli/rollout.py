@@ -100,8 +100,9 @@ def rollout(
 
     torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
     result = run_rollout(dd, out, cfg, be, reasoning=reasoning)
+    err = str(out) == "-"  # the predictions went to stdout
     if json_out:
-        typer.echo(json.dumps(result.as_dict()))
+        typer.echo(json.dumps(result.as_dict()), err=err)
         return
     d = result.as_dict()
     typer.echo(f"{result.episodes} episodes ({result.ran} rolled out now), {result.decisions} decisions in "
@@ -110,7 +111,7 @@ def rollout(
     if result.failures:
         typer.echo(f"parse failures -> resolution: {json.dumps(result.failures)}", err=True)
     if result.scores:
-        print_metrics(f"{dataset.value} {split}: {result.scores['episodes']} episodes", [(mode.value, result.scores)])
+        print_metrics(f"{dataset.value} {split}: {result.scores['episodes']} episodes", [(mode.value, result.scores)], err=err)
 
 
 @app.command("merge-rollouts")
@@ -133,4 +134,4 @@ def merge(
     inputs = [p for part in parts for p in (part, part if part.name.endswith(".episodes.jsonl") else work_path(part))]
     check_outputs(files=[out, reasoning], inputs=inputs)
     stats = merge_rollouts(parts, out, reasoning)
-    typer.echo(json.dumps(stats) if json_out else f"{stats['episodes']} episodes -> {out}")
+    typer.echo(json.dumps(stats) if json_out else f"{stats['episodes']} episodes -> {out}", err=str(out) == "-")

@@ -39,7 +39,7 @@ def score(
     data_dir: DataDir = None,
     json_out: Json = False,
     per_episode: Annotated[
-        Optional[Path], typer.Option("--per-episode", help="Also write one JSON line per episode to this file.")
+        Optional[Path], typer.Option("--per-episode", help="Also write one JSON line per episode to this file ('-': standard output, then the summary goes to stderr).")
     ] = None,
     spl_convention: Annotated[
         SplConvention,
@@ -62,6 +62,8 @@ def score(
     Success: final viewpoint < 3 m from the annotated end (REVERIE: stopping at a viewpoint that sees the target object; NE is still measured to the annotated end).
 
     Example: navcot score preds.json --split val_unseen --json; navcot score mapgpt_preds.json --subset mapgpt72
+
+    As a pipe: navcot data oracle --split val_unseen -o - | navcot score - --split val_unseen
     """
     from ..datadir import resolve_data_dir
     from ..errors import NavcotError
@@ -77,10 +79,11 @@ def score(
     check_inputs(files=[predictions, r4r])
     check_outputs(files=[per_episode], inputs=[predictions, r4r], data_dir=dd, flag="--per-episode")
     summary = run_score(predictions, dd, cfg, per_episode)
+    err = str(per_episode) == "-"
     if json_out:
-        typer.echo(json.dumps(summary))
+        typer.echo(json.dumps(summary), err=err)
         return
     what = summary.get("scored") or (f"{dataset.value} {subset}" if subset else f"{dataset.value} {split}")
     count = f"{summary['episodes']} of {summary['of']} episodes (--partial)" if partial else f"{summary['episodes']} episodes"
     turns = ", turns collapsed" if collapse_turns else ""
-    print_metrics(f"{what}: {count}{turns}", [(None, summary)])
+    print_metrics(f"{what}: {count}{turns}", [(None, summary)], err=err)

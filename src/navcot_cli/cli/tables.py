@@ -8,8 +8,9 @@ METRIC_COLUMNS = (("TL", "tl"), ("NE", "ne"), ("OSR", "osr"), ("SR", "sr"), ("SP
                   ("nDTW", "ndtw"), ("SDTW", "sdtw"))
 
 
-def print_metrics(title: str, rows: list[tuple[str | None, dict]]) -> None:
-    """One row of TL..SDTW per (agent name, scores); the agent column only when rows are named."""
+def print_metrics(title: str, rows: list[tuple[str | None, dict]], err: bool = False) -> None:
+    """One row of TL..SDTW per (agent name, scores); the agent column only when rows are named.
+    `err`: on stderr (when stdout carries data)."""
     from rich.console import Console
     from rich.table import Table
 
@@ -22,10 +23,11 @@ def print_metrics(title: str, rows: list[tuple[str | None, dict]]) -> None:
     for name, scores in rows:
         cells = [f"{scores[k]:.2f}" for _, k in METRIC_COLUMNS]
         table.add_row(*([name] if named else []), *cells)
-    Console().print(table)
+    Console(stderr=err).print(table)
 
 
-def print_fields(title: str, fields: dict, header: str = "what", value: Callable[[object], str] = str) -> None:
+def print_fields(title: str, fields: dict, header: str = "what", value: Callable[[object], str] = str,
+                 err: bool = False) -> None:
     """A two-column table: field name, formatted value."""
     from rich.console import Console
     from rich.table import Table
@@ -35,4 +37,4 @@ def print_fields(title: str, fields: dict, header: str = "what", value: Callable
     table.add_column("value", justify="right")
     for k, v in fields.items():
         table.add_row(k, value(v))
-    Console().print(table)
+    Console(stderr=err).print(table)

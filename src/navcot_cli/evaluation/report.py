@@ -1,7 +1,8 @@
 """`navcot report`: one self-contained HTML page showing what the agent did and why.
 
-Reads a rollout's predictions (R2R submission JSON) and reasoning (JSONL, one
-line per step), the split's ground truth and the navigation graphs; writes
+Reads a rollout's predictions (`records.Prediction`) and reasoning (`records.RolloutStep`,
+one line per step; either may be '-', standard input), optionally landmarks
+(`records.Landmarks`), the split's ground truth and the navigation graphs; writes
 
     OUT/report.html          summary metrics, summary charts, a sortable episode
                              table, and per episode a top-down map next to the
@@ -26,13 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
 
+from ..env.expert import expert_next
 from ..errors import NavcotError, where
 from ..evaluation.metrics import SUCCESS_M
-from ..jsonl import atomic_open, read_jsonl, write_json
+from ..jsonl import atomic_open, write_json
 from ..progress import progress
-from ..labelling.landmarks import read_landmarks
-
-REASONING_FIELDS = ("instr_id", "step", "viewpoint", "options", "parsed", "action", "action_viewpoint")
+from ..records import Landmarks, RolloutStep, display, read_records
 # text/parser.py statuses that are not parse failures: "contradiction" parsed fine, its filtered
 # observation just names another option than the action (counted as a disagreement instead);
 # the rollout writes "not_asked" for a stop forced at the step limit (no model output).
@@ -64,6 +64,7 @@ def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[st
     from ..evaluation.scorer import check_prediction, load_predictions
 
     out: dict[str, tuple[int, list[str]]] = {}
+    path = display(path)
     for p in load_predictions(path):
         ep = episodes.get(p.instr_id)
         if ep is None:
@@ -76,35 +77,20 @@ def _load_predictions(path: Path, episodes: dict, graphs, split: str) -> dict[st
     return out
 
 
-def _check_step(path: Path, line: int, rec: dict) -> None:
-    if not isinstance(rec["step"], int) or rec["step"] < 0:
-        raise NavcotError(f"{where(path, line, 'step')} must be a non-negative integer")
-    opts = rec["options"]
-    if not isinstance(opts, list) or not all(isinstance(o, dict) and "letter" in o and "text" in o for o in opts):
-        raise NavcotError(f"{where(path, line, 'options')} must be a list of {{letter, viewpoint, text}}")
-    if not isinstance(rec["parsed"], dict):
-        raise NavcotError(f"{where(path, line, 'parsed')} must be an object")
-    for f in ("action", "action_viewpoint"):
-        if rec[f] is not None and not isinstance(rec[f], str):
-            raise NavcotError(f"{where(path, line, f)} must be a string or null")
-
-
-def _load_reasoning(path: Path, keep: set[str]) -> tuple[dict[str, list[dict]], int]:
-    """instr_id -> steps sorted by step (only for `keep`), and how many lines were for other episodes."""
-    steps: dict[str, dict[int, tuple[int, dict]]] = defaultdict(dict)
+def _load_reasoning(path, keep: set[str]) -> tuple[dict[str, list[tuple[int, RolloutStep]]], int]:
+    """instr_id -> (line, step) sorted by step (only for `keep`), and how many lines were for other episodes."""
+    steps: dict[str, dict[int, tuple[int, RolloutStep]]] = defaultdict(dict)
     other = 0
-    for line, rec in read_jsonl(path, required=REASONING_FIELDS):
-        iid = str(rec["instr_id"])
-        if iid not in keep:
+    for line, rec in read_records(path, RolloutStep):
+        if rec.instr_id not in keep:
             other += 1
             continue
-        _check_step(path, line, rec)
-        seen = steps[iid].get(rec["step"])
+        seen = steps[rec.instr_id].get(rec.step)
         if seen is not None:
-            raise NavcotError(f"{where(path, line, 'step')}: step {rec['step']} of {iid!r} repeats line {seen[0]}")
-        rec["_line"] = line  # for errors found later (viewpoint outside the scan)
-        steps[iid][rec["step"]] = (line, rec)
-    return {iid: [r for _, (_, r) in sorted(d.items())] for iid, d in steps.items()}, other
+            raise NavcotError(f"{where(display(path), line, 'step')}: step {rec.step} of {rec.instr_id!r} "
+                              f"repeats line {seen[0]}")
+        steps[rec.instr_id][rec.step] = (line, rec)
+    return {iid: [d[k] for k in sorted(d)] for iid, d in steps.items()}, other
 
 
 def select_episodes(ids: list[str], cfg: ReportConfig, source: Path) -> list[str]:
@@ -153,18 +139,13 @@ def filtered_letter(text: str, letters: list[str]) -> Optional[str]:
     return None
 
 
-def _analyse_step(rec: dict, graph, gt: list[str], gt_set: set[str], goal: str, landmarks: list[str], instruction: str) -> dict:
-    vp, act_vp = rec["viewpoint"], rec["action_viewpoint"]
-    stop = rec["action"] is not None and act_vp is None
-    # The expert's move from here: next on the ground-truth path, else the shortest way back to the goal.
-    if vp in gt_set:
-        i = gt.index(vp)
-        expert = gt[i + 1] if i + 1 < len(gt) else None
-    else:
-        sp = graph.shortest_path(vp, goal) if vp in graph else [goal]
-        expert = sp[1] if len(sp) > 1 else None
-    letters = [str(o["letter"]) for o in rec["options"]]
-    expert_letter = next((str(o["letter"]) for o in rec["options"] if o.get("viewpoint") == expert), None)
+def _analyse_step(rec: RolloutStep, graph, gt: list[str], gt_set: set[str], goal: str, landmarks: list[str],
+                  instruction: str) -> dict:
+    vp, act_vp = rec.viewpoint, rec.action_viewpoint
+    stop = rec.action is not None and act_vp is None
+    expert = expert_next(graph, gt, vp, goal)  # next on the ground-truth path, else the shortest way to the goal
+    letters = [o.letter for o in rec.options]
+    expert_letter = next((o.letter for o in rec.options if o.viewpoint == expert), None)
     if stop:
         if vp == goal:
             verdict = "stops at goal"
@@ -176,9 +157,9 @@ def _analyse_step(rec: dict, graph, gt: list[str], gt_set: set[str], goal: str, 
         verdict = "on path" if act_vp in gt_set else "LEAVES path"
     else:
         verdict = "back on path" if act_vp in gt_set else "off path"
-    parsed = rec["parsed"]
-    imag = str(parsed.get("imagination") or "")
-    fo = str(parsed.get("filtered_observation") or "")
+    parsed = rec.parsed
+    imag = parsed.imagination or ""
+    fo = parsed.filtered_observation or ""
     fo_letter = filtered_letter(fo, letters)
     has_imag = bool(_norm(imag)) and _norm(imag) != "stop"
     if landmarks:
@@ -186,28 +167,28 @@ def _analyse_step(rec: dict, graph, gt: list[str], gt_set: set[str], goal: str, 
     else:  # no landmarks file: does the imagination appear in the instruction itself?
         match = _phrase_in(_norm(imag), _norm(instruction)) if has_imag else None
     return {
-        "step": rec["step"],
+        "step": rec.step,
         "viewpoint": vp,
-        "options": rec["options"],
+        "options": [o.to_json() for o in rec.options],
         "imagination": imag,
         "filtered_observation": fo,
         "fo_letter": fo_letter,
-        "action": rec["action"],
-        "parsed_action": parsed.get("action"),
-        "status": str(parsed.get("status", "")),
-        "resolution": str(rec.get("resolution", "")),
-        "raw_output": str(rec.get("raw_output", "")),
+        "action": rec.action,
+        "parsed_action": parsed.action,
+        "status": parsed.status,
+        "resolution": rec.resolution,
+        "raw_output": rec.raw_output,
         "expert_letter": expert_letter,
         "verdict": verdict,
         "left_gt": verdict in ("LEAVES path", "stops early"),
-        "parse_failed": str(parsed.get("status", "")) not in OK_STATUSES,
-        "fo_disagrees": fo_letter is not None and rec["action"] is not None and fo_letter != rec["action"],
+        "parse_failed": parsed.status not in OK_STATUSES,
+        "fo_disagrees": fo_letter is not None and rec.action is not None and fo_letter != rec.action,
         "imagination_match": match,
         "match_kind": "landmark" if landmarks else "instruction",
     }
 
 
-def _episode_row(ep, graph, agent: list[str], steps: list[dict], landmarks: list[str]) -> dict:
+def _episode_row(ep, graph, agent: list[str], steps: list[RolloutStep], landmarks: list[str]) -> dict:
     from ..evaluation.metrics import score_episode
 
     ix = graph.ix
@@ -351,7 +332,9 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
     if not 30 <= cfg.dpi <= 600:
         raise NavcotError(f"--dpi must be between 30 and 600, got {cfg.dpi}")
     t0 = time.perf_counter()
-    predictions, reasoning, out_dir = Path(predictions), Path(reasoning), Path(out_dir)
+    out_dir = Path(out_dir)
+    if str(predictions) == "-" and str(reasoning) == "-":
+        raise NavcotError("--predictions and --reasoning cannot both be '-' (standard input)")
     if out_dir.exists() and not out_dir.is_dir():
         raise NavcotError(f"--out {out_dir} is a file; give a folder for the report")
     episodes = {e.instr_id: e for e in load_episodes(data_dir, cfg.dataset, cfg.split)}
@@ -364,13 +347,15 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
         if not episodes[iid].has_ground_truth:
             raise NavcotError(f"{where(predictions, preds[iid][0], 'instr_id')}: {iid!r} has no ground-truth path "
                               f"in split {cfg.split!r}; a report needs one")
-    steps, other = _load_reasoning(reasoning, set(chosen))
-    landmarks = read_landmarks(Path(cfg.landmarks)) if cfg.landmarks else {}
+    lined_steps, other = _load_reasoning(reasoning, set(chosen))
+    landmarks = ({r.instr_id: list(r.landmarks) for _, r in read_records(cfg.landmarks, Landmarks)}
+                 if cfg.landmarks else {})
     for iid in chosen:  # a step recorded on a viewpoint outside the scan means the files do not belong together
-        for rec in steps.get(iid, []):
-            if rec["viewpoint"] not in graphs[episodes[iid].scan]:
-                raise NavcotError(f"{where(reasoning, rec['_line'], 'viewpoint')}: {rec['viewpoint']!r} ({iid!r} step "
-                                  f"{rec['step']}) is not in scan {episodes[iid].scan}")
+        for line, rec in lined_steps.get(iid, []):
+            if rec.viewpoint not in graphs[episodes[iid].scan]:
+                raise NavcotError(f"{where(display(reasoning), line, 'viewpoint')}: {rec.viewpoint!r} ({iid!r} step "
+                                  f"{rec.step}) is not in scan {episodes[iid].scan}")
+    steps = {iid: [rec for _, rec in got] for iid, got in lined_steps.items()}
 
     # Scores and per-step analysis for every chosen episode (nothing written yet).
     rows = [_episode_row(episodes[i], graphs[episodes[i].scan], preds[i][1], steps.get(i, []), landmarks.get(i, []))
@@ -395,7 +380,7 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
     charts = _charts(summary, cfg.dpi, bool(cfg.landmarks))
     t_plots = time.perf_counter() - t0 - t_analysis
 
-    inputs = {"predictions": predictions.name, "reasoning": reasoning.name, "dataset": cfg.dataset, "split": cfg.split,
+    inputs = {"predictions": Path(display(predictions)).name, "reasoning": Path(display(reasoning)).name, "dataset": cfg.dataset, "split": cfg.split,
               "episodes": f"{len(rows)} of {len(preds)} predicted"}
     if cfg.landmarks:
         inputs["landmarks"] = Path(cfg.landmarks).name

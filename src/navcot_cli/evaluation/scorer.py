@@ -1,7 +1,7 @@
 """Score a predictions file against a split: validate every record, then the HAMT/DUET metrics.
 
-Reads the standard R2R submission format (a JSON list, or JSON lines, of
-`{"instr_id", "trajectory": [[viewpoint, heading, elevation], ...]}`); a
+Reads the standard R2R submission format (`records.Prediction`: a JSON list, or JSON lines, of
+`{"instr_id", "trajectory": [[viewpoint, heading, elevation], ...]}`; '-' is standard input); a
 trajectory may also be a plain list of viewpoints, or DUET's list of per-step
 viewpoint lists. A viewpoint repeated by turns in place stays in the list, one
 DTW row per repeat as HAMT and google-research r4r count it (`metrics.py` says
@@ -27,7 +27,7 @@ from ..datasets import load_episodes
 from ..datasets.episodes import Episode
 from ..env.graph import NavGraphs
 from ..errors import NavcotError, where
-from ..jsonl import read_json_or_jsonl, write_jsonl
+from ..records import Prediction as PredictionRecord, ScoreRow, display, read_record_list, write_records
 from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_batch, summarize
 
 
@@ -60,56 +60,16 @@ def collapse_turns(viewpoints: list[str]) -> list[str]:
     return [v for i, v in enumerate(viewpoints) if i == 0 or v != viewpoints[i - 1]]
 
 
-_NUMBER = (float, int)  # exact types: JSON numbers decode to these (and bool is excluded)
-
-
-def _steps_to_viewpoints(traj) -> list[str]:
-    """Flatten any accepted trajectory form into the visited viewpoints (ValueError says what is wrong)."""
-    if not isinstance(traj, list):
-        raise ValueError(f"trajectory must be a list, got {type(traj).__name__}")
-    if not traj:
-        raise ValueError("trajectory is empty (it must at least contain the start viewpoint)")
-    out: list[str] = []
-    for k, step in enumerate(traj):
-        kind = type(step)
-        if kind is list and len(step) == 3 and type(step[0]) is str and type(step[1]) in _NUMBER \
-                and type(step[2]) in _NUMBER:
-            out.append(step[0])  # [viewpoint, heading, elevation]: the common case, checked first
-        elif kind is str:  # plain viewpoint list
-            out.append(step)
-        elif kind in (list, tuple) and step and all(type(x) is str for x in step):  # per-step viewpoint list (DUET)
-            out.extend(step)
-        elif kind in (list, tuple) and step and type(step[0]) is str:
-            raise ValueError(f"step {k} must be [viewpoint, heading, elevation] or a list of viewpoints")
-        else:
-            raise ValueError(f"step {k} is not a viewpoint id, [viewpoint, heading, elevation] or viewpoint list")
-    return out
-
-
-def load_predictions(path: Path) -> list[Prediction]:
-    """Parse and shape-check a predictions file; duplicates are an error."""
+def load_predictions(path, records: list[tuple[int, PredictionRecord]] | None = None) -> list[Prediction]:
+    """Read (or take) the prediction records (`records.Prediction` checks their shape); duplicates are an error."""
     preds: list[Prediction] = []
     first_line: dict[str, int] = {}
-    for lineno, rec in read_json_or_jsonl(path):
-        if not isinstance(rec, dict):
-            raise NavcotError(f"{where(path, lineno)}: expected an object with instr_id and trajectory, got {type(rec).__name__}")
-        for field in ("instr_id", "trajectory"):
-            if field not in rec:
-                raise NavcotError(f"{where(path, lineno, field)} is missing")
-        instr_id = rec["instr_id"]
-        if not isinstance(instr_id, (str, int)) or isinstance(instr_id, bool):
-            raise NavcotError(f"{where(path, lineno, 'instr_id')} must be a string")
-        instr_id = str(instr_id)
-        if instr_id in first_line:
-            raise NavcotError(
-                f"{where(path, lineno, 'instr_id')}: duplicate instr_id {instr_id!r} (first at line {first_line[instr_id]})"
-            )
-        first_line[instr_id] = lineno
-        try:
-            viewpoints = _steps_to_viewpoints(rec["trajectory"])
-        except ValueError as e:
-            raise NavcotError(f"{where(path, lineno, 'trajectory')} (instr_id {instr_id}): {e}") from None
-        preds.append(Prediction(lineno, instr_id, viewpoints))
+    for lineno, rec in records if records is not None else read_record_list(path, PredictionRecord):
+        if rec.instr_id in first_line:
+            raise NavcotError(f"{where(display(path), lineno, 'instr_id')}: duplicate instr_id {rec.instr_id!r} "
+                              f"(first at line {first_line[rec.instr_id]})")
+        first_line[rec.instr_id] = lineno
+        preds.append(Prediction(lineno, rec.instr_id, rec.logged))
     return preds
 
 
@@ -157,18 +117,22 @@ def load_reference(data_dir: Path, config: ScoreConfig) -> tuple[dict[str, Episo
     return out, f"{config.dataset} {spec.name} ({'+'.join(spec.instr_ids)})"
 
 
-def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[dict]]:
-    """(summary, per-episode rows) for a predictions file; rates in percent.
+def score_predictions(predictions, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[ScoreRow]]:
+    """(summary, per-episode rows) for a predictions file ('-': standard input) or a list of
+    (line, `records.Prediction`); rates in percent.
 
     The summary has the metric means, `episodes` (how many were scored), and with
     `partial` also `of` (how many the split or subset has) and `scored` (its label).
     """
     if config.spl_convention not in SPL_CONVENTIONS:
         raise NavcotError(f"unknown SPL convention {config.spl_convention!r} (choose from {', '.join(SPL_CONVENTIONS)})")
-    predictions, data_dir = Path(predictions), Path(data_dir)
+    data_dir = Path(data_dir)
     require(data_dir, "data folder")
+    if isinstance(predictions, list):
+        preds, predictions = load_predictions("<predictions>", predictions), "<predictions>"
+    else:
+        preds, predictions = load_predictions(predictions), display(predictions)
     graphs = NavGraphs.from_data_dir(data_dir)
-    preds = load_predictions(predictions)
     episodes, label = load_reference(data_dir, config)
     if episodes and not any(e.has_ground_truth for e in episodes.values()):
         raise NavcotError(f"{label} has no ground-truth paths to score against")
@@ -198,13 +162,8 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
                             [goal_idx[k] for k in ks], spl_convention=config.spl_convention)
         for k, s in zip(ks, batch):
             scores[k] = s
-    rows = []
-    for p, s in zip(preds, scores):
-        row = {"instr_id": p.instr_id}
-        for k in METRIC_KEYS:
-            v = getattr(s, k)
-            row[k] = v if k in ("tl", "ne") else 100.0 * v
-        rows.append(row)
+    rows = [ScoreRow(p.instr_id, **{k: getattr(s, k) * (1 if k in ("tl", "ne") else 100.0) for k in METRIC_KEYS})
+            for p, s in zip(preds, scores)]
     summary = summarize(scores)
     if config.partial:
         summary.update(of=len(episodes), scored=label)
@@ -212,8 +171,9 @@ def score_predictions(predictions: Path, data_dir: Path, config: ScoreConfig = S
 
 
 def run_score(predictions: Path, data_dir: Path, config: ScoreConfig, per_episode: Path | None = None) -> dict:
-    """Score and, when asked, write one JSON line per episode (atomically, only after all checks pass)."""
+    """Score and, when asked, write one `records.ScoreRow` line per episode (atomically, only after all
+    checks pass; '-': standard output)."""
     summary, rows = score_predictions(predictions, data_dir, config)
     if per_episode is not None:
-        write_jsonl(per_episode, rows)
+        write_records(per_episode, rows)
     return summary

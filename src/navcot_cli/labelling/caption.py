@@ -11,9 +11,9 @@ Images come from one of two layouts under IMAGES:
 `only_candidate_views` keeps just the views that can become options: for every
 viewpoint, the view of each navigable neighbour (on average ~4 of the 36), which
 is all that build-sft and any rollout ever show. `splits` restricts the scans
-to those with episodes in these splits. Output: canonical captions JSONL, one line per view
-`{"scan","viewpoint","view","caption"}`, appended record by record; a rerun
-skips what is there and, when nothing is left, loads no model.
+to those with episodes in these splits. Output: canonical captions JSONL (`records.Caption`),
+one line per view `{"scan","viewpoint","view","caption"}`, appended record by record; a rerun
+skips what is there and, when nothing is left, loads no model ('-': standard output, no resume).
 """
 
 from __future__ import annotations
@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import NavcotError
-from ..jsonl import ResumableWriter, load_json
+from ..jsonl import load_json
+from ..records import Caption, RecordWriter
 from ..progress import progress
 
 LAYOUTS = ("views", "skybox")
@@ -196,8 +197,8 @@ def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: Capt
         items = sorted(candidate_views(data_dir, scans))
     else:
         items = [(s, vp, v) for s in scans for vp in images.viewpoints(s) for v in range(36)]
-    writer = ResumableWriter(out_path, key_fn=lambda r: (r["scan"], r["viewpoint"], r["view"]),
-                             settings=caption_settings(cfg, images_root, model_path), overwrite=cfg.overwrite)
+    writer = RecordWriter(out_path, Caption, key=lambda r: (r.scan, r.viewpoint, r.view),
+                          settings=caption_settings(cfg, images_root, model_path), overwrite=cfg.overwrite)
     todo = [k for k in items if k not in writer.done]
     stats = {"views": len(items), "resumed": len(items) - len(todo), "written": 0, "model_loaded": False}
     with writer:
@@ -209,7 +210,7 @@ def caption_views(images_root: Path, model_path: Path, out_path: Path, cfg: Capt
                     batch = todo[i : i + cfg.batch_size]
                     caps = captioner([images.load(*k) for k in batch], cfg.prompt, cfg.max_new_tokens)
                     for (scan, vp, view), cap in zip(batch, caps):
-                        writer.write({"scan": scan, "viewpoint": vp, "view": view, "caption": cap})
+                        writer.write(Caption(scan, vp, view, cap))
                         stats["written"] += 1
                     advance(len(batch))
     return stats

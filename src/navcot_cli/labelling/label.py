@@ -16,8 +16,9 @@ from: in text mode its label falls back to the caption of the ground-truth
 view (marked `"fallback": "caption"`), which is what the agent should expect to
 see; in image mode it stays null, and build-sft reports those steps.
 
-Output JSONL, one line per (instr_id, step):
-`{"instr_id", "step", "label", "scores": {landmark: cosine}, "view"}`.
+Reads landmarks as `records.Landmarks` ('-': standard input). Output JSONL of
+`records.ImaginationLabel`, one line per (instr_id, step):
+`{"instr_id", "step", "label", "scores": {landmark: cosine}, "view"}` ('-': standard output, no resume).
 """
 
 from __future__ import annotations
@@ -27,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..env.expert import walk_expert_path
 from ..errors import NavcotError
-from ..jsonl import ResumableWriter, read_jsonl
 from ..progress import progress
-from .landmarks import read_landmarks
+from ..records import ImaginationLabel, Landmarks, RecordWriter, display, is_stdio, read_records
 
 
 @dataclass(frozen=True)
@@ -53,22 +54,8 @@ class LabelConfig:
 
 
 def expert_steps(graph, episode) -> list[tuple[str, int | None]]:
-    """[(viewpoint, view of the next viewpoint)] for each step; the last step has view None."""
-    from ..env.geometry import candidates, move_to, start_state
-
-    state = start_state(episode.scan, episode.path[0], episode.heading)
-    out = []
-    for t, nxt in enumerate(episode.path[1:]):
-        cand = next((c for c in candidates(graph, state) if c.viewpoint == nxt), None)
-        if cand is None:
-            raise NavcotError(
-                f"episode {episode.instr_id}: path step {t} -> {t + 1} ({state.viewpoint} -> {nxt}) "
-                f"is not an edge of scan {episode.scan}"
-            )
-        out.append((state.viewpoint, cand.view_index))
-        state = move_to(state, cand)
-    out.append((state.viewpoint, None))
-    return out
+    """[(viewpoint, view of the next viewpoint)] for each step of the expert path; the last step has view None."""
+    return [(m.state.viewpoint, m.next.view_index if m.next else None) for m in walk_expert_path(graph, episode)]
 
 
 class _Scorer:
@@ -126,13 +113,17 @@ class _Scorer:
         return {lm: round(float(self.text_vecs[lm] @ v), 4) for lm in landmarks}
 
 
-def label_settings(cfg: LabelConfig, episodes: list, landmarks_path: Path, data_dir: Path) -> dict:
+def label_settings(cfg: LabelConfig, episodes: list, landmarks_path: Path, data_dir: Path,
+                   landmarks: dict | None = None) -> dict:
     """What decides the labels: the split's episodes, the landmarks file, the embedder (by content)
     and what it embeds. (Not --limit, --batch-size, --chunk or --quiet.)"""
     from .. import fingerprint as fp
 
     s = {"stage": "label-imagination", "dataset": cfg.dataset, "split": cfg.split,
-         "episodes": fp.records_hash(episodes), "landmarks": fp.content_hash(landmarks_path), "mode": cfg.mode}
+         "episodes": fp.records_hash(episodes), "mode": cfg.mode,
+         # standard input has no file to hash: hash the landmark records read from it
+         "landmarks": fp.records_hash(sorted(landmarks.items())) if is_stdio(landmarks_path)
+         else fp.content_hash(landmarks_path)}
     if cfg.mode == "text":
         from ..models.embedders import default_sentence_model
         from ..text.captions import caption_source_path
@@ -152,22 +143,22 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
     from ..env import NavGraphs
 
     data_dir = Path(data_dir)
-    lm_of = read_landmarks(Path(landmarks_path))
+    lm_of = {r.instr_id: list(r.landmarks) for _, r in read_records(landmarks_path, Landmarks)}
     all_episodes = load_episodes(data_dir, cfg.dataset, cfg.split)
     episodes = [e for e in all_episodes if e.has_ground_truth]
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]
     missing = [e.instr_id for e in episodes if e.instr_id not in lm_of]
     if missing:
-        raise NavcotError(f"{landmarks_path}: no landmarks for {len(missing)} instructions (first: {missing[0]})")
+        raise NavcotError(f"{display(landmarks_path)}: no landmarks for {len(missing)} instructions (first: {missing[0]})")
     if cfg.mode not in ("text", "image"):
         raise NavcotError(f"unknown label mode {cfg.mode!r} (text or image)")
     if cfg.mode == "image" and (not cfg.images or not cfg.model_path):
         raise NavcotError("image mode needs --images DIR and --model (a CLIP folder or checkpoint)")
-    settings = label_settings(cfg, all_episodes, Path(landmarks_path), data_dir)
+    settings = label_settings(cfg, all_episodes, landmarks_path, data_dir, lm_of)
     graphs = NavGraphs.from_data_dir(data_dir)
-    writer = ResumableWriter(out_path, key_fn=lambda r: (r["instr_id"], r["step"]), settings=settings,
-                             overwrite=cfg.overwrite)
+    writer = RecordWriter(out_path, ImaginationLabel, key=lambda r: (r.instr_id, r.step), settings=settings,
+                          overwrite=cfg.overwrite)
     todo = [e for e in episodes if any((e.instr_id, t) not in writer.done for t in range(len(e.path)))]
     stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "steps_written": 0,
              "model_loaded": False}
@@ -189,13 +180,14 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
                         if (e.instr_id, t) in writer.done:
                             continue
                         if view is None:
-                            rec = {"instr_id": e.instr_id, "step": t, "label": "stop", "scores": {}, "view": None}
+                            rec = ImaginationLabel(e.instr_id, t, "stop", {}, None)
                         else:
                             sc = scorer.scores(lms, (e.scan, vp, view))
                             best = max(lms, key=lambda lm: sc[lm]) if lms else None  # first of ties
-                            rec = {"instr_id": e.instr_id, "step": t, "label": best, "scores": sc, "view": view}
+                            rec = ImaginationLabel(e.instr_id, t, best, sc, view)
                             if best is None and scorer.store is not None:
-                                rec.update(label=scorer.store.caption(e.scan, vp, view), fallback="caption")
+                                rec = ImaginationLabel(e.instr_id, t, scorer.store.caption(e.scan, vp, view), sc, view,
+                                                       fallback="caption")
                         writer.write(rec)
                         stats["steps_written"] += 1
                     advance()
@@ -207,5 +199,5 @@ def label_distribution(path: Path, top: int = 20) -> dict:
     """Counts of labels in an imagination file (for reports)."""
     from collections import Counter
 
-    c = Counter(rec["label"] for _, rec in read_jsonl(path, required=("label",)))
+    c = Counter(rec.label for _, rec in read_records(path, ImaginationLabel))
     return {"steps": sum(c.values()), "distinct": len(c), "top": c.most_common(top)}

@@ -19,7 +19,7 @@ Two ways to get them:
   Deterministic; its recall against hand-annotated instructions
   (tests/fixtures/landmarks_gold.jsonl) is checked in tests/test_landmarks.py.
 
-Output: JSONL, one line per instr_id `{"instr_id", "instruction", "landmarks"}`.
+Output: JSONL of `records.Landmarks`, one line per instr_id `{"instr_id", "instruction", "landmarks"}`.
 """
 
 from __future__ import annotations
@@ -30,9 +30,9 @@ import tarfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import NavcotError, where
-from ..jsonl import ResumableWriter, read_jsonl
+from ..errors import NavcotError
 from ..progress import progress
+from ..records import Landmarks, RecordWriter, is_stdio
 
 # -- the LLM prompt (NavCoT's landmark extraction with a task example)
 PROMPT = (
@@ -228,12 +228,15 @@ def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
     raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")
 
 
-def _make_backend(cfg: LandmarkConfig, cache_path: Path):
+def _make_backend(cfg: LandmarkConfig, cache_path: Path | None):
+    """The LLM backend, behind an answer cache at `cache_path` (None: no cache, for output to stdout)."""
     from ..fingerprint import backend_settings
     from ..models import get_backend
     from ..models.cache import CachingBackend
 
     kw, name = _backend_args(cfg)
+    if cache_path is None:
+        return get_backend(cfg.backend, **kw)
     return CachingBackend(lambda: get_backend(cfg.backend, **kw), name=name, cache_path=cache_path,
                           settings=backend_settings(cfg.backend, kw), overwrite=cfg.overwrite)
 
@@ -263,8 +266,9 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
     """Write one landmarks line per instruction of `cfg.dataset/cfg.split`; resume if `out_path` exists.
 
     `backend` overrides cfg.backend with a ready Backend (tests); `cache_path`
-    defaults to `<out_path>.cache.jsonl`. A resume with other settings (see
-    `landmark_settings`) is refused unless cfg.overwrite. Returns counts.
+    defaults to `<out_path>.cache.jsonl` (none when `out_path` is '-', standard output, which is
+    never resumed). A resume with other settings (see `landmark_settings`) is refused unless
+    cfg.overwrite. Returns counts.
     """
     from ..datasets import load_episodes
 
@@ -273,8 +277,10 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]
     out_path = Path(out_path)
-    cache_path = Path(cache_path) if cache_path else out_path.with_name(out_path.name + ".cache.jsonl")
-    with ResumableWriter(out_path, key_fn=lambda r: r["instr_id"], settings=settings, overwrite=cfg.overwrite) as writer:
+    if cache_path is None and not is_stdio(out_path):
+        cache_path = out_path.with_name(out_path.name + ".cache.jsonl")
+    with RecordWriter(out_path, Landmarks, key=lambda r: r.instr_id, settings=settings,
+                      overwrite=cfg.overwrite) as writer:
         todo = [e for e in episodes if e.instr_id not in writer.done]
         stats = {"episodes": len(episodes), "resumed": len(episodes) - len(todo), "written": 0,
                  "backend": cfg.backend, "model_calls": 0}
@@ -294,7 +300,7 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
                         prompts = [PROMPT.format(instruction=" ".join(e.instruction.split())) for e in batch]
                         lists = [parse_landmarks(g.text) for g in lm.generate(prompts, cfg.max_new_tokens, STOP)]
                     for e, lms in zip(batch, lists):
-                        writer.write({"instr_id": e.instr_id, "instruction": e.instruction, "landmarks": lms})
+                        writer.write(Landmarks(e.instr_id, tuple(lms), instruction=e.instruction))
                         stats["written"] += 1
                     advance(len(batch))
         finally:
@@ -303,16 +309,6 @@ def extract_landmarks(data_dir: Path, out_path: Path, cfg: LandmarkConfig, cache
                 lm.close()
     return stats
 
-
-def read_landmarks(path: Path) -> dict[str, list[str]]:
-    """instr_id -> landmarks from an extract-landmarks JSONL (checked: a list of strings)."""
-    out = {}
-    for lineno, rec in read_jsonl(path, required=("instr_id", "landmarks")):
-        lms = rec["landmarks"]
-        if not isinstance(lms, list) or not all(isinstance(x, str) for x in lms):
-            raise NavcotError(f"{where(path, lineno, 'landmarks')} must be a list of strings")
-        out[str(rec["instr_id"])] = lms
-    return out
 
 def head_word(phrase: str) -> str:
     """The head noun of a landmark phrase: the last word, or the last word before 'of'

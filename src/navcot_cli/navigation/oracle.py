@@ -18,7 +18,7 @@ from ..datasets import load_episodes
 from ..env.geometry import heading_elevation
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
-from ..jsonl import write_json
+from ..records import Prediction, write_record_list
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class OracleConfig:
     r4r_file: Path | None = None  # an R4R file instead of R4R/R4R_{split}.json
 
 
-def oracle_predictions(data_dir: Path, config: OracleConfig = OracleConfig()) -> list[dict]:
+def oracle_predictions(data_dir: Path, config: OracleConfig = OracleConfig()) -> list[Prediction]:
     graphs = NavGraphs.from_data_dir(data_dir)
     out = []
     episodes = load_episodes(data_dir, config.dataset, config.split, version=config.version, file=config.r4r_file)
@@ -46,18 +46,17 @@ def oracle_predictions(data_dir: Path, config: OracleConfig = OracleConfig()) ->
             goal = min(ep.goal_viewpoints, key=lambda v: g.distance(start, v))  # nearest goal (REVERIE has several)
             path = g.shortest_path(start, goal)
         heading = ep.heading
-        traj = [[start, heading, 0.0]]
+        traj = [(start, heading, 0.0)]
         for a, b in zip(path[:-1], path[1:]):
             new_heading, elevation, _ = heading_elevation(g, a, b)
             if config.turns:
-                traj.append([a, new_heading, 0.0])  # turn in place first
-            traj.append([b, new_heading, elevation])
+                traj.append((a, new_heading, 0.0))  # turn in place first
+            traj.append((b, new_heading, elevation))
             heading = new_heading
-        out.append({"instr_id": ep.instr_id, "trajectory": traj})
+        out.append(Prediction(ep.instr_id, tuple(traj)))
     return out
 
 
 def write_oracle(data_dir: Path, out: Path, config: OracleConfig = OracleConfig()) -> int:
-    preds = oracle_predictions(Path(data_dir), config)
-    write_json(out, preds)
-    return len(preds)
+    """The oracle's predictions into `out` ('-': standard output); returns how many."""
+    return write_record_list(out, oracle_predictions(Path(data_dir), config))

@@ -14,12 +14,14 @@ Load the episodes, then loop:
        forced_stop  the step limit
        fallback_stop  a server returned no offered letter in its top logprobs (counted)
      never a random action;
-  4. move; an episode that chose stop is appended, with all its step records, to the work
-     file `<out>.episodes.jsonl` (ResumableWriter): a rerun skips the episodes already there.
+  4. move; an episode that chose stop is appended, as a `records.RolloutEpisode` with all its
+     `records.RolloutStep`s, to the work file `<out>.episodes.jsonl` (`records.RecordWriter`):
+     a rerun skips the episodes already there.
 
-At the end the predictions (R2R submission format, split order) and the reasoning file
-(one line per step) are written atomically from the work file, and scored when the split
-has ground truth. `--shard i/n` takes episodes i, i+n, ...; `merge_rollouts` joins shards.
+At the end the predictions (`records.Prediction`, R2R submission format, split order) and the
+reasoning file (one `RolloutStep` line per step) are written atomically from the work file, and
+scored when the split has ground truth. Predictions to '-' go to standard output; then there is
+no work file (the episodes stay in memory) and nothing resumes. `--shard i/n` takes episodes i, i+n, ...; `merge_rollouts` joins shards.
 """
 
 from __future__ import annotations
@@ -35,8 +37,9 @@ from ..env.geometry import AgentState, move_to, start_state
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
 from ..fingerprint import digest, normalise
-from ..jsonl import ResumableWriter, read_jsonl, write_json, write_jsonl
 from ..progress import progress
+from ..records import (ParsedAnswer, Prediction, RecordWriter, RolloutEpisode, RolloutStep, StepOption, is_stdio,
+                       read_records, write_record_list, write_records)
 
 MAX_MOVES = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
 MODES = {"navcot": "navcot", "dap": "dap", "zero-shot": "zero-shot-cot", "llm-clip": "navcot"}  # mode -> template
@@ -106,7 +109,7 @@ class RolloutConfig:
 @dataclass
 class Decision:
     raw_output: str
-    parsed: dict
+    parsed: ParsedAnswer
     action: str
     resolution: str
 
@@ -133,8 +136,7 @@ def decide(backend, prompts: Sequence[str], options: Sequence[Sequence], mode: s
     to_score = []
     for i, (g, ls) in enumerate(zip(gens, letters)):
         p = parse_cot(g.text, ls, expect_cot=mode in ("navcot", "llm-clip"))
-        parsed = {"imagination": p.imagination, "filtered_observation": p.filtered_observation,
-                  "action": p.action, "status": p.status}
+        parsed = ParsedAnswer(p.imagination, p.filtered_observation, p.action, p.status)
         if mode == "llm-clip" and p.imagination:
             best = similarity.best(p.imagination, [o.caption or o.text for o in options[i]])
             out[i] = Decision(g.text, parsed, options[i][best].letter, "similarity")
@@ -190,15 +192,16 @@ class _Running:
     done: bool = False
 
 
-class StepBuilder:
-    """Options and prompt of a step, exactly as build-sft makes them (the text world's functions)."""
+class AgentSteps:
+    """One agent step of an episode in flight: its options and prompt, exactly as build-sft makes
+    them (the text world's functions), then the decision recorded and the move made."""
 
     def __init__(self, graphs: NavGraphs, captions, cfg: RolloutConfig):
         self.graphs, self.captions, self.cfg = graphs, captions, cfg
 
     def start(self, index: int, ep) -> _Running:
         st = start_state(ep.scan, ep.path[0], ep.heading)
-        return _Running(index, ep, st, trajectory=[[st.viewpoint, st.heading, st.elevation]])
+        return _Running(index, ep, st, trajectory=[(st.viewpoint, st.heading, st.elevation)])
 
     def options(self, r: _Running):
         from ..text.options import build_options, reference_view_for_step
@@ -216,19 +219,19 @@ class StepBuilder:
     def apply(self, r: _Running, options, prompt: str | None, d: Decision) -> None:
         """Record the step and move (or stop)."""
         opt = next(o for o in options if o.letter == d.action)
-        r.steps.append({
-            "instr_id": r.ep.instr_id, "step": len(r.steps), "viewpoint": r.state.viewpoint,
-            "options": [{"letter": o.letter, "viewpoint": o.viewpoint, "text": o.text} for o in options],
-            "prompt": prompt, "raw_output": d.raw_output, "parsed": d.parsed, "action": d.action,
-            "action_viewpoint": opt.viewpoint, "resolution": d.resolution,
-        })
+        r.steps.append(RolloutStep(
+            instr_id=r.ep.instr_id, step=len(r.steps), viewpoint=r.state.viewpoint,
+            options=tuple(StepOption(o.letter, o.viewpoint, o.text) for o in options),
+            prompt=prompt, raw_output=d.raw_output, parsed=d.parsed, action=d.action,
+            action_viewpoint=opt.viewpoint, resolution=d.resolution,
+        ))
         if opt.is_stop:
             r.done = True
             return
         cand = _candidate(self.graphs[r.ep.scan], r.state, opt.viewpoint)
         r.state = move_to(r.state, cand)
         r.chosen.append(opt.text)
-        r.trajectory.append([r.state.viewpoint, cand.heading, cand.elevation])
+        r.trajectory.append((r.state.viewpoint, cand.heading, cand.elevation))
 
 
 def _candidate(graph, state, viewpoint):
@@ -237,10 +240,10 @@ def _candidate(graph, state, viewpoint):
     return next(c for c in candidates(graph, state) if c.viewpoint == viewpoint)
 
 
-NO_PARSE = {"imagination": None, "filtered_observation": None, "action": None, "status": "not_asked"}
+NO_PARSE = ParsedAnswer(None, None, None, "not_asked")
 
 
-def step_batch(builder: StepBuilder, backend, running: list[_Running], cfg: RolloutConfig, similarity=None) -> int:
+def step_batch(builder: AgentSteps, backend, running: list[_Running], cfg: RolloutConfig, similarity=None) -> int:
     """Advance every episode in `running` by one decision; return how many model decisions."""
     asked, opts_l, prompts = [], [], []
     for r in running:
@@ -270,13 +273,31 @@ class RolloutResult:
     scores: dict | None
     predictions: str
     reasoning: str | None
-    work_file: str
+    work_file: str | None  # None when the predictions went to standard output
     truncated_prompts: int = 0
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["decisions_per_s"] = self.decisions / self.seconds if self.seconds else 0.0
         return d
+
+
+class _KeptInMemory:
+    """The work file's stand-in when the predictions go to standard output: nothing to resume."""
+
+    def __init__(self):
+        self.done: set = set()
+        self.records: list[RolloutEpisode] = []
+
+    def write(self, rec: RolloutEpisode) -> None:
+        self.records.append(rec)
+        self.done.add(rec.instr_id)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return None
 
 
 def work_path(out: Path) -> Path:
@@ -314,10 +335,14 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
     fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 
     wpath = work_path(out)
-    writer = ResumableWriter(wpath, key_fn=lambda rec: rec["instr_id"], settings=settings, overwrite=cfg.overwrite)
+    if is_stdio(out):  # predictions to stdout: no work file, nothing resumed
+        writer = _KeptInMemory()
+    else:
+        writer = RecordWriter(wpath, RolloutEpisode, key=lambda rec: rec.instr_id, settings=settings,
+                              overwrite=cfg.overwrite)
     with writer:
         captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
-        builder = StepBuilder(graphs, captions, cfg)
+        builder = AgentSteps(graphs, captions, cfg)
         similarity = TextSimilarity(cfg.sim_model) if cfg.mode == "llm-clip" else None
         pending = deque((k, e) for k, e in selected if e.instr_id not in writer.done)
         ran, decisions, t0 = len(pending), 0, time.perf_counter()
@@ -328,21 +353,22 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
                     active.append(builder.start(*pending.popleft()))
                 decisions += step_batch(builder, backend, active, cfg, similarity)
                 for r in [r for r in active if r.done]:
-                    writer.write({"instr_id": r.ep.instr_id, "index": r.index, "fingerprint": fp,
-                                  "trajectory": r.trajectory, "steps": r.steps})
+                    writer.write(RolloutEpisode(r.ep.instr_id, r.index, tuple(r.trajectory), tuple(r.steps), fp))
                     advance()
                 active = [r for r in active if not r.done]
         seconds = time.perf_counter() - t0
 
     wanted = {e.instr_id for _, e in selected}
-    records = [rec for _, rec in read_jsonl(wpath, required=("instr_id", "index", "trajectory", "steps"))
-               if rec["instr_id"] in wanted]
+    done = writer.records if is_stdio(out) else [rec for _, rec in read_records(wpath, RolloutEpisode)]
+    records = [rec for rec in done if rec.instr_id in wanted]
     stats = write_outputs(records, out, reasoning)
     scores = None
     if all(e.has_ground_truth for _, e in selected):
-        scores = score_subset(data_dir, cfg, out, full=cfg.limit is None and cfg.shard[1] == 1)
+        preds = [(k, rec.prediction()) for k, rec in enumerate(sorted(records, key=lambda r: r.index), 1)]
+        scores = score_subset(data_dir, cfg, preds, full=cfg.limit is None and cfg.shard[1] == 1)
     return RolloutResult(episodes=len(selected), ran=ran, decisions=decisions, seconds=seconds, scores=scores,
-                         predictions=str(out), reasoning=str(reasoning) if reasoning else None, work_file=str(wpath),
+                         predictions=str(out), reasoning=str(reasoning) if reasoning else None,
+                         work_file=None if is_stdio(out) else str(wpath),
                          truncated_prompts=getattr(backend, "truncated", 0), **stats)
 
 
@@ -405,29 +431,29 @@ def check_prompts_match_training(cfg: RolloutConfig, model_path=None, adapter=No
                           "give rollout the prompt flags build-sft had")
 
 
-def write_outputs(records: list[dict], out: Path, reasoning: Path | None) -> dict:
+def write_outputs(records: list[RolloutEpisode], out: Path, reasoning: Path | None) -> dict:
     """Predictions (split order) and reasoning from episode records; counts of resolutions."""
     seen: dict[str, int] = {}
     for rec in records:
-        if rec["instr_id"] in seen:
-            raise NavcotError(f"instr_id {rec['instr_id']!r} appears twice in the rollout records")
-        seen[rec["instr_id"]] = rec["index"]
-    records = sorted(records, key=lambda r: r["index"])
-    write_json(out, [{"instr_id": r["instr_id"], "trajectory": r["trajectory"]} for r in records])
+        if rec.instr_id in seen:
+            raise NavcotError(f"instr_id {rec.instr_id!r} appears twice in the rollout records")
+        seen[rec.instr_id] = rec.index
+    records = sorted(records, key=lambda r: r.index)
+    write_record_list(out, (r.prediction() for r in records))
     if reasoning is not None:
-        write_jsonl(reasoning, (s for r in records for s in r["steps"]))
+        write_records(reasoning, (s for r in records for s in r.steps))
     res, status, fail = Counter(), Counter(), Counter()
     for r in records:
-        for s in r["steps"]:
-            res[s["resolution"]] += 1
-            st = s["parsed"]["status"]
+        for s in r.steps:
+            res[s.resolution] += 1
+            st = s.parsed.status
             status[st] += 1
             if st not in ("ok", "not_asked"):
-                fail[f"{st} -> {s['resolution']}"] += 1
+                fail[f"{st} -> {s.resolution}"] += 1
     return {"resolutions": dict(res), "parse_status": dict(status), "failures": dict(fail)}
 
 
-def score_subset(data_dir: Path, cfg: RolloutConfig, predictions: Path, full: bool) -> dict:
+def score_subset(data_dir: Path, cfg: RolloutConfig, predictions: list[tuple[int, Prediction]], full: bool) -> dict:
     """The scorer's summary; for a subset (--limit/--shard) over those episodes only."""
     from ..evaluation.scorer import ScoreConfig, score_predictions
 
@@ -444,8 +470,8 @@ def merge_rollouts(parts: Sequence[Path], out: Path, reasoning: Path | None = No
         w = part if part.name.endswith(".episodes.jsonl") else work_path(part)
         if not w.exists():
             raise NavcotError(f"{part}: no rollout records found ({w} is missing)")
-        records += [rec for _, rec in read_jsonl(w, required=("instr_id", "index", "trajectory", "steps"))]
-    fps = sorted({str(r.get("fingerprint")) for r in records})
+        records += [rec for _, rec in read_records(w, RolloutEpisode)]
+    fps = sorted({str(r.fingerprint) for r in records})
     if len(fps) > 1:
         raise NavcotError(f"the shards were made with different settings (fingerprints {', '.join(fps)}); "
                           "merge only shards of one rollout")
@@ -455,7 +481,7 @@ def merge_rollouts(parts: Sequence[Path], out: Path, reasoning: Path | None = No
 
 # --------------------------------------------------------------------------- a baseline to compare with
 def random_walk_predictions(data_dir: Path, dataset: str = "r2r", split: str = "val_unseen", steps: int = 5,
-                            seed: int = 0) -> list[dict]:
+                            seed: int = 0) -> list[Prediction]:
     """The random-walk agent of Anderson et al. (R2R): `steps` moves to random neighbours, not
     going straight back where possible, then stop. Seeded per episode (seed, instr_id), so any
     subset or order of episodes gives the same walks. A baseline only: the LLM agent never acts at random."""
@@ -469,7 +495,7 @@ def random_walk_predictions(data_dir: Path, dataset: str = "r2r", split: str = "
         rng = random.Random(f"{seed}/{ep.instr_id}")
         g = graphs[ep.scan]
         st = start_state(ep.scan, ep.path[0], ep.heading)
-        traj, prev = [[st.viewpoint, st.heading, st.elevation]], None
+        traj, prev = [(st.viewpoint, st.heading, st.elevation)], None
         for _ in range(steps):
             cands = candidates(g, st)
             fresh = [c for c in cands if c.viewpoint != prev] or cands
@@ -477,6 +503,12 @@ def random_walk_predictions(data_dir: Path, dataset: str = "r2r", split: str = "
                 break
             c = rng.choice(sorted(fresh, key=lambda c: c.viewpoint))
             prev, st = st.viewpoint, move_to(st, c)
-            traj.append([c.viewpoint, c.heading, c.elevation])
-        out.append({"instr_id": ep.instr_id, "trajectory": traj})
+            traj.append((c.viewpoint, c.heading, c.elevation))
+        out.append(Prediction(ep.instr_id, tuple(traj)))
     return out
+
+
+def write_random_walk(data_dir: Path, out, dataset: str = "r2r", split: str = "val_unseen", steps: int = 5,
+                      seed: int = 0) -> int:
+    """The random walk's predictions into `out` ('-': standard output); returns how many."""
+    return write_record_list(out, random_walk_predictions(data_dir, dataset, split, steps, seed))

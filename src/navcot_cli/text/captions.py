@@ -6,11 +6,11 @@ API (stable; other stages rely on it)::
     store.caption(scan, viewpoint, view) -> str      # NavcotError naming scan/viewpoint/view if missing
     store.has(scan, viewpoint, view) -> bool
     store.preload(scans)                             # load these scans now (otherwise lazily)
-    store.records(scans=None) -> Iterator[dict]      # canonical records
+    store.records(scans=None) -> Iterator[Caption]   # canonical records
     import_captions(source, fmt, out, data_dir=None, scans=None) -> dict   # stats
 
 `source` is one of
-  * a canonical captions JSONL file: one line per view
+  * a canonical captions JSONL file (`records.Caption`): one line per view
     `{"scan", "viewpoint", "view" (0..35), "caption"}` (.jsonl or .jsonl.gz);
   * "langnav": LangNav's BLIP captions, `data_dir/captions/langnav/{scan}.json` =
     `{vp: {"0".."35": {"global_cap": str, "dense_cap": [...]}}}` (we use `global_cap`);
@@ -38,7 +38,7 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from ..errors import NavcotError, where
-from ..jsonl import atomic_open, read_jsonl
+from ..records import Caption, read_records, write_records
 
 N_VIEWS = 36
 NAVGPT_PARTS = ("down", "middle", "top")  # rows 0, 1, 2
@@ -158,27 +158,18 @@ class CaptionStore:
         return store
 
     @classmethod
-    def from_records(cls, records: Iterable[dict], name: str = "<records>") -> "CaptionStore":
+    def from_records(cls, records: Iterable[Caption | dict], name: str = "<records>") -> "CaptionStore":
         store = cls("jsonl", None, name)
         for i, rec in enumerate(records, 1):
-            store._add(rec, name, i)
+            store._add(rec if isinstance(rec, Caption) else Caption.from_json(rec, name, i))
         return store
 
-    def _load_jsonl(self, path: Path) -> None:
-        for lineno, rec in read_jsonl(path):  # its checks cost 2-12% over a bare json.loads loop (380k lines)
-            self._add(rec, path, lineno)
+    def _load_jsonl(self, path) -> None:
+        for _, rec in read_records(path, Caption):
+            self._add(rec)
 
-    def _add(self, rec, path, lineno) -> None:
-        if not isinstance(rec, dict):
-            raise NavcotError(f"{where(path, lineno)}: expected a JSON object")
-        try:
-            scan, vp, view, cap = rec["scan"], rec["viewpoint"], rec["view"], rec["caption"]
-        except KeyError as e:
-            raise NavcotError(f"{where(path, lineno, e.args[0])} is missing") from None
-        if not isinstance(view, int) or not 0 <= view < N_VIEWS:
-            raise NavcotError(f"{where(path, lineno, 'view')} must be an integer 0..35, got {view!r}")
-        if not isinstance(cap, str):
-            raise NavcotError(f"{where(path, lineno, 'caption')} must be text")
+    def _add(self, rec: Caption) -> None:
+        scan, vp, view, cap = rec.scan, rec.viewpoint, rec.view, rec.caption
         vps = self._scans.setdefault(scan, {})
         caps = vps.get(vp)
         if caps is None:
@@ -230,13 +221,13 @@ class CaptionStore:
             )
         return cap
 
-    def records(self, scans: Iterable[str] | None = None) -> Iterator[dict]:
+    def records(self, scans: Iterable[str] | None = None) -> Iterator[Caption]:
         for scan in sorted(scans) if scans is not None else self.scans():
             vps = self._scan(scan)
             for vp in sorted(vps):
                 for ix, cap in enumerate(vps[vp]):
                     if cap is not None:
-                        yield {"scan": scan, "viewpoint": vp, "view": ix, "caption": cap}
+                        yield Caption(scan, vp, ix, cap)
 
 
 def import_captions(
@@ -256,16 +247,18 @@ def import_captions(
     spec = str(source) if fmt == "jsonl" else (f"{fmt}:{source}" if source else fmt)
     store = CaptionStore.open(spec, data_dir=data_dir)
     scan_list = sorted(set(scans)) if scans is not None else store.scans()
-    n_views, vps, incomplete = 0, set(), set()
-    with atomic_open(out) as f:
+    vps, incomplete = set(), set()
+
+    def counted():
         for rec in store.records(scan_list):
-            f.write(json.dumps(rec, ensure_ascii=False) + "\n")
-            n_views += 1
-            vps.add((rec["scan"], rec["viewpoint"]))
-        for scan in scan_list:
-            for vp, caps in store._scan(scan).items():
-                if any(c is None for c in caps):
-                    incomplete.add((scan, vp))
+            vps.add((rec.scan, rec.viewpoint))
+            yield rec
+
+    n_views = write_records(out, counted())  # '-': standard output
+    for scan in scan_list:
+        for vp, caps in store._scan(scan).items():
+            if any(c is None for c in caps):
+                incomplete.add((scan, vp))
     return {
         "out": str(out),
         "scans": len(scan_list),

@@ -6,7 +6,8 @@ stands on path[t] looking along the view in which it saw path[t] from path[t-1] 
 way it came"). At each step t < len(path) - 1 the target is the option leading to path[t+1];
 at the last step it is `A. stop`. The history holds the options taken before.
 
-Tasks (one sample per task per step; `id` = f"{instr_id}_{step}_{task}"):
+Tasks (one `records.SFTSample` per task per step; `id` = f"{instr_id}_{step}_{task}"; each sample
+also carries the letters its prompt offers and the target's letter, so nobody parses a prompt):
   cot  prompt -> "Imagination: <label>. Filtered observation: C matches the imagination. Action: C."
   fi   prompt -> "Imagination: <label>."                                   (future imagination)
   vif  prompt + "Imagination: <label>. " -> "Filtered observation: C matches the imagination."
@@ -15,14 +16,14 @@ Tasks (one sample per task per step; `id` = f"{instr_id}_{step}_{task}"):
 fi/vif/ap are the paper's three pretraining sub-tasks, each conditioned on the gold reasoning
 before it (our reading of the paper; the released code ships only the finetuning data).
 
-Imagination labels: JSONL `{"instr_id", "step", "label", ...}` from label-imagination. A label
-missing for a step t < last is an error naming the instr_id and step; the stop step's label
-defaults to "stop" when absent (the labelling interface always writes "stop" there).
+Imagination labels: `records.ImaginationLabel` JSONL from label-imagination ('-': standard input).
+A label missing (or null) for a step t < last is an error naming the instr_id and step; the stop
+step's label defaults to "stop" when absent (the labelling interface always writes "stop" there).
+Output '-' is standard output (then no `--hf-dataset`).
 """
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
 from dataclasses import dataclass
@@ -30,9 +31,11 @@ from pathlib import Path
 from typing import Iterator
 
 from ..datasets import Episode, load_episodes
-from ..env.geometry import AgentState, Candidate, candidates, move_to, start_state
-from ..errors import NavcotError, where
-from ..jsonl import atomic_dir, atomic_open, read_jsonl, write_json
+from ..env.expert import walk_expert_path
+from ..env.geometry import AgentState, Candidate, candidates
+from ..errors import NavcotError
+from ..jsonl import atomic_dir, write_json
+from ..records import ImaginationLabel, SFTSample, is_stdio, open_output, read_records
 from ..text.captions import CaptionStore
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
@@ -75,8 +78,9 @@ class ExpertStep:
 # ------------------------------------------------------------------ teacher forcing
 
 
-class StepBuilder:
-    """Options along expert paths, caching candidates per viewpoint (they don't depend on pose)."""
+class TeacherForcing:
+    """The options and target of every step along expert paths (`env.expert.walk_expert_path`),
+    caching candidates per viewpoint (they don't depend on pose) and options per reference view."""
 
     def __init__(self, graphs, captions: CaptionStore, style: str = "navcot", history: str = "last",
                  released_start_bug: bool = False):
@@ -103,34 +107,24 @@ class StepBuilder:
         return got
 
     def expert_steps(self, ep: Episode) -> Iterator[ExpertStep]:
-        if not ep.path:
-            raise NavcotError(f"episode {ep.instr_id}: no ground-truth path (test split?)")
-        state = start_state(ep.scan, ep.path[0], ep.heading)
         taken: list[str] = []
-        last = len(ep.path) - 1
-        for t, vp in enumerate(ep.path):
-            opts = self.options(state, t)
-            if t == last:
-                target = opts[0]
+        walk = walk_expert_path(self.graphs[ep.scan], ep, lambda st: self._candidates(st.scan, st.viewpoint))
+        for move in walk:
+            opts = self.options(move.state, move.step)
+            if move.next is None:
+                target = opts[0]  # stop
             else:
-                nxt = ep.path[t + 1]
-                target = next((o for o in opts if o.viewpoint == nxt), None)
-                if target is None:
-                    raise NavcotError(
-                        f"episode {ep.instr_id}: path step {t} -> {t + 1} ({vp} -> {nxt}) is not an edge of scan {ep.scan}"
-                    )
-            yield ExpertStep(t, state, opts, target, history_text(taken, self.history_mode))
-            if t < last:
-                cand = next(c for c in self._candidates(ep.scan, vp) if c.viewpoint == target.viewpoint)
-                state = move_to(state, cand)
-                taken.append(target.text)
+                target = next(o for o in opts if o.viewpoint == move.next.viewpoint)
+            yield ExpertStep(move.step, move.state, opts, target, history_text(taken, self.history_mode))
+            taken.append(target.text)
 
 
 # ------------------------------------------------------------------ samples
 
 
-def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template: str) -> Iterator[dict]:
+def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template: str) -> Iterator[SFTSample]:
     letter = st.target.letter
+    letters = tuple(o.letter for o in st.options)
     base = None
     for task in tasks:
         if task == "dap":
@@ -149,25 +143,12 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
                 prompt, completion = f"{base}{imag} ", filtered_text(letter)
             else:  # ap
                 prompt, completion = f"{base}{imag} {filtered_text(letter)} ", dap_target(letter)
-        yield {
-            "id": f"{ep.instr_id}_{st.step}_{task}",
-            "instr_id": ep.instr_id,
-            "step": st.step,
-            "task": task,
-            "prompt": prompt,
-            "completion": completion,
-        }
+        yield SFTSample(f"{ep.instr_id}_{st.step}_{task}", ep.instr_id, st.step, task, prompt, completion, letters, letter)
 
 
-def load_labels(path: Path) -> dict[tuple[str, int], str]:
-    out = {}
-    for lineno, rec in read_jsonl(path, required=("instr_id", "step", "label")):
-        if not isinstance(rec["step"], int) or rec["step"] < 0:
-            raise NavcotError(f"{where(path, lineno, 'step')} must be a non-negative integer")
-        if not isinstance(rec["label"], str) or not rec["label"].strip():
-            raise NavcotError(f"{where(path, lineno, 'label')} must be non-empty text")
-        out[(str(rec["instr_id"]), rec["step"])] = rec["label"]
-    return out
+def load_labels(path) -> dict[tuple[str, int], str]:
+    """(instr_id, step) -> label, for the labelled steps (a null label counts as missing)."""
+    return {(r.instr_id, r.step): r.label for _, r in read_records(path, ImaginationLabel) if r.label is not None}
 
 
 def load_all_episodes(data_dir: Path, cfg: BuildSFTConfig) -> list[Episode]:
@@ -226,21 +207,27 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     from ..env.graph import NavGraphs
 
     t0 = time.perf_counter()
+    _check_config(cfg)
+    if is_stdio(out) and hf_dataset is not None:
+        raise NavcotError("--hf-dataset needs --out to be a file, not '-' (standard output)")
     data_dir = Path(data_dir)
     eps = load_all_episodes(data_dir, cfg)
     labels = load_labels(cfg.labels) if LABEL_TASKS & set(cfg.tasks) else {}
     captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
     graphs = NavGraphs.from_data_dir(data_dir)
-    builder = StepBuilder(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug)
+    builder = TeacherForcing(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug)
     t_load = time.perf_counter() - t0
 
     counts = {t: 0 for t in cfg.tasks}
     chars: dict[str, list[int]] = {t: [] for t in cfg.tasks}
     prompts_for_tokens: list[str] = []
     n_steps = 0
+    import jsonlines
+    from rich.console import Console
     from rich.progress import Progress
 
-    with atomic_open(out) as f, Progress(disable=cfg.quiet, transient=True) as bar:
+    with open_output(out) as f, jsonlines.Writer(f) as lines, \
+            Progress(disable=cfg.quiet, transient=True, console=Console(stderr=True)) as bar:
         task_bar = bar.add_task("build-sft", total=len(eps))
         for ep in eps:
             last = len(ep.path) - 1
@@ -257,11 +244,11 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
                             )
                         label = "stop"
                 for rec in step_samples(ep, st, cfg.tasks, label, cfg.template):
-                    f.write(json.dumps(rec, ensure_ascii=False) + "\n")
-                    counts[rec["task"]] += 1
-                    chars[rec["task"]].append(len(rec["prompt"]))
+                    lines.write(rec.to_json())
+                    counts[rec.task] += 1
+                    chars[rec.task].append(len(rec.prompt))
                     if cfg.tokenizer is not None:
-                        prompts_for_tokens.append(rec["prompt"])
+                        prompts_for_tokens.append(rec.prompt)
             bar.advance(task_bar)
     stats = {
         "out": str(out),
@@ -276,7 +263,8 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     }
     if cfg.tokenizer is not None:
         stats["prompt_tokens"] = _length_stats(count_tokens(cfg.tokenizer, prompts_for_tokens))
-    write_json(sft_card_path(out), sft_card(cfg, stats), indent=1)
+    if not is_stdio(out):  # the prompt settings finetune records; standard output has no beside
+        write_json(sft_card_path(out), sft_card(cfg, stats), indent=1)
     if hf_dataset is not None:
         save_hf_dataset(out, hf_dataset, quiet=cfg.quiet)
         stats["hf_dataset"] = str(hf_dataset)
@@ -324,6 +312,6 @@ def save_hf_dataset(jsonl: str | Path, out_dir: str | Path, quiet: bool = False)
     if quiet:
         disable_progress_bar()
     out_dir = Path(out_dir)
-    rows = [rec for _, rec in read_jsonl(jsonl)]
+    rows = [rec.to_json() for _, rec in read_records(jsonl, SFTSample)]
     with atomic_dir(out_dir) as tmp:  # built beside the target, then swapped in: a kill never leaves half a dataset
         Dataset.from_list(rows).save_to_disk(str(tmp))

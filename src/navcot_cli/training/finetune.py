@@ -353,9 +353,9 @@ def finetune(cfg: FinetuneConfig) -> dict:
     prompt = _trained_prompt_settings(cfg)
     if prompt is not None:  # rollout refuses other prompt settings than these
         card["prompt"] = prompt
-    from ..jsonl import write_json
+    from ..records import RunCard, write_record
 
-    write_json(out / "run_card.json", card, indent=1)
+    write_record(out / "run_card.json", RunCard.from_json(card, out / "run_card.json"), indent=1)
     return card
 
 

@@ -1,6 +1,7 @@
 """SFT records -> token ids with a completion-only loss mask; the deterministic batch order.
 
-A record is one line of `navcot build-sft` output: `{id, instr_id, step, task, prompt, completion}`.
+A record is one line of `navcot build-sft` output, a `records.SFTSample`:
+`{id, instr_id, step, task, prompt, completion, letters, action}`.
 The model reads `<s> prompt completion </s>`; labels are -100 on `<s>` and the prompt so the loss
 covers the completion (and its `</s>`) only, as in LLaMA2-Accessory's finetuning datasets.
 
@@ -16,54 +17,24 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import NavcotError, where
+from ..errors import NavcotError
+from ..records import SFTSample, read_records
 
-TASKS = ("cot", "fi", "vif", "ap", "dap")
-FIELDS = ("id", "instr_id", "step", "task", "prompt", "completion")
 IGNORE = -100
-
-
-@dataclass
-class Example:
-    id: str
-    instr_id: str
-    step: int
-    task: str
-    prompt: str
-    completion: str
-
-
-def _check(rec: dict, source: str, lineno: int | None) -> Example:
-    for f in ("prompt", "completion"):
-        if not isinstance(rec.get(f), str) or not rec[f].strip():
-            raise NavcotError(f"{where(source, lineno, f)} must be a non-empty string")
-    if rec.get("task") not in TASKS:
-        raise NavcotError(f"{where(source, lineno, 'task')} is {rec.get('task')!r}, expected one of {', '.join(TASKS)}")
-    if not isinstance(rec.get("step"), int):
-        raise NavcotError(f"{where(source, lineno, 'step')} must be an integer")
-    return Example(str(rec["id"]), str(rec["instr_id"]), rec["step"], rec["task"], rec["prompt"], rec["completion"])
+Example = SFTSample  # what the training code calls one record
 
 
 def load_examples(path: str | None = None, hf_dataset: str | None = None, hf_split: str = "train",
-                  tasks: tuple[str, ...] | None = None) -> list[Example]:
-    """Checked records from a JSONL file or a `datasets` dataset (a save_to_disk folder or a name)."""
-    from ..jsonl import read_jsonl
-
+                  tasks: tuple[str, ...] | None = None) -> list[SFTSample]:
+    """Checked records from a JSONL file ('-': standard input) or a `datasets` dataset (a save_to_disk folder or a name)."""
     if (path is None) == (hf_dataset is None):
         raise NavcotError("give exactly one of an SFT JSONL file or --hf-dataset")
     if path is not None:
-        rows = ((ln, rec) for ln, rec in read_jsonl(path, required=FIELDS))
-        source = str(path)
+        rows, source = read_records(path, SFTSample), str(path)
     else:
-        rows, source = _hf_rows(hf_dataset, hf_split), f"{hf_dataset}[{hf_split}]"
-    out = []
-    for ln, rec in rows:
-        for f in FIELDS:  # read_jsonl checks this already; a dataset does not
-            if f not in rec:
-                raise NavcotError(f"{where(source, ln, f)} is missing")
-        ex = _check(rec, source, ln)
-        if tasks is None or ex.task in tasks:
-            out.append(ex)
+        source = f"{hf_dataset}[{hf_split}]"
+        rows = ((ln, SFTSample.from_json(rec, source, ln)) for ln, rec in _hf_rows(hf_dataset, hf_split))
+    out = [ex for _, ex in rows if tasks is None or ex.task in tasks]
     if not out:
         raise NavcotError(f"{source}: no records" + (f" with task in {','.join(tasks)}" if tasks else ""))
     return out
@@ -110,7 +81,7 @@ def _hf_rows(name: str, split: str):
 def data_hash(path: str | None, examples: list[Example]) -> str:
     """sha256 of the file bytes (or of the records when they came from a dataset)."""
     h = hashlib.sha256()
-    if path is not None:
+    if path is not None and str(path) != "-":
         with open(path, "rb") as f:
             for chunk in iter(lambda: f.read(1 << 20), b""):
                 h.update(chunk)

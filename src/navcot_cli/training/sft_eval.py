@@ -2,7 +2,8 @@
 
 - loss: mean cross-entropy over the completion tokens (same mask as training).
 - action accuracy: at every expert step the prompt holds the expert history; the model writes its
-  answer greedily and we parse the action letter; correct when it equals the target's letter.
+  answer greedily and we parse the action letter among the record's offered `letters`; correct
+  when it equals the record's target `action` (cot, ap and dap records; fi/vif targets name none).
 - imagination accuracy (CoT records): the parsed imagination equals the target's (case and
   surrounding punctuation ignored).
 Answers are parsed with `text.parser.parse_cot`, as in `navcot rollout`.
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import re
 
-_LETTERS = re.compile(r"(?:^|[\s,\[])([A-Z])\.\s")
+ACTION_TASKS = ("cot", "ap", "dap")  # the tasks whose completion ends in the action
 
 
 def parse(text: str, letters) -> tuple[str | None, str | None]:
@@ -25,17 +26,6 @@ def parse(text: str, letters) -> tuple[str | None, str | None]:
 
 def _norm(s):
     return re.sub(r"[^a-z0-9 ]+", "", s.lower()).strip() if s else None
-
-
-def option_letters(prompt: str) -> list[str]:
-    """Letters of the options the *query* offers (the last `A. stop` block of the prompt)."""
-    # NavCoT prompts list them inline, `Observation: [A. stop, B. turn left to <...>, ...]`;
-    # the in-context example comes first, so the query's block is the last one.
-    start = prompt.rfind("A. ")
-    tail = prompt[start:] if start >= 0 else prompt
-    if "]" in tail:
-        tail = tail[: tail.index("]")]
-    return sorted(set(_LETTERS.findall(" " + tail))) or [chr(65 + i) for i in range(26)]
 
 
 def evaluate(model, tokenizer, path, tasks, max_length, limit, gen_tokens, device, seed=0, quiet=True) -> dict:
@@ -82,13 +72,14 @@ def evaluate(model, tokenizer, path, tasks, max_length, limit, gen_tokens, devic
                 text = tokenizer.decode(g, skip_special_tokens=True)
                 if len(samples) < 5:  # a few raw answers in the run card, to see what "wrong" looks like
                     samples.append({"id": e.id, "target": e.completion, "output": text})
-                letters = option_letters(e.prompt)
-                gi, ga = parse(e.completion, letters)
+                letters = e.letters
+                gi = parse(e.completion, letters)[0] if e.task == "cot" else None
+                ga = e.action if e.task in ACTION_TASKS else None
                 pi, pa = parse(text, letters)
                 if e.task == "cot" and gi is not None:
                     imag_n += 1
                     imag_ok += int(_norm(pi) == _norm(gi))
-                if ga is None:  # a target without an action (e.g. an fi/vif record)
+                if ga is None:  # a target without an action (an fi/vif record)
                     continue
                 ok = int(pa is not None and pa == ga)
                 right += ok

@@ -1,0 +1,370 @@
+"""`Record`: a frozen dataclass that reads itself from JSON, writes itself back, and states its schema.
+
+One declaration per file format: the dataclass's type hints (str, int, float, bool, None, unions,
+`Literal[...]` choices, `tuple[T, ...]`, fixed `tuple[A, B]`, `dict[str, T]`, `Any`, nested records)
+and a few per-field constraints (`spec(...)`) are compiled once into a checker, which
+`from_json` runs and `json_schema` turns into JSON Schema. Nothing is written twice.
+
+    @dataclass(frozen=True)
+    class Landmarks(Record):
+        FORMAT = "landmarks"
+        instr_id: str
+        landmarks: tuple[str, ...]
+
+    Landmarks.from_json({"instr_id": "1_0", "landmarks": ["door"]}, "lm.jsonl", 3)
+    # bad input -> NavcotError("lm.jsonl:3: field 'landmarks' must be a list of strings, got str")
+
+Reading turns JSON arrays into tuples (records are frozen all the way down); `to_json` gives the
+JSON value back with the fields in declaration order, so a record written after reading is the
+same line. Keys a record does not declare are ignored on read (other tools may add their own),
+unless the record has an `extras: dict` field, which then keeps them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from typing import Any, Callable, ClassVar, Literal, Union
+
+from ..errors import NavcotError, where
+
+MISSING = dataclasses.MISSING
+
+
+def spec(doc: str = "", *, default=MISSING, default_factory=MISSING, min: float | None = None,
+         max: float | None = None, nonempty: bool = False, omit_none: bool = False,
+         empty_msg: str | None = None, kw_only: bool = False):
+    """A dataclass field with its constraints: bounds of a number, a non-empty string or array,
+    `omit_none` (left out of `to_json` when None), and a description for the schema."""
+    meta = {"doc": doc, "min": min, "max": max, "nonempty": nonempty, "omit_none": omit_none, "empty_msg": empty_msg}
+    kw: dict = {"metadata": meta}
+    if kw_only:  # an optional field before required ones: keyword-only, still in declaration order in the file
+        kw["kw_only"] = True
+    if default is not MISSING:
+        kw["default"] = default
+    if default_factory is not MISSING:
+        kw["default_factory"] = default_factory
+    return dataclasses.field(**kw)
+
+
+class Bad(Exception):
+    """A problem inside one value: `field` is the path to it ('options[2].letter'), built on the way out."""
+
+    def __init__(self, msg: str, field: str = ""):
+        super().__init__(msg)
+        self.msg, self.field = msg, field
+
+    def under(self, part: str) -> "Bad":
+        if not self.field:
+            self.field = part
+        elif self.field.startswith("["):
+            self.field = part + self.field
+        else:
+            self.field = f"{part}.{self.field}"
+        return self
+
+
+_JSON_NAMES = {dict: "object", list: "list", str: "string", int: "integer", float: "number", bool: "boolean",
+               type(None): "null"}
+
+
+def json_type(value) -> str:
+    return _JSON_NAMES.get(type(value), type(value).__name__)
+
+
+# --------------------------------------------------------------------------- one hint -> check, schema, words
+# Each compiled hint is (check(value) -> value, schema dict, description for messages).
+
+def _number_check(is_int: bool, meta: dict):
+    lo, hi = meta.get("min"), meta.get("max")
+
+    def check(v):
+        if type(v) is bool or not isinstance(v, int if is_int else (int, float)):
+            raise Bad(f"must be {'an integer' if is_int else 'a number'}{_bounds(lo, hi)}, got {json_type(v)}")
+        if not is_int and not math.isfinite(v):  # json reads NaN and Infinity; no field means them
+            raise Bad(f"must be a finite number{_bounds(lo, hi)}, got {v!r}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise Bad(f"must be {'an integer' if is_int else 'a number'}{_bounds(lo, hi)}, got {v!r}")
+        return v
+    return check
+
+
+def _bounds(lo, hi) -> str:
+    if lo is not None and hi is not None:
+        return f" {lo}..{hi}"
+    if lo is not None:
+        return " >= 0" if lo == 0 else f" >= {lo}"
+    return f" <= {hi}" if hi is not None else ""
+
+
+def compile_hint(hint, meta: dict | None = None) -> tuple[Callable, dict, str]:
+    meta = meta or {}
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if hint is Any:
+        return (lambda v: v), {}, "any JSON value"
+    if isinstance(hint, type) and issubclass(hint, Record):
+        return hint._parse, {"$ref": f"#/$defs/{hint.__name__}"}, "an object"
+    if hint is type(None) or hint is None:
+        def check_none(v):
+            if v is not None:
+                raise Bad(f"must be null, got {json_type(v)}")
+            return v
+        return check_none, {"type": "null"}, "null"
+    if hint is str:
+        nonempty = meta.get("nonempty")
+
+        def check_str(v):
+            if type(v) is not str:
+                raise Bad(f"must be {'a non-empty' if nonempty else 'a'} string, got {json_type(v)}")
+            if nonempty and not v.strip():
+                raise Bad("must be a non-empty string")
+            return v
+        return check_str, {"type": "string", **({"minLength": 1} if nonempty else {})}, "a string"
+    if hint is bool:
+        def check_bool(v):
+            if type(v) is not bool:
+                raise Bad(f"must be true or false, got {json_type(v)}")
+            return v
+        return check_bool, {"type": "boolean"}, "a boolean"
+    if hint in (int, float):
+        schema = {"type": "integer" if hint is int else "number"}
+        if meta.get("min") is not None:
+            schema["minimum"] = meta["min"]
+        if meta.get("max") is not None:
+            schema["maximum"] = meta["max"]
+        return _number_check(hint is int, meta), schema, "an integer" if hint is int else "a number"
+    if origin is Literal:
+        choices = tuple(args)
+
+        def check_choice(v):
+            if v not in choices or type(v) is bool:
+                raise Bad(f"is {v!r}, expected one of {', '.join(map(str, choices))}")
+            return v
+        return check_choice, {"enum": list(choices)}, "one of " + ", ".join(map(str, choices))
+    if origin in (Union, types.UnionType):
+        parts = [compile_hint(a, meta) for a in args]
+        checks = [p[0] for p in parts]
+        words = [p[2] for p in parts]
+        if len(args) == 2 and type(None) in args:  # Optional[T]: report the T's problem
+            inner = checks[0] if args[1] is type(None) else checks[1]
+
+            def check_optional(v):
+                return None if v is None else inner(v)
+            return check_optional, {"anyOf": [p[1] for p in parts]}, " or ".join(words)
+
+        def check_union(v):
+            for c in checks:
+                try:
+                    return c(v)
+                except Bad:
+                    pass
+            raise Bad(f"must be {' or '.join(words)}, got {_short(v)}")
+        return check_union, {"anyOf": [p[1] for p in parts]}, " or ".join(words)
+    if origin in (tuple, list):
+        if origin is tuple and not (len(args) == 2 and args[1] is Ellipsis):  # fixed tuple [A, B, C]
+            items = [compile_hint(a) for a in args]
+            desc = "[" + ", ".join(p[2] for p in items) + "]"
+
+            def check_fixed(v):
+                if type(v) not in (list, tuple) or len(v) != len(items):
+                    raise Bad(f"must be {desc}, got {_short(v)}")
+                out = []
+                for k, (c, _, _) in enumerate(items):
+                    try:
+                        out.append(c(v[k]))
+                    except Bad as e:
+                        raise e.under(f"[{k}]") from None
+                return tuple(out)
+            return (check_fixed, {"type": "array", "prefixItems": [p[1] for p in items], "minItems": len(items),
+                                  "maxItems": len(items)}, desc)
+        item_check, item_schema, item_desc = compile_hint(args[0]) if args else compile_hint(Any)
+        if not args or args[0] is Any:
+            desc = "a list"
+        elif " or " in item_desc or item_desc.startswith("["):
+            desc = f"a list, each item {item_desc}"
+        else:
+            desc = f"a list of {_plural(item_desc)}"
+        nonempty, empty_msg = meta.get("nonempty"), meta.get("empty_msg")
+
+        def check_list(v):
+            if type(v) not in (list, tuple):
+                raise Bad(f"must be {desc if desc.startswith('a list of') else 'a list'}, got {json_type(v)}")
+            if nonempty and not v:
+                raise Bad(empty_msg or f"must be a non-empty list")
+            out = []
+            for k, x in enumerate(v):
+                try:
+                    out.append(item_check(x))
+                except Bad as e:
+                    raise e.under(f"[{k}]") from None
+            return tuple(out)
+        schema = {"type": "array", "items": item_schema} if args and args[0] is not Any else {"type": "array"}
+        if nonempty:
+            schema["minItems"] = 1
+        return check_list, schema, desc
+    if origin is dict or hint is dict:
+        val_check, val_schema, val_desc = compile_hint(args[1]) if args else compile_hint(Any)
+        plain = not args or args[1] is Any
+
+        def check_dict(v):
+            if type(v) is not dict:
+                raise Bad(f"must be an object, got {json_type(v)}")
+            if plain:
+                return v
+            out = {}
+            for k, x in v.items():
+                try:
+                    out[k] = val_check(x)
+                except Bad as e:
+                    raise e.under(f"[{k!r}]") from None
+            return out
+        schema = {"type": "object"} if plain else {"type": "object", "additionalProperties": val_schema}
+        return check_dict, schema, "an object" if plain else f"an object of {_plural(val_desc)}"
+    raise TypeError(f"records: unsupported type hint {hint!r}")
+
+
+def _plural(desc: str) -> str:
+    for a in ("an ", "a "):
+        if desc.startswith(a):
+            return desc[len(a):] + "s"
+    return desc
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _to_json(v):
+    if isinstance(v, Record):
+        return v.to_json()
+    if isinstance(v, (tuple, list)):
+        return [_to_json(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _to_json(x) for k, x in v.items()}
+    return v
+
+
+# --------------------------------------------------------------------------- the base class
+
+class Record:
+    """Base of every file format's frozen dataclass (see the module docstring)."""
+
+    FORMAT: ClassVar[str] = ""  # the name `navcot schema` and `navcot data validate --format` know it by
+    _fields: ClassVar[list]  # (name, check, required, default factory, omit_none), compiled lazily
+    _keep_extras: ClassVar[bool]
+
+    @classmethod
+    def _compiled(cls) -> list:
+        got = cls.__dict__.get("_fields_cache")
+        if got is None:
+            hints = typing.get_type_hints(cls)
+            got = []
+            for f in dataclasses.fields(cls):
+                if f.name == "extras":
+                    continue
+                required = f.default is MISSING and f.default_factory is MISSING
+                if f.default is not MISSING:
+                    make = (lambda d=f.default: d)
+                elif f.default_factory is not MISSING:
+                    make = f.default_factory
+                else:
+                    make = None
+                check = compile_hint(hints[f.name], dict(f.metadata))[0]
+                got.append((f.name, check, required, make, bool(f.metadata.get("omit_none"))))
+            cls._fields_cache = got
+            cls._keep_extras = any(f.name == "extras" for f in dataclasses.fields(cls))
+        return got
+
+    @classmethod
+    def _parse(cls, obj):
+        fields = cls._compiled()
+        if type(obj) is not dict:
+            raise Bad(f"must be an object, got {json_type(obj)}")
+        kw = {}
+        for name, check, required, make, _ in fields:
+            if name in obj:
+                try:
+                    kw[name] = check(obj[name])
+                except Bad as e:
+                    raise e.under(name) from None
+            elif required:
+                raise Bad("is missing", name)
+            else:
+                kw[name] = make()
+        if cls._keep_extras:
+            known = {f[0] for f in fields}
+            kw["extras"] = {k: v for k, v in obj.items() if k not in known}
+        rec = cls(**kw)
+        rec.check()
+        return rec
+
+    def check(self) -> None:
+        """Rules across fields; raise `Bad(msg, field)`. Subclasses override."""
+
+    @classmethod
+    def from_json(cls, obj, path="<input>", line: int | None = None):
+        """The record in `obj` (a decoded JSON value), or a `NavcotError` naming path, line and field."""
+        try:
+            return cls._parse(obj)
+        except Bad as e:
+            if not e.field:
+                raise NavcotError(f"{where(path, line)}: expected a JSON object, got {json_type(obj)}") from None
+            raise NavcotError(f"{where(path, line, e.field)} {e.msg}") from None
+
+    def to_json(self) -> dict:
+        out = {}
+        for name, _, _, _, omit_none in self._compiled():
+            v = getattr(self, name)
+            if omit_none and v is None:
+                continue
+            out[name] = _to_json(v)
+        if self._keep_extras:
+            out.update(self.extras)  # type: ignore[attr-defined]
+        return out
+
+    @classmethod
+    def json_schema(cls) -> dict:
+        """JSON Schema (draft 2020-12) of one record, nested records under $defs."""
+        defs: dict[str, dict] = {}
+        body = cls._object_schema(defs)
+        schema = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": cls.FORMAT or cls.__name__,
+                  **body}
+        if defs:
+            schema["$defs"] = defs
+        return schema
+
+    @classmethod
+    def _object_schema(cls, defs: dict) -> dict:
+        hints = typing.get_type_hints(cls)
+        props, required = {}, []
+        for f in dataclasses.fields(cls):
+            if f.name == "extras":
+                continue
+            hint = hints[f.name]
+            for sub in _records_in(hint):
+                if sub.__name__ not in defs:
+                    defs[sub.__name__] = {}  # placeholder against cycles
+                    defs[sub.__name__] = sub._object_schema(defs)
+            prop = dict(compile_hint(hint, dict(f.metadata))[1])
+            if f.metadata.get("doc"):
+                prop["description"] = f.metadata["doc"]
+            if f.default is not MISSING and f.default is not None:
+                prop["default"] = _to_json(f.default)
+            props[f.name] = prop
+            if f.default is MISSING and f.default_factory is MISSING:
+                required.append(f.name)
+        doc = (cls.__doc__ or "").strip().split("\n\n")[0]
+        out = {"description": " ".join(doc.split()), "type": "object", "properties": props, "required": required}
+        if not any(f.name == "extras" for f in dataclasses.fields(cls)):
+            out["additionalProperties"] = True  # other tools may add keys; navcot ignores them
+        return out
+
+
+def _records_in(hint) -> list[type]:
+    if isinstance(hint, type) and issubclass(hint, Record):
+        return [hint]
+    return [r for a in typing.get_args(hint) if a is not Ellipsis for r in _records_in(a)]

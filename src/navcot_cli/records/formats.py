@@ -1,0 +1,252 @@
+"""Every file format that passes between navcot's stages, one frozen dataclass each.
+
+Pipeline order (who writes -> who reads):
+
+    r2r / rxr        the datasets' split files            -> every stage that loads episodes
+    captions         caption, data import-captions         -> build-sft, rollout, label (text mode)
+    landmarks        extract-landmarks                     -> label-imagination, report
+    labels           label-imagination                     -> build-sft
+    sft              build-sft                             -> init-model, finetune, sft-eval
+    run-card         finetune (run_card.json)              -> rollout, people
+    rollout-episodes rollout's work file (OUT.episodes.jsonl) -> rollout (resume), merge-rollouts
+    steps            rollout --reasoning                   -> report
+    predictions      rollout, data oracle, data random-walk -> score, report
+    scores           score --per-episode                   -> people, notebooks
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal, Optional, Union
+
+from .base import Bad, Record, spec
+
+N_VIEWS = 36
+SFT_TASKS = ("cot", "fi", "vif", "ap", "dap")
+RESOLUTIONS = ("parsed", "constrained", "scored", "similarity", "forced_stop", "fallback_stop")
+
+
+# ----------------------------------------------------------------------------- datasets
+
+@dataclass(frozen=True)
+class R2REntry(Record):
+    """One path of an R2R-format split file (R2R, R4R, augmentation data): a JSON list of these."""
+
+    FORMAT = "r2r"
+    scan: str = spec("Matterport3D scan id", nonempty=True)
+    path_id: Union[int, str] = spec("the path's id; instr_id is f'{path_id}_{j}'")
+    path: tuple[str, ...] = spec("ground-truth viewpoints (only the start for test splits)", nonempty=True)
+    heading: float = spec("start heading, radians")
+    instructions: tuple[str, ...] = spec("one or more instructions for this path")
+    extras: dict = spec("other keys (distance, objId, ...), kept as they are", default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RxREntry(Record):
+    """One instruction of an RxR guide file (rxr_{split}_guide.jsonl.gz)."""
+
+    FORMAT = "rxr"
+    instruction_id: Union[int, str] = spec("the instr_id, as a string")
+    scan: str = spec("Matterport3D scan id")
+    path: tuple[str, ...] = spec("ground-truth viewpoints", nonempty=True)
+    heading: float = spec("start heading, radians")
+    instruction: str = spec("the instruction text")
+    language: str = spec("e.g. en-IN, en-US, hi-IN")
+    path_id: Optional[Union[int, str]] = spec("the path's id", default=None, omit_none=True)
+    extras: dict = spec("other keys, kept as they are", default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- labelling
+
+@dataclass(frozen=True)
+class Caption(Record):
+    """The caption of one discretized view (canonical captions JSONL, one line per view)."""
+
+    FORMAT = "captions"
+    scan: str = spec("Matterport3D scan id")
+    viewpoint: str = spec("viewpoint id")
+    view: int = spec("discretized view: 12 headings x 3 elevations, 0..35", min=0, max=N_VIEWS - 1)
+    caption: str = spec("the view's caption")
+
+
+@dataclass(frozen=True)
+class Landmarks(Record):
+    """The landmarks one instruction mentions, in order (extract-landmarks output)."""
+
+    FORMAT = "landmarks"
+    instr_id: str = spec("instruction id")
+    instruction: Optional[str] = spec("the instruction text", default=None, omit_none=True, kw_only=True)
+    landmarks: tuple[str, ...] = spec("objects and places, in the order the instruction mentions them")
+
+
+@dataclass(frozen=True)
+class ImaginationLabel(Record):
+    """The imagination label of one expert step (label-imagination output)."""
+
+    FORMAT = "labels"
+    instr_id: str = spec("instruction id")
+    step: int = spec("expert step, 0 = the start", min=0)
+    label: Optional[str] = spec("the landmark nearest the next view; 'stop' on the last step; null when the "
+                                "instruction has no landmarks (image mode)", nonempty=True)
+    scores: dict[str, float] = spec("cosine similarity of every landmark to the next view", default_factory=dict)
+    view: Optional[int] = spec("the view the next viewpoint is seen in; null on the last step", default=None,
+                               min=0, max=N_VIEWS - 1)
+    fallback: Optional[Literal["caption"]] = spec("'caption' when the label is the view's caption (no landmarks)",
+                                                  default=None, omit_none=True)
+
+
+# ----------------------------------------------------------------------------- training
+
+@dataclass(frozen=True)
+class SFTSample(Record):
+    """One instruction-following sample (build-sft output): the prompt, the target, and the options asked."""
+
+    FORMAT = "sft"
+    id: str = spec("f'{instr_id}_{step}_{task}'")
+    instr_id: str = spec("instruction id")
+    step: int = spec("expert step", min=0)
+    task: Literal["cot", "fi", "vif", "ap", "dap"] = spec("cot: full chain; fi/vif/ap: its three sub-tasks; dap: "
+                                                          "direct action prediction")
+    prompt: str = spec("the model's input", nonempty=True)
+    completion: str = spec("the target text", nonempty=True)
+    letters: tuple[str, ...] = spec("letters of the options the prompt offers, 'A' (stop) first", nonempty=True)
+    action: str = spec("letter of the expert's option (the target action)")
+
+    def check(self) -> None:
+        if self.action not in self.letters:
+            raise Bad(f"is {self.action!r}, not one of the offered letters {', '.join(self.letters)}", "action")
+
+
+@dataclass(frozen=True)
+class RunCard(Record):
+    """What a finetune run was (run_card.json): command, config, data hashes, parameters, metrics."""
+
+    FORMAT = "run-card"
+    command: str = spec("the command line")
+    config: dict[str, Any] = spec("the FinetuneConfig, as JSON")
+    data: dict[str, Any] = spec("train/eval files, their sha256, example and episode counts")
+    parameters: dict[str, float] = spec("trainable, total, fraction")
+    training: dict[str, Any] = spec("steps, precision, device, wall time, tokens/s")
+    metrics: dict[str, Any] = spec("train loss and, with --eval, held-out loss and accuracies")
+    history: tuple[dict[str, Any], ...] = spec("per-step training log", default=())
+    prompt: Optional[dict[str, Any]] = spec("the prompt settings of the training data (template, style, history, "
+                                            "released_start_bug); rollout refuses others", default=None,
+                                            omit_none=True)
+
+
+# ----------------------------------------------------------------------------- navigation
+
+@dataclass(frozen=True)
+class StepOption(Record):
+    """One option a rollout step offered."""
+
+    letter: str = spec("A, B, C, ...")
+    viewpoint: Optional[str] = spec("where it leads; null for stop")
+    text: str = spec("the option's text in the prompt")
+
+
+@dataclass(frozen=True)
+class ParsedAnswer(Record):
+    """The model's answer, parsed (text.parser.parse_cot)."""
+
+    imagination: Optional[str] = spec("")
+    filtered_observation: Optional[str] = spec("")
+    action: Optional[str] = spec("the letter the answer names, if any")
+    status: str = spec("ok, or how the parse failed; not_asked for a forced stop")
+
+
+@dataclass(frozen=True)
+class RolloutStep(Record):
+    """One decision of a rollout (`rollout --reasoning`, one line per step; read by `report`)."""
+
+    FORMAT = "steps"
+    instr_id: str = spec("instruction id")
+    step: int = spec("decision number, 0 = at the start", min=0)
+    viewpoint: str = spec("where the agent stood")
+    options: tuple[StepOption, ...] = spec("the options offered, A (stop) first")
+    prompt: Optional[str] = spec("the prompt; null for a stop forced at the step limit")
+    raw_output: str = spec("the model's text")
+    parsed: ParsedAnswer = spec("the parsed answer")
+    action: Optional[str] = spec("the letter taken")
+    action_viewpoint: Optional[str] = spec("where it led; null for stop")
+    resolution: Literal[RESOLUTIONS] = spec("how the letter was chosen (see navigation.rollout)")  # type: ignore[valid-type]
+
+
+Viewpoints = tuple[str, ...]
+TrajectoryStep = Union[str, tuple[str, float, float], Viewpoints]
+
+
+@dataclass(frozen=True)
+class Prediction(Record):
+    """One episode of a predictions file (R2R submission format; a JSON list or JSON lines of these)."""
+
+    FORMAT = "predictions"
+    instr_id: Union[str, int] = spec("instruction id (read as a string)")
+    trajectory: tuple[TrajectoryStep, ...] = spec(
+        "[viewpoint, heading, elevation] per step; a plain viewpoint or DUET's list of viewpoints also works",
+        nonempty=True, empty_msg="is empty (it must at least contain the start viewpoint)")
+
+    def check(self) -> None:
+        if type(self.instr_id) is int:  # RxR ids are numbers in some files: one spelling from here on
+            object.__setattr__(self, "instr_id", str(self.instr_id))
+
+    @property
+    def logged(self) -> list[str]:
+        """Every viewpoint as the trajectory lists it (a turn in place repeats one)."""
+        flat: list[str] = []
+        for step in self.trajectory:
+            if type(step) is str:
+                flat.append(step)
+            elif len(step) == 3 and type(step[1]) is not str:
+                flat.append(step[0])
+            else:
+                flat.extend(step)
+        return flat
+
+    @property
+    def viewpoints(self) -> list[str]:
+        """The visited viewpoints; consecutive repeats (turns in place) collapsed."""
+        flat = self.logged
+        return [v for i, v in enumerate(flat) if i == 0 or v != flat[i - 1]]
+
+
+@dataclass(frozen=True)
+class RolloutEpisode(Record):
+    """One finished episode in a rollout's work file (OUT.episodes.jsonl), with every step."""
+
+    FORMAT = "rollout-episodes"
+    instr_id: str = spec("instruction id")
+    index: int = spec("the episode's position in the split", min=0)
+    trajectory: tuple[tuple[str, float, float], ...] = spec("[viewpoint, heading, elevation] per move", nonempty=True)
+    steps: tuple[RolloutStep, ...] = spec("every decision")
+    fingerprint: Optional[str] = spec("the settings that made it (a rerun with others refuses to resume)",
+                                      default=None, omit_none=True)
+
+    def prediction(self) -> Prediction:
+        return Prediction(self.instr_id, self.trajectory)
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+@dataclass(frozen=True)
+class ScoreRow(Record):
+    """One episode's scores (`score --per-episode`); rates in percent, TL and NE in metres."""
+
+    FORMAT = "scores"
+    instr_id: str = spec("instruction id")
+    tl: float = spec("trajectory length, m")
+    ne: float = spec("navigation error, m")
+    osr: float = spec("oracle success, %")
+    sr: float = spec("success, %")
+    spl: float = spec("success weighted by path length, %")
+    cls: float = spec("coverage weighted by length score, %")
+    ndtw: float = spec("normalized dynamic time warping, %")
+    sdtw: float = spec("success weighted nDTW, %")
+
+
+FORMATS: dict[str, type[Record]] = {c.FORMAT: c for c in (
+    R2REntry, RxREntry, Caption, Landmarks, ImaginationLabel, SFTSample, RunCard, RolloutEpisode, RolloutStep,
+    Prediction, ScoreRow)}
+# formats stored as one JSON document rather than JSON lines
+JSON_LIST_FORMATS = {"r2r"}  # a JSON list of records (predictions accept both)
+JSON_OBJECT_FORMATS = {"run-card"}  # one object

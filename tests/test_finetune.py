@@ -114,6 +114,10 @@ def test_method_trains_saves_and_reloads(assets, method):
     assert (out / ("model" if method == "full" else "adapter")).is_dir() and (out / "tokenizer").is_dir()
     saved = json.loads((out / "run_card.json").read_text())
     assert saved["parameters"]["trainable"] == card["parameters"]["trainable"] > 0
+    from navcot_cli.records import RunCard, read_record, validate
+
+    assert read_record(out / "run_card.json", RunCard).to_json() == saved  # the run card reads back as its record
+    assert validate(out / "run_card.json", "run-card") == (1, [])
     assert len(saved["history"]) == 3 and len(saved["data"]["train_sha256"]) == 64
     m = saved["metrics"]
     assert 0 <= m["action_acc"] <= 1 and math.isfinite(m["eval_loss"]) and m["eval_examples"] == 4

@@ -234,7 +234,7 @@ def test_partial_scores_only_the_predicted_episodes(data_dir, tmp_path):
     summary, rows = score_predictions(sub, data_dir, ScoreConfig(split="val_unseen", partial=True))
     assert summary["episodes"] == len(rows) == len(preds[::7])
     for k in ("tl", "ne"):
-        assert abs(summary[k] - sum(getattr(r, k) for r in rows) / len(rows)) < 1e-9
+        assert abs(summary[k] - sum(r[k] for r in rows) / len(rows)) < 1e-9
 
 
 # --- turn conventions, --partial, --subset ------------------------------------------------

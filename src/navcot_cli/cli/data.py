@@ -1,20 +1,25 @@
 """`navcot data ...`: every data-folder helper in one place.
 
 check (what a data folder holds) -> synthetic (a world without real data) -> make-r4r ->
-import-captions -> oracle / random-walk (the yardsticks' predictions).
+import-captions -> oracle / random-walk (the yardsticks' predictions); validate (a file against
+a record format, see `navcot schema`).
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Literal, Optional
 
 import typer
 
+from ..records.formats import FORMATS
 from . import data_app
 from .options import (CaptionFormat, DataDir, Dataset, DatasetName, Json, OutFile, OutFolder, OutPredictions, R4RFile,
                       ReverieVersion, Seed, Split)
+
+
+RecordFormat = Literal[tuple(FORMATS)]  # type: ignore[valid-type]  # the names `navcot schema` lists
 
 
 @data_app.command("check")
@@ -219,3 +224,31 @@ def random_walk(
     check_outputs(files=[out], data_dir=dd)
     n = write_random_walk(dd, out, dataset.value, split, steps, seed)
     typer.echo(f"{n} episodes -> {out}", err=str(out) == "-")
+
+
+@data_app.command("validate")
+def validate_cmd(
+    file: Annotated[Path, typer.Argument(help="The file to check ('-': standard input).")],
+    fmt: Annotated[RecordFormat, typer.Option("--format", help="Its format (see `navcot schema`).")],
+    json_out: Json = False,
+) -> None:
+    """Check a file against a record format and report every bad line, not just the first.
+
+    Reads FILE (JSON lines; r2r: a JSON list; predictions: either; run-card: one object).
+
+    Writes one line per problem to stdout, `file:line: field 'x' problem`, then a count on
+    stderr (or with --json one object {file, format, records, bad}); exits 1 if any line is bad.
+
+    Example: navcot data validate my_captions.jsonl --format captions
+    """
+    from ..records import display, validate
+
+    n, bad = validate(file, fmt)
+    if json_out:
+        typer.echo(json.dumps({"file": display(file), "format": fmt, "records": n, "bad": bad}))
+    else:
+        for line in bad:
+            typer.echo(line)
+        typer.echo(f"{display(file)}: {n} records, {len(bad)} bad ({fmt})", err=True)
+    if bad:
+        raise typer.Exit(1)

@@ -117,7 +117,7 @@ def load_reference(data_dir: Path, config: ScoreConfig) -> tuple[dict[str, Episo
     return out, f"{config.dataset} {spec.name} ({'+'.join(spec.instr_ids)})"
 
 
-def score_predictions(predictions, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[ScoreRow]]:
+def score_predictions(predictions, data_dir: Path, config: ScoreConfig = ScoreConfig()) -> tuple[dict, list[dict]]:
     """(summary, per-episode rows) for a predictions file ('-': standard input) or a list of
     (line, `records.Prediction`); rates in percent.
 
@@ -162,8 +162,8 @@ def score_predictions(predictions, data_dir: Path, config: ScoreConfig = ScoreCo
                             [goal_idx[k] for k in ks], spl_convention=config.spl_convention)
         for k, s in zip(ks, batch):
             scores[k] = s
-    rows = [ScoreRow(p.instr_id, **{k: getattr(s, k) * (1 if k in ("tl", "ne") else 100.0) for k in METRIC_KEYS})
-            for p, s in zip(preds, scores)]
+    rows = [ScoreRow(p.instr_id, **{k: getattr(s, k) * (1 if k in ("tl", "ne") else 100.0) for k in METRIC_KEYS}).to_json()
+            for p, s in zip(preds, scores)]  # `records.ScoreRow`s, as the --per-episode file holds them
     summary = summarize(scores)
     if config.partial:
         summary.update(of=len(episodes), scored=label)
@@ -175,5 +175,5 @@ def run_score(predictions: Path, data_dir: Path, config: ScoreConfig, per_episod
     checks pass; '-': standard output)."""
     summary, rows = score_predictions(predictions, data_dir, config)
     if per_episode is not None:
-        write_records(per_episode, rows)
+        write_records(per_episode, (ScoreRow.from_json(r) for r in rows))
     return summary

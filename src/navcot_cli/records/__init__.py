@@ -22,7 +22,7 @@ __all__ = [
     "Landmarks", "ParsedAnswer", "Prediction", "R2REntry", "RolloutEpisode", "RolloutStep", "RunCard", "RxREntry",
     "ScoreRow", "SFTSample", "StepOption", "RecordWriter", "display", "is_stdio", "open_output", "open_text",
     "read_json_document", "read_record", "read_record_list", "read_records", "validate_file", "write_record",
-    "write_record_list", "write_records", "document_kind",
+    "write_record_list", "write_records", "document_kind", "schema_of", "validate",
 ]
 
 
@@ -31,3 +31,23 @@ def document_kind(name: str) -> str:
     if name in JSON_OBJECT_FORMATS:
         return "object"
     return "list" if name in JSON_LIST_FORMATS or name == "predictions" else "lines"
+
+
+def schema_of(name: str | None = None) -> dict:
+    """The JSON Schema of format `name`, or {name: schema} of every format."""
+    from ..errors import NavcotError
+
+    if name is None:
+        return {n: c.json_schema() for n, c in FORMATS.items()}
+    if name not in FORMATS:
+        raise NavcotError(f"unknown record format {name!r} (choose from {', '.join(FORMATS)})")
+    return FORMATS[name].json_schema()
+
+
+def validate(path, name: str) -> tuple[int, list[str]]:
+    """(records read, one message per bad line) of a file in format `name` ('-': standard input)."""
+    from ..errors import NavcotError
+
+    if name not in FORMATS:
+        raise NavcotError(f"unknown record format {name!r} (choose from {', '.join(FORMATS)})")
+    return validate_file(path, FORMATS[name], document_kind(name))

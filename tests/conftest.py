@@ -1,4 +1,5 @@
-"""Shared fixtures. Real-data tests read ../shared/data (or $NAVCOT_DATA) and skip when absent."""
+"""Shared fixtures. Real-data tests read ../shared/data (or $NAVCOT_DATA) and skip when absent;
+the rest run on `synthetic_world`. NAVCOT_DATA=/nonexistent runs the suite as a fresh clone would."""
 
 from __future__ import annotations
 
@@ -18,17 +19,47 @@ REAL_DATA = find_data_dir(REPO)
 
 
 @pytest.fixture(scope="session")
-def data_dir() -> Path:
+def real_data_dir() -> Path:
+    """The real data folder; the test skips when there is none. (A module may point `data_dir` at the
+    synthetic world and keep this for the tests that are about real data.)"""
     if REAL_DATA is None:
         pytest.skip("real R2R data not found: set NAVCOT_DATA or place it at ../shared/data")
     return REAL_DATA
 
 
 @pytest.fixture(scope="session")
-def graphs(data_dir):
+def real_graphs(real_data_dir):
     from navcot_cli.env import NavGraphs
 
-    return NavGraphs.from_data_dir(data_dir)
+    return NavGraphs.from_data_dir(real_data_dir)
+
+
+@pytest.fixture(scope="session")
+def data_dir(real_data_dir) -> Path:
+    return real_data_dir
+
+
+@pytest.fixture(scope="session")
+def synthetic_world(tmp_path_factory) -> Path:
+    """The synthetic world (`navcot data synthetic`, seed 0) in the official layout: for tests where
+    real data is not the point, so they run on a fresh clone with no data folder."""
+    from navcot_cli.datasets.synthetic import make_synthetic_world
+
+    out = tmp_path_factory.mktemp("synthetic_world")
+    make_synthetic_world(out, seed=0)
+    return out
+
+
+@pytest.fixture(scope="session")
+def synthetic_graphs(synthetic_world):
+    from navcot_cli.env import NavGraphs
+
+    return NavGraphs.from_data_dir(synthetic_world)
+
+
+@pytest.fixture(scope="session")
+def graphs(real_graphs):
+    return real_graphs
 
 
 class CliResult(NamedTuple):

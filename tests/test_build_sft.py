@@ -1,4 +1,5 @@
-"""build-sft on real R2R data: teacher forcing, tasks, labels, the golden episode, the CLI."""
+"""build-sft: teacher forcing, tasks, labels, the CLI on the synthetic world; the golden episode
+and the other datasets on real data."""
 
 from __future__ import annotations
 
@@ -22,6 +23,16 @@ from navcot_cli.text.parser import parse_cot
 
 FIXTURES = Path(__file__).parent / "fixtures"
 N_PATHS = 4  # val_seen paths kept by the low-resource sampler in most tests (12 instructions)
+
+
+@pytest.fixture(scope="module")
+def data_dir(synthetic_world):
+    return synthetic_world
+
+
+@pytest.fixture(scope="module")
+def graphs(synthetic_graphs):
+    return synthetic_graphs
 
 
 def _episodes(data_dir, n_paths=N_PATHS, seed=0):
@@ -196,7 +207,7 @@ def test_extra_episodes_and_duplicates(tmp_path, data_dir):
     cfg = BuildSFTConfig(split="val_seen", tasks=("dap",), extra_episodes=tmp_path / "aug.json", quiet=True)
     stats = build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
     ids = {r["instr_id"] for r in _read(tmp_path / "sft.jsonl")}
-    assert "aug7_0" in ids and stats["episodes"] == 1021 + 1
+    assert "aug7_0" in ids and stats["episodes"] == len(load_episodes(data_dir, "r2r", "val_seen")) + 1
     aug_first = next(r for r in _read(tmp_path / "sft.jsonl") if r["id"] == "aug7_0_0_dap")
     assert "Input: Instruction: walk ahead and stop. Observation:" in aug_first["prompt"]
     (tmp_path / "dup.json").write_text(json.dumps([item]))
@@ -215,16 +226,17 @@ def test_low_resource_sampling(tmp_path, data_dir):
 
 
 @pytest.mark.parametrize("dataset", ["r4r", "reverie"])
-def test_other_datasets(tmp_path, data_dir, dataset):
+def test_other_datasets(tmp_path, real_data_dir, dataset):
     cfg = BuildSFTConfig(dataset=dataset, split="val_seen", tasks=("dap",), n_paths=2, quiet=True)
     try:
-        stats = build_sft(data_dir, tmp_path / "o.jsonl", cfg)
+        stats = build_sft(real_data_dir, tmp_path / "o.jsonl", cfg)
     except NavcotError as e:
         pytest.skip(f"{dataset} not available here: {e}")
     assert stats["samples"] == stats["steps"] > 0
 
 
-def test_golden_episode(data_dir, graphs):
+def test_golden_episode(real_data_dir, real_graphs):
+    data_dir, graphs = real_data_dir, real_graphs  # the golden episode is a real R2R one
     gold = json.loads((FIXTURES / "golden_r2r_episode.json").read_text())
     md = (FIXTURES / "golden_r2r_episode.md").read_text()
     ep = next(e for e in load_episodes(data_dir, gold["dataset"], gold["split"]) if e.instr_id == gold["instr_id"])
@@ -274,7 +286,7 @@ def test_released_start_bug_measures_step0_from_heading_zero(data_dir, graphs):
     caps = CaptionStore.open("langnav", data_dir=data_dir)
     fixed, buggy = TeacherForcing(graphs, caps), TeacherForcing(graphs, caps, released_start_bug=True)
     differs = 0
-    for ep in _episodes(data_dir, n_paths=20):
+    for ep in _episodes(data_dir, n_paths=10):
         a, b = list(fixed.expert_steps(ep)), list(buggy.expert_steps(ep))
         assert [s.options for s in a[1:]] == [s.options for s in b[1:]]  # only step 0 changes
         for o in b[0].options[1:]:

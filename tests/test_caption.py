@@ -158,8 +158,9 @@ def test_caption_views_end_to_end_resume_and_no_model_on_rerun(tmp_path, blip, m
     assert store.caption("scanA", "vp2", 35) == recs[-1]["caption"]
 
 
-def test_skybox_layout_renders_and_captions(tmp_path, blip, data_dir):
-    scan = "17DRP5sb8fy"
+def test_skybox_layout_renders_and_captions(tmp_path, blip, synthetic_world):
+    data_dir = synthetic_world  # its connectivity has the 16-number poses a skybox render needs
+    scan = sorted(p.name[: -len("_connectivity.json")] for p in (data_dir / "connectivity").glob("*_connectivity.json"))[0]
     vp = json.loads((data_dir / "connectivity" / f"{scan}_connectivity.json").read_text())[0]["image_id"]
     sky = tmp_path / "scans" / scan / "matterport_skybox_images"
     sky.mkdir(parents=True)
@@ -176,8 +177,11 @@ def test_skybox_layout_renders_and_captions(tmp_path, blip, data_dir):
         ViewImages(tmp_path / "scans", "skybox", data_dir, size=(64, 48)).load(scan, vp, 0)
 
 
-def test_only_candidate_views_and_missing_image_error(tmp_path, blip, data_dir):
-    scan = "pLe4wQe7qrG"  # 6 paths in val_unseen
+def test_only_candidate_views_and_missing_image_error(tmp_path, blip, synthetic_world):
+    from navcot_cli.datasets import load_episodes
+
+    data_dir = synthetic_world
+    scan = load_episodes(data_dir, "r2r", "val_unseen")[0].scan
     wanted = cap.candidate_views(data_dir, [scan])
     from navcot_cli.env import NavGraphs
     from navcot_cli.datasets import load_episodes
@@ -197,7 +201,7 @@ def test_only_candidate_views_and_missing_image_error(tmp_path, blip, data_dir):
     assert s["written"] == len(wanted)
     assert {(r["scan"], r["viewpoint"], r["view"]) for r in _lines(tmp_path / "c.jsonl")} == wanted
     # the full 36-view mode on the same folder names the first missing file
-    with pytest.raises(NavcotError, match=r"\.jpg: view image missing \(scan pLe4wQe7qrG"):
+    with pytest.raises(NavcotError, match=rf"\.jpg: view image missing \(scan {scan}"):
         caption_views(root, blip, tmp_path / "d.jsonl", CaptionConfig(scans=(scan,), quiet=True))
 
 

@@ -17,8 +17,14 @@ def _raw_langnav(data_dir, scan=SCAN):
     return json.loads((data_dir / "captions" / "langnav" / f"{scan}.json").read_text())
 
 
-def test_langnav_store_reads_global_cap(data_dir):
-    raw = _raw_langnav(data_dir)
+def _first_scan(data_dir):
+    return sorted(p.stem for p in (data_dir / "captions" / "langnav").glob("*.json"))[0]
+
+
+def test_langnav_store_reads_global_cap(synthetic_world):
+    data_dir = synthetic_world
+    SCAN = _first_scan(data_dir)
+    raw = _raw_langnav(data_dir, SCAN)
     store = CaptionStore.open("langnav", data_dir=data_dir)
     for vp, views in list(raw.items())[:5]:
         for k, v in views.items():
@@ -26,10 +32,12 @@ def test_langnav_store_reads_global_cap(data_dir):
     assert store.has(SCAN, vp, 35) and not store.has(SCAN, vp, 36) and not store.has(SCAN, "nope", 0)
 
 
-def test_import_langnav_roundtrip_canonical(data_dir, tmp_path):
+def test_import_langnav_roundtrip_canonical(synthetic_world, tmp_path):
+    data_dir = synthetic_world
+    SCAN = _first_scan(data_dir)
     out = tmp_path / "caps.jsonl"
     stats = import_captions("", "langnav", out, data_dir=data_dir, scans=[SCAN])
-    raw = _raw_langnav(data_dir)
+    raw = _raw_langnav(data_dir, SCAN)
     assert stats["viewpoints"] == len(raw) and stats["views"] == 36 * len(raw) and stats["incomplete_viewpoints"] == 0
     lines = [json.loads(x) for x in out.read_text().splitlines()]
     assert set(lines[0]) == {"scan", "viewpoint", "view", "caption"}
@@ -116,13 +124,14 @@ def test_unknown_sources_are_clear_errors(tmp_path):
         import_captions(tmp_path, "blip", tmp_path / "o.jsonl")
 
 
-def test_cli_import_captions(data_dir, tmp_path):
+def test_cli_import_captions(synthetic_world, tmp_path):
     from navcot_cli.cli import app
 
+    data_dir = synthetic_world
     out = tmp_path / "caps.jsonl"
     res = CliRunner().invoke(
-        app, ["data", "import-captions", "--format", "navgpt", "--data-dir", str(data_dir), "--scans", SCAN,
-              "--out", str(out), "--json"]
+        app, ["data", "import-captions", "--format", "langnav", "--data-dir", str(data_dir), "--scans",
+              _first_scan(data_dir), "--out", str(out), "--json"]
     )
     assert res.exit_code == 0, res.output
     stats = json.loads(res.output)

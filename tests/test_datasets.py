@@ -30,7 +30,8 @@ def test_r4r_val_unseen_matches_independent_recount(data_dir):
     assert (len(entries), sum(len(e["instructions"]) for e in entries)) == (5026, 45234)
 
 
-def test_r4r_entries_follow_the_join_rule(data_dir, graphs):
+def test_r4r_entries_follow_the_join_rule(synthetic_world, synthetic_graphs):
+    data_dir, graphs = synthetic_world, synthetic_graphs
     r2r = {e["path_id"]: e for e in json.loads((data_dir / "R2R" / "R2R_val_seen.json").read_text())}
     entries = make_r4r_split(data_dir, "val_seen")
     assert [e["path_id"] for e in entries] == list(range(len(entries)))
@@ -65,7 +66,8 @@ def test_load_r4r_reads_a_generated_file(tmp_path):
     assert [e.instr_id for e in eps] == ["7_0", "7_1"] and eps[0].dataset == "r4r"
 
 
-def test_generate_r4r_joins_self_and_respects_threshold(data_dir, graphs):
+def test_generate_r4r_joins_self_and_respects_threshold(synthetic_world, synthetic_graphs):
+    data_dir, graphs = synthetic_world, synthetic_graphs
     r2r = json.loads((data_dir / "R2R" / "R2R_val_unseen.json").read_text())[:1]
     out = generate_r4r(r2r, graphs, distance_threshold=0.0)
     # A path joins itself only if it ends where it starts; with 0 m nothing else joins.

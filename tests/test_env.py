@@ -62,8 +62,9 @@ def test_shortest_paths_agree_with_r2r_distance(data_dir, graphs):
         assert abs(g.path_length(sp) - d) < 1e-9
 
 
-def test_move_keeps_candidate_view(graphs):
-    scan = "8194nk5LbLH"
+def test_move_keeps_candidate_view(synthetic_graphs):
+    graphs = synthetic_graphs
+    scan = graphs.scans()[0]
     g = graphs[scan]
     s = start_state(scan, g.ids[0], 0.0)
     c = candidates(g, s)[0]
@@ -72,11 +73,13 @@ def test_move_keeps_candidate_view(graphs):
     assert abs(s2.heading - (c.view_index % 12) * VIEW_RAD) < 1e-12
 
 
-def test_unknown_scan_and_viewpoint_are_clear_errors(graphs, tmp_path):
+def test_unknown_scan_and_viewpoint_are_clear_errors(synthetic_graphs, tmp_path):
+    graphs = synthetic_graphs
+    scan = graphs.scans()[0]
     with pytest.raises(NavcotError, match="unknown scan 'nope'"):
         graphs["nope"]
-    with pytest.raises(NavcotError, match="unknown viewpoint 'xyz' in scan 8194nk5LbLH"):
-        graphs["8194nk5LbLH"].distance("xyz", graphs["8194nk5LbLH"].ids[0])
+    with pytest.raises(NavcotError, match=f"unknown viewpoint 'xyz' in scan {scan}"):
+        graphs[scan].distance("xyz", graphs[scan].ids[0])
     with pytest.raises(NavcotError, match="connectivity folder not found"):
         NavGraphs(tmp_path / "missing")
 

@@ -1,4 +1,4 @@
-"""label-imagination: expert-path views, text mode (real MiniLM), image mode (tiny CLIPs), resume."""
+"""label-imagination on the synthetic world: expert-path views, text mode (real MiniLM), image mode (tiny CLIPs), resume."""
 
 from __future__ import annotations
 
@@ -22,6 +22,17 @@ LANDMARKS = ["kitchen", "bathroom", "staircase", "bedroom"]
 
 def _lines(p):
     return [json.loads(l) for l in Path(p).read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def data_dir(synthetic_world):
+    """Labelling needs an R2R-layout folder with langnav captions: the synthetic world has one."""
+    return synthetic_world
+
+
+@pytest.fixture(scope="module")
+def graphs(synthetic_graphs):
+    return synthetic_graphs
 
 
 @pytest.fixture(scope="module")

@@ -92,7 +92,8 @@ class _Interrupting(FakeBackend):
         return super().generate(prompts, max_new_tokens, stop)
 
 
-def test_llm_path_prompt_parse_and_resume(data_dir, tmp_path):
+def test_llm_path_prompt_parse_and_resume(synthetic_world, tmp_path):
+    data_dir = synthetic_world  # an LLM backend needs no vocabulary files: any split will do
     cfg = LandmarkConfig(split="val_unseen", limit=10, batch_size=3, quiet=True)
     fake = FakeBackend(responses={"Instruction": "hallway, stairs, hallway\nignored"})
     full = tmp_path / "full.jsonl"
@@ -110,7 +111,8 @@ def test_llm_path_prompt_parse_and_resume(data_dir, tmp_path):
     assert part.read_text() == full.read_text()
 
 
-def test_tiny_llama_end_to_end_then_cache_hit_loads_no_model(data_dir, tmp_path):
+def test_tiny_llama_end_to_end_then_cache_hit_loads_no_model(synthetic_world, tmp_path):
+    data_dir = synthetic_world
     from navcot_cli.models.tiny import make_tiny_llama
 
     model = make_tiny_llama(tmp_path / "llama", [PROMPT] * 5 + ["kitchen, door, stairs"] * 5,

@@ -114,9 +114,9 @@ def test_summary_in_percent():
     assert out["episodes"] == 2
 
 
-def test_matches_networkx_reference_on_a_real_scan(graphs):
+def test_matches_networkx_reference_on_a_scan(synthetic_graphs):
     nx = pytest.importorskip("networkx")
-    g = graphs["2azQ1b91cZZ"]
+    g = synthetic_graphs[synthetic_graphs.scans()[0]]  # any graph will do; tests/test_scorer_reference.py has real scans
     G = nx.Graph()
     for i, nbrs in enumerate(g.neighbors):
         for j in nbrs:

@@ -89,9 +89,10 @@ def test_history_last_and_full():
     assert history_text(taken, "full") == "Step 1. go forward to <a hall>. Step 2. turn left to <a door>"
 
 
-def test_build_options_on_real_viewpoint(data_dir, graphs):
+def test_build_options_on_a_viewpoint(synthetic_world, synthetic_graphs):
+    data_dir, graphs = synthetic_world, synthetic_graphs
     captions = CaptionStore.open("langnav", data_dir=data_dir)
-    scan = "17DRP5sb8fy"
+    scan = graphs.scans()[0]
     g = graphs[scan]
     vp = g.ids[0]
     state = start_state(scan, vp, 0.0)

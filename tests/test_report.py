@@ -1,4 +1,4 @@
-"""`navcot report` on real R2R val_unseen episodes with a hand-made rollout.
+"""`navcot report` on the synthetic world's val_unseen episodes with a hand-made rollout.
 
 The rollout: episode 0 follows the ground truth; episode 1 takes one deliberate
 detour at step 1 (to a neighbour off the path) and comes back; episode 2 leaves
@@ -63,6 +63,17 @@ def write_rollout(tmp: Path, episodes, graphs) -> tuple[Path, Path]:
     p.write_text(json.dumps(preds))
     r.write_text("".join(json.dumps(x) + "\n" for x in lines))
     return p, r
+
+
+@pytest.fixture(scope="module")
+def data_dir(synthetic_world):
+    """The report reads any R2R-layout folder: the synthetic world (no real data needed)."""
+    return synthetic_world
+
+
+@pytest.fixture(scope="module")
+def graphs(synthetic_graphs):
+    return synthetic_graphs
 
 
 @pytest.fixture(scope="module")

@@ -56,6 +56,16 @@ def console_problems(stderr: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
+def data_dir(synthetic_world):
+    return synthetic_world
+
+
+@pytest.fixture(scope="module")
+def graphs(synthetic_graphs):
+    return synthetic_graphs
+
+
+@pytest.fixture(scope="module")
 def report(tmp_path_factory, data_dir, graphs):
     from navcot_cli.datasets import load_episodes
     from navcot_cli.evaluation.report import ReportConfig, build_report

@@ -73,7 +73,16 @@ def test_simulator_log_with_turns_in_place_scores_perfectly(data_dir, navcot):
     assert (out["sr"], out["spl"], out["ne"], out["episodes"]) == (100.0, 100.0, 0.0, 2349)
 
 
-def test_table_output_and_other_trajectory_forms(data_dir, oracle_file, tmp_path, navcot):
+@pytest.fixture(scope="module")
+def synthetic_oracle(synthetic_world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("oracle") / "oracle.json"
+    r = navcot_shell("data", "oracle", "--split", "val_unseen", "--out", out, "--data-dir", synthetic_world)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_table_output_and_other_trajectory_forms(synthetic_world, synthetic_oracle, tmp_path, navcot):
+    data_dir, oracle_file = synthetic_world, synthetic_oracle
     preds = json.loads(oracle_file.read_text())
     plain = tmp_path / "plain.jsonl"  # JSON lines, plain viewpoint lists
     plain.write_text("".join(json.dumps({"instr_id": p["instr_id"], "trajectory": [s[0] for s in p["trajectory"]]}) + "\n" for p in preds))
@@ -87,9 +96,10 @@ def test_table_output_and_other_trajectory_forms(data_dir, oracle_file, tmp_path
     assert r.returncode == 0 and "SPL" in r.stdout and "nDTW" in r.stdout and "100.00" in r.stdout
 
 
-# --- bad input: a tiny two-path split beside the real graphs -----------------
+# --- bad input: a tiny two-path split beside the synthetic world's graphs -----------------
 @pytest.fixture()
-def tiny(data_dir, tmp_path):
+def tiny(synthetic_world, tmp_path):
+    data_dir = synthetic_world
     d = tmp_path / "data"
     (d / "R2R").mkdir(parents=True)
     (d / "connectivity").symlink_to(data_dir / "connectivity")
@@ -221,8 +231,9 @@ def test_reverie_success_is_by_goal_viewpoints(data_dir, tmp_path, navcot):
     assert json.loads(r.stdout)["sr"] == pytest.approx(100.0 * (1423 - short) / 1423)
 
 
-def test_partial_scores_only_the_predicted_episodes(data_dir, tmp_path):
+def test_partial_scores_only_the_predicted_episodes(synthetic_world, tmp_path):
     """A rollout's --limit/--shard subset: the summary is the mean over those episodes' rows."""
+    data_dir = synthetic_world
     from navcot_cli.evaluation.scorer import ScoreConfig, score_predictions
     from navcot_cli.navigation.oracle import oracle_predictions
 

@@ -28,9 +28,11 @@ def require(path: Path, what: str) -> Path:
 def find_data_dir(repo: Path, extra: tuple[Path, ...] = (), need: tuple[str, ...] = ("connectivity",)) -> Path | None:
     """A data folder for tests, benchmarks and the demo, or None.
 
-    $NAVCOT_DATA, else `shared/data` beside the checkout (CI lays it out so) or one level up, else
-    any of `extra`; the first that has every subfolder in `need`.
+    $NAVCOT_DATA when set (and only it), else `shared/data` beside the checkout (CI lays it out so)
+    or one level up, else any of `extra`; the first that has every subfolder in `need`.
     """
     env = os.environ.get("NAVCOT_DATA")
-    cands = ([Path(env)] if env else []) + [repo.parent / "shared" / "data", repo.parent.parent / "shared" / "data"]
+    if env:  # named: that folder or nothing (NAVCOT_DATA=/nonexistent runs tests as a clone without data would)
+        return Path(env) if all((Path(env) / n).is_dir() for n in need) else None
+    cands = [repo.parent / "shared" / "data", repo.parent.parent / "shared" / "data"]
     return next((c for c in [*cands, *extra] if all((c / n).is_dir() for n in need)), None)

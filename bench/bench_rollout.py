@@ -117,7 +117,7 @@ def main() -> None:
 
     from navcot_cli.env import NavGraphs
     from navcot_cli.models.hf_local import TransformersBackend
-    from navcot_cli.navigation.rollout import RolloutConfig, StepBuilder, run_rollout, select_episodes
+    from navcot_cli.navigation.rollout import RolloutConfig, AgentSteps, run_rollout, select_episodes
     from navcot_cli.text.captions import CaptionStore
 
     torch.set_num_threads(a.threads)
@@ -145,7 +145,7 @@ def main() -> None:
         what = "random tiny model (no demo run found: timing only, it writes no CoT)"
 
     cfg = RolloutConfig(split="val_unseen", limit=a.episodes, batch_size=64, max_new_tokens=64, quiet=True).resolved()
-    builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
+    builder = AgentSteps(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
     episodes = select_episodes(data, cfg)
     naive_be = ReleasedStyleGenerate(TransformersBackend(model, adapter, threads=a.threads, prefix_cache_mb=0))
     variants = [("ours", {})]

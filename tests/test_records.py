@@ -196,3 +196,65 @@ def test_records_are_frozen_and_unknown_keys_are_ignored():
     assert c.to_json() == {"scan": "s", "viewpoint": "v", "view": 0, "caption": "a door"}
     with pytest.raises(dataclasses.FrozenInstanceError):
         c.caption = "x"  # type: ignore[misc]
+
+
+def test_resuming_onto_a_file_with_a_bad_middle_record_names_it_and_keeps_the_file(tmp_path):
+    """The writer keeps torn last lines and bad JSON to itself (tests/test_jsonl_writer.py); a line that is
+    JSON but not this stage's record is found by the record type, named by file:line, and nothing changes."""
+    from navcot_cli.records import RecordWriter
+
+    out = tmp_path / "lm.jsonl"
+    with RecordWriter(out, Landmarks, key=lambda r: r.instr_id) as w:
+        for i in range(4):
+            w.write(Landmarks(f"{i}_0", ("door",), instruction="go"))
+    lines = out.read_text().splitlines()
+    lines[1] = json.dumps({"instr_id": "1_0", "instruction": "go", "landmarks": "door"})
+    out.write_text("\n".join(lines) + "\n")
+    before = out.read_bytes()
+    with pytest.raises(NavcotError, match=r"lm.jsonl:2: field 'landmarks' must be a list of strings, got string; "
+                                          r"the file is left as it is"):
+        RecordWriter(out, Landmarks, key=lambda r: r.instr_id)
+    assert out.read_bytes() == before
+    with RecordWriter(out, Landmarks, key=lambda r: r.instr_id, overwrite=True) as w:  # --overwrite starts again
+        assert w.done == set()
+
+
+def test_stdout_writer_does_not_resume(capsys):
+    from navcot_cli.records import RecordWriter
+
+    with RecordWriter("-", Caption, key=lambda r: (r.scan, r.viewpoint, r.view)) as w:
+        assert w.done == set()
+        w.write(Caption("s", "v", 1, "a door"))
+    assert capsys.readouterr().out == '{"scan": "s", "viewpoint": "v", "view": 1, "caption": "a door"}\n'
+
+
+def _navcot_pipe(*commands, cwd):
+    """Run `navcot A | navcot B | ...` (this checkout's sources) and return the last one's result."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src"), "NAVCOT_DATA": ""}
+    data = None
+    for args in commands:
+        r = subprocess.run([sys.executable, "-m", "navcot_cli", *map(str, args)], input=data, capture_output=True,
+                           text=True, cwd=cwd, env=env)
+        assert r.returncode in (0, 1), r.stderr
+        data = r.stdout
+    return r
+
+
+def test_dash_pipes_data_through_stdout_and_stdin(world, tmp_path):
+    # predictions on stdout, scored from stdin; the scorer's table goes to stderr when its rows take stdout
+    r = _navcot_pipe(("data", "oracle", "--split", "val_seen", "--out", "-", "--data-dir", world),
+                     ("score", "-", "--split", "val_seen", "--data-dir", world, "--json"), cwd=tmp_path)
+    assert r.returncode == 0 and json.loads(r.stdout)["sr"] == 100.0
+    r = _navcot_pipe(("data", "oracle", "--split", "val_seen", "--out", "-", "--data-dir", world),
+                     ("score", "-", "--split", "val_seen", "--data-dir", world, "--per-episode", "-"), cwd=tmp_path)
+    rows = [ScoreRow.from_json(json.loads(x), "<stdout>", k) for k, x in enumerate(r.stdout.splitlines(), 1)]
+    assert rows and all(row.sr == 100.0 for row in rows) and "SPL" in r.stderr
+    # build-sft's samples on stdout, checked by `data validate -`
+    r = _navcot_pipe(("build-sft", "--split", "val_seen", "--tasks", "dap", "--out", "-", "--data-dir", world, "--quiet"),
+                     ("data", "validate", "-", "--format", "sft"), cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout == "" and " 0 bad (sft)" in r.stderr
+    assert not list(tmp_path.iterdir())  # no file named '-', nothing else written

@@ -173,14 +173,21 @@ class RecordWriter(Generic[R]):
             return
         from ..jsonl import ResumableWriter
 
+        bad: list[Bad] = []
+
         def key_of(obj: dict):
             try:
                 return key(cls._parse(obj))
-            except Bad as e:  # ResumableWriter names the file and line
-                raise ValueError(f"field '{e.field}' {e.msg}" if e.field else e.msg) from None
+            except Bad as e:  # reported below, once the writer has checked the settings card
+                bad.append(e)
+                return (Bad, len(bad))
 
         self._raw = ResumableWriter(path, key_fn=key_of, settings=settings, overwrite=overwrite)
         self.done = self._raw.done
+        if bad:  # same settings, but a line that is not a `cls` record: name it, touch nothing
+            self._raw.close()
+            raise NavcotError(f"{_first_bad_record(path, cls)}; the file is left as it is: fix or delete that line, "
+                              "or rerun with --overwrite")
 
     @property
     def resumed(self) -> int:
@@ -206,6 +213,12 @@ class RecordWriter(Generic[R]):
         if self._raw is not None:
             return self._raw.__exit__(*exc)
         self.close()
+
+
+def _first_bad_record(path, cls: type[Record]) -> str:
+    """The error of the first line of `path` that is not a `cls` record."""
+    _, errors = validate_file(path, cls)
+    return errors[0] if errors else f"{path}: a line is not a {cls.FORMAT or cls.__name__} record"
 
 
 # --------------------------------------------------------------------------- checking a whole file

@@ -51,7 +51,7 @@ def pipeline(world, tmp_path_factory) -> dict[str, Path]:
     build_sft(world, files["sft"], BuildSFTConfig(split="val_seen", tasks=("cot", "fi", "vif", "ap", "dap"),
                                                   labels=files["labels"], captions=str(files["captions"]), quiet=True))
     agent = FakeBackend(respond=lambda p: "Imagination: door. Filtered observation: B matches the imagination. Action: B.")
-    run_rollout(world, files["predictions"], RolloutConfig(split="val_seen", max_steps=3, quiet=True), agent,
+    run_rollout(world, files["predictions"], RolloutConfig(split="val_seen", max_moves=3, quiet=True), agent,
                 reasoning=files["steps"])
     write_oracle(world, d / "oracle.json", OracleConfig(split="val_seen"))
     run_score(d / "oracle.json", world, ScoreConfig(split="val_seen"), per_episode=files["scores"])

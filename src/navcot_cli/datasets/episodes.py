@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from ..errors import NavcotError, where
+from ..errors import NavcotError
 
 
 @dataclass
@@ -35,20 +34,6 @@ class Episode:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def checked_heading(value: Any, source, line: int) -> float:
-    """A start heading in radians: a finite number (not a string, a bool or NaN)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise NavcotError(f"{where(source, line, 'heading')} must be a finite number (radians), got {value!r}")
-    return float(value)
-
-
-def checked_path(value: Any, source, line: int, field_name: str = "path") -> list[str]:
-    """A path: a non-empty list of viewpoint ids."""
-    if not isinstance(value, list) or not value or not all(isinstance(v, str) and v for v in value):
-        raise NavcotError(f"{where(source, line, field_name)} must be a non-empty list of viewpoint ids")
-    return list(value)
 
 
 def check_unique(episodes: list["Episode"], source) -> None:

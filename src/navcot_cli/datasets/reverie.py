@@ -22,9 +22,9 @@ from pathlib import Path
 
 from ..errors import NavcotError
 from ..jsonl import load_json
-from .episodes import Episode, checked_heading
+from ..records import REVERIEEntry
+from .episodes import Episode
 
-REVERIE_FIELDS = ("id", "scan", "path", "heading", "instructions")
 VERSIONS = ("v1", "v2")
 DEFAULT_VERSION = "v2"
 
@@ -77,28 +77,26 @@ def load_reverie(data_dir: Path, split: str, version: str | None = None) -> list
     obj2vps = None
     out = []
     for i, item in enumerate(entries, 1):
-        for f in REVERIE_FIELDS:
-            if f not in item:
-                raise NavcotError(f"{path}:{i}: field '{f}' is missing (entry {i})")
+        e = REVERIEEntry.from_json(item, path, i)
         goals = None
-        if "objId" in item:  # test splits have no target
+        if e.objId is not None:  # test splits have no target
             if obj2vps is None:
                 obj2vps = object_viewpoints(Path(data_dir) / "REVERIE" / "BBox.tar.gz")
-            key = f"{item['scan']}_{item['objId']}"
+            key = f"{e.scan}_{e.objId}"
             if key not in obj2vps:
                 raise NavcotError(f"{path}:{i}: field 'objId': object {key} is visible from no viewpoint in BBox")
             goals = sorted(obj2vps[key])
-        extras = {k: v for k, v in item.items() if k not in REVERIE_FIELDS}
-        for j, instr in enumerate(item["instructions"]):
+        extras = {**e.extras, **({"objId": e.objId} if e.objId is not None else {})}
+        for j, instr in enumerate(e.instructions):
             out.append(
                 Episode(
-                    instr_id=f"{item['id']}_{j}",
-                    scan=item["scan"],
-                    path=list(item["path"]),
-                    heading=checked_heading(item["heading"], path, i),
+                    instr_id=f"{e.id}_{j}",
+                    scan=e.scan,
+                    path=list(e.path),
+                    heading=float(e.heading),
                     instruction=instr,
                     dataset="reverie",
-                    path_id=item.get("path_id", item["id"]),
+                    path_id=e.extras.get("path_id", e.id),
                     extras={**extras, "version": version or DEFAULT_VERSION},
                     goals=goals,
                 )

@@ -10,7 +10,7 @@ Formats by name (`navcot schema NAME`, `navcot data validate FILE --format NAME`
 from .base import Record, spec
 from .formats import (
     FORMATS, JSON_LIST_FORMATS, JSON_OBJECT_FORMATS, Caption, ImaginationLabel, Landmarks, ParsedAnswer, Prediction,
-    R2REntry, RolloutEpisode, RolloutStep, RunCard, RxREntry, ScoreRow, SFTSample, StepOption,
+    R2REntry, REVERIEEntry, RolloutEpisode, RolloutStep, RunCard, RxREntry, ScoreRow, SFTSample, StepOption,
 )
 from .io import (
     RecordWriter, display, is_stdio, open_output, open_text, read_json_document, read_record, read_record_list,

@@ -42,6 +42,20 @@ class R2REntry(Record):
 
 
 @dataclass(frozen=True)
+class REVERIEEntry(Record):
+    """One path of a REVERIE split file (REVERIE_{split}.json, a JSON list of these)."""
+
+    FORMAT = "reverie"
+    id: Union[int, str] = spec("the entry's id; instr_id is f'{id}_{j}'")
+    scan: str = spec("Matterport3D scan id", nonempty=True)
+    path: tuple[str, ...] = spec("ground-truth viewpoints", nonempty=True)
+    heading: float = spec("start heading, radians")
+    instructions: tuple[str, ...] = spec("one or more instructions")
+    objId: Optional[Union[int, str]] = spec("the target object (none in test splits)", default=None, omit_none=True)
+    extras: dict = spec("other keys (path_id, distance, ...), kept as they are", default_factory=dict)
+
+
+@dataclass(frozen=True)
 class RxREntry(Record):
     """One instruction of an RxR guide file (rxr_{split}_guide.jsonl.gz)."""
 
@@ -245,8 +259,8 @@ class ScoreRow(Record):
 
 
 FORMATS: dict[str, type[Record]] = {c.FORMAT: c for c in (
-    R2REntry, RxREntry, Caption, Landmarks, ImaginationLabel, SFTSample, RunCard, RolloutEpisode, RolloutStep,
+    R2REntry, REVERIEEntry, RxREntry, Caption, Landmarks, ImaginationLabel, SFTSample, RunCard, RolloutEpisode, RolloutStep,
     Prediction, ScoreRow)}
 # formats stored as one JSON document rather than JSON lines
-JSON_LIST_FORMATS = {"r2r"}  # a JSON list of records (predictions accept both)
+JSON_LIST_FORMATS = {"r2r", "reverie"}  # a JSON list of records (predictions accept both)
 JSON_OBJECT_FORMATS = {"run-card"}  # one object

@@ -261,19 +261,3 @@ def test_ngram_pool_guesses_what_followed_and_forgets_the_least_recent():
     for k in range(10, 16):
         pool.add([1, 2, k, k + 100])  # (1, 2) is seen again and again; (3, 4) is not
     assert pool.lookup((1, 2), 1) == [15] and pool.lookup((3, 4), 1) == []
-
-
-def test_sliding_window_models_are_refused_with_a_clear_error(tmp_path):
-    from transformers import MistralConfig, MistralForCausalLM
-
-    from navcot_cli.models.tiny import make_tiny_llama
-
-    tok_dir = make_tiny_llama(tmp_path / "llama", ["walk to the door"] * 10, vocab_size=64, hidden_size=16,
-                              num_layers=1, seed=0)
-    cfg = MistralConfig(vocab_size=64, hidden_size=16, intermediate_size=32, num_hidden_layers=1,
-                        num_attention_heads=2, num_key_value_heads=2, sliding_window=8)
-    MistralForCausalLM(cfg).save_pretrained(tmp_path / "mistral")
-    for f in tok_dir.glob("tokenizer*"):
-        (tmp_path / "mistral" / f.name).write_bytes(f.read_bytes())
-    with pytest.raises(NavcotError, match="sliding_attention"):
-        get_backend("hf", model_path=tmp_path / "mistral")

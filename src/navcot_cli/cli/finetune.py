@@ -107,8 +107,8 @@ def build_sft_cmd(
 
 @app.command("finetune")
 def finetune_cmd(
-    model: Annotated[Path, typer.Option("--model", help="Base model folder (HF format: LLaMA-2-7B, or one from init-model).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Output run folder.")],
+    model: Annotated[Path, typer.Option("--model", help="Base model: a folder (HF format: LLaMA-2-7B, or one from init-model) or a hub id, e.g. meta-llama/Llama-2-7b-hf or org/name@revision (Hugging Face cache; HF_HUB_OFFLINE=1 honoured).")],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output run folder (not needed with --dry-run).")] = None,
     train: Annotated[Optional[Path], typer.Option("--train", help="build-sft JSONL to train on.")] = None,
     hf_dataset: Annotated[Optional[str], typer.Option("--hf-dataset", help="Or a `datasets` folder (save_to_disk) / name.")] = None,
     hf_split: Annotated[str, typer.Option("--hf-split", help="Split of --hf-dataset.")] = "train",
@@ -135,6 +135,7 @@ def finetune_cmd(
     eval_limit: Annotated[int, typer.Option("--eval-limit", min=0, help="Evaluate on this many held-out samples (0: all).")] = 500,
     gen_tokens: Annotated[int, typer.Option("--gen-tokens", min=1, help="Max new tokens per greedy eval answer.")] = 64,
     precision: Annotated[Precision, typer.Option("--precision", help="Mixed precision: auto (bf16 on CUDA), no, bf16, fp16.")] = Precision.auto,
+    device: Annotated[str, typer.Option("--device", help="auto (CUDA when present), cpu or cuda (several GPUs: accelerate launch).")] = "auto",
     grad_ckpt: Annotated[Optional[bool], typer.Option("--gradient-checkpointing/--no-gradient-checkpointing",
                                                       help="Default: on with CUDA.")] = None,
     seed: Seed = 0,
@@ -173,7 +174,7 @@ def finetune_cmd(
         lr=lr, min_lr=min_lr, weight_decay=weight_decay, warmup_frac=warmup_frac, grad_clip=grad_clip,
         max_length=max_length, global_batch=global_batch, micro_batch=micro_batch, epochs=epochs, max_steps=max_steps,
         max_episodes=max_episodes, seed=seed, save_every=save_every, resume=resume,
-        init_from=str(init_from) if init_from else None, eval_limit=eval_limit or None, gen_tokens=gen_tokens, precision=precision.value,
+        init_from=str(init_from) if init_from else None, eval_limit=eval_limit or None, gen_tokens=gen_tokens, precision=precision.value, device=device,
         gradient_checkpointing=grad_ckpt, quiet=quiet, command=" ".join(["navcot"] + sys.argv[1:]),
     )
     card = finetune(cfg)

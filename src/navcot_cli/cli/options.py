@@ -75,6 +75,7 @@ class HistoryMode(_Choice):
 
 
 class Dtype(_Choice):
+    auto = "auto"  # bfloat16 on CUDA (float16 where bf16 is missing), float32 on CPU
     float32 = "float32"
     bfloat16 = "bfloat16"
     float16 = "float16"
@@ -153,12 +154,12 @@ def _fraction(v: Optional[float]) -> Optional[float]:
     return v
 
 
-_DEVICE = re.compile(r"^(cpu|mps|cuda(:\d+)?)$")
+_DEVICE = re.compile(r"^(auto|cpu|mps|cuda(:\d+)?)$")
 
 
 def _device(v: str) -> str:
     if not _DEVICE.match(v):
-        raise typer.BadParameter(f"{v!r} is not a torch device (cpu, cuda, cuda:N or mps)")
+        raise typer.BadParameter(f"{v!r} is not a torch device (auto, cpu, cuda, cuda:N or mps)")
     return v
 
 
@@ -225,7 +226,7 @@ OutPredictions = Annotated[Path, typer.Option("--out", "-o", help="Predictions f
 Predictions = Annotated[Path, typer.Argument(help="Predictions: JSON list or JSON lines of {instr_id, trajectory} ('-': standard input).")]
 
 # Models and backends.
-Device = Annotated[str, typer.Option("--device", help="torch device: cpu, cuda, cuda:N or mps.", callback=_device)]
+Device = Annotated[str, typer.Option("--device", help="torch device: auto (CUDA when present), cpu, cuda, cuda:N or mps.", callback=_device)]
 ServedModel = Annotated[
     Optional[str], typer.Option("--served-model", help="openai backend: the model name the server knows (default: the server's).")
 ]
@@ -233,7 +234,7 @@ BaseUrl = Annotated[
     Optional[str],
     typer.Option("--base-url", help="openai backend: server URL, e.g. http://127.0.0.1:8000/v1 (key from $OPENAI_API_KEY)."),
 ]
-ModelDtype = Annotated[Dtype, typer.Option("--dtype", help="Weights' dtype (hf backend).")]
+ModelDtype = Annotated[Dtype, typer.Option("--dtype", help="Weights' dtype (hf backend): auto = bfloat16 on CUDA, float32 on CPU.")]
 
 # Sizes and counts.
 BatchSize = Annotated[int, typer.Option("--batch-size", min=1, help="Items per model call.")]

@@ -43,7 +43,7 @@ class CaptionConfig:
     prompt: str = ""  # BLIP conditional prefix, e.g. "a photo of"
     max_new_tokens: int = 30
     batch_size: int = 16
-    device: str = "cpu"
+    device: str = "auto"
     size: tuple[int, int] = (640, 480)  # skybox renders (width, height): the simulator's camera
     quiet: bool = False
     overwrite: bool = False  # start the output again instead of resuming
@@ -147,15 +147,18 @@ def episode_scans(data_dir: Path, dataset: str, splits: tuple[str, ...]) -> set[
 
 
 class BlipCaptioner:
-    def __init__(self, path: str | Path, device: str = "cpu"):
+    def __init__(self, path: str | Path, device: str = "auto"):
         import torch
         from transformers import AutoTokenizer, BlipForConditionalGeneration, BlipImageProcessorPil
 
-        path = Path(path)
+        from ..models.hub import resolve_model
+        from ..models.placement import pick_device
+
+        path = resolve_model(path, "--model")
         if not (path / "config.json").exists():
             raise NavcotError(f"{path}: not a transformers BLIP folder (no config.json)")
-        self.torch, self.device = torch, device
-        self.model = BlipForConditionalGeneration.from_pretrained(path).to(device).eval()
+        self.torch, self.device = torch, pick_device(device)
+        self.model = BlipForConditionalGeneration.from_pretrained(path, device_map={"": self.device}).eval()
         self.images = BlipImageProcessorPil.from_pretrained(path)
         self.tok = AutoTokenizer.from_pretrained(path)
 

@@ -46,7 +46,7 @@ class LabelConfig:
     images: str | None = None  # image mode: folder of views or of skybox scans
     image_layout: str = "views"  # views | skybox
     batch_size: int = 64
-    device: str = "cpu"
+    device: str = "auto"
     chunk: int = 512  # episodes per embedding round
     limit: int | None = None
     quiet: bool = False

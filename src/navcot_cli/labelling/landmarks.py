@@ -93,7 +93,7 @@ class LandmarkConfig:
     model_path: str | None = None  # hf
     base_url: str | None = None  # openai
     served_model: str | None = None  # openai: the model name the server knows (None: gpt-3.5-turbo)
-    device: str = "cpu"
+    device: str = "auto"
     batch_size: int = 8
     max_new_tokens: int = 64
     limit: int | None = None  # first N episodes only
@@ -217,8 +217,13 @@ def parse_landmarks(text: str) -> list[str]:
 def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
     """The registry arguments of cfg's backend and its cache name (checked, nothing loaded)."""
     if cfg.backend == "hf":
-        kw = dict(model_path=cfg.model_path, device=cfg.device, batch_size=cfg.batch_size)
-        return kw, f"hf:{Path(cfg.model_path).resolve()}"
+        from ..models.hub import model_label, resolve_model
+        from ..models.placement import pick_device, pick_dtype
+
+        path = resolve_model(cfg.model_path, "--model")  # a folder or a cached hub id
+        device = pick_device(cfg.device)
+        kw = dict(model_path=path, device=device, dtype=pick_dtype("auto", device), batch_size=cfg.batch_size)
+        return kw, f"hf:{model_label(path)}"
     if cfg.backend == "openai":
         served = cfg.served_model or "gpt-3.5-turbo"
         kw = dict(base_url=cfg.base_url, model=served, chat=True)

@@ -1,15 +1,30 @@
 """A local transformers causal LM (optionally with a peft adapter or a `navcot finetune` run).
 
+`model_path` / `adapter` are folders or hub ids (`models.hub.resolve_model`); `device="auto"` and
+`dtype="auto"` pick CUDA + bf16 where there is a GPU, CPU + fp32 otherwise, and the weights load
+straight onto that device in that dtype.
+
 Batched greedy decoding with our own loop (`prefix_cache.generate_greedy`): prompts reuse the
 key/value states of earlier prompts' shared prefixes, each row stops at its own end (a stop
 string, eos, or with `letters` its `Action: X`) and leaves the batch, and with `letters` the
 token after "Action:" is constrained to the offered letters (a logits mask); each step checks up
 to `lookahead` prompt-lookup draft tokens at once. `prefix_cache_mb=0` turns the reuse off and
 `lookahead=0` the drafts; the outputs are the same either way up to floating-point rounding.
+
+The loop serves a model only where it is proven equal to plain forwards: at load, a feature test
+(`prefix_cache.loop_unsupported`) runs it against uncached forwards on this model with this
+transformers; a sliding window counts as full attention for a call whose sequences all fit inside
+it. Anything else -- hybrid layers, a window the sequences outgrow, internals the loop does not know
+-- decodes with transformers' `generate` under the same letter constraint and per-row stop
+(`hf_generate`): same answers, slower, said once on stderr.
+
+Rows per decoding call come from a memory budget (key/value bytes per token from the config x tokens
+in flight, against the device's free memory); an out-of-memory error halves the rows and goes on.
 """
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 from typing import Sequence
 
@@ -17,53 +32,93 @@ from ..errors import NavcotError
 from ..fingerprint import backend_settings
 from .base import ACTION_DONE, ACTION_OPEN, LETTER_TOKEN, Generation, finish_text
 
+_SAID: set[str] = set()
+
+
+def say_once(msg: str) -> None:
+    if msg not in _SAID:
+        _SAID.add(msg)
+        print(f"navcot: {msg}", file=sys.stderr)
+
 
 class TransformersBackend:
-    def __init__(self, model_path: str | Path, adapter: str | Path | None = None, dtype: str = "float32",
-                 device: str = "cpu", threads: int | None = None, batch_size: int | None = None,
-                 prefix_cache_mb: float = 1024, block: int = 16, lookahead: int = 8):
-        # what decides the answers, for resume fingerprints: every argument (model and adapter by content
-        # hash) but those in fingerprint.NOT_DECIDING; first, while locals() holds only the arguments
-        self.settings = backend_settings("hf", {k: v for k, v in locals().items() if k != "self"})
+    def __init__(self, model_path: str | Path, adapter: str | Path | None = None, dtype: str = "auto",
+                 device: str = "auto", threads: int | None = None, batch_size: int | None = None,
+                 prefix_cache_mb: float = 1024, block: int = 16, lookahead: int = 8, memory_fraction: float = 0.85):
         import torch
-        from transformers import AutoModelForCausalLM, AutoTokenizer
 
-        from .prefix_cache import BlockStore, NgramPool
+        from .hub import model_label, resolve_model
+        from .placement import kv_bytes_per_token, pick_device, pick_dtype, text_config
+        from .prefix_cache import BlockStore, NgramPool, loop_unsupported
 
-        model_path = Path(model_path)
-        if not (model_path / "config.json").exists():
+        self.device = pick_device(device)
+        self.dtype = pick_dtype(dtype, self.device)
+        model_dir = resolve_model(model_path, "--model")
+        adapter_dir = resolve_model(adapter, "--adapter") if adapter else None
+        # what decides the answers, for resume fingerprints: model and adapter by content hash, the device
+        # and dtype as resolved (as LazyBackend reports them before loading); fingerprint.NOT_DECIDING dropped
+        self.settings = backend_settings("hf", dict(model_path=model_dir, adapter=adapter_dir, dtype=self.dtype,
+                                                    device=self.device, threads=threads, batch_size=batch_size,
+                                                    prefix_cache_mb=prefix_cache_mb, block=block, lookahead=lookahead,
+                                                    memory_fraction=memory_fraction))
+        if not (model_dir / "config.json").exists():
             raise NavcotError(f"{model_path}: not a transformers model folder (no config.json)")
         if threads:
             torch.set_num_threads(threads)
-        if adapter and _is_navcot_run(Path(adapter)):  # `navcot finetune` output: its own loader
-            from .peft_methods import load_trained
-
-            model, self.tok = load_trained(adapter, base_model=str(model_path), dtype=getattr(torch, dtype))
-        else:
-            tok_dir = adapter if adapter and any(Path(adapter).glob("tokenizer*")) else model_path
-            self.tok = AutoTokenizer.from_pretrained(tok_dir)
-            model = AutoModelForCausalLM.from_pretrained(model_path, dtype=getattr(torch, dtype))
-            if adapter:
-                model = _load_adapter(model, Path(adapter))
-        cfg = model.config.get_text_config(decoder=True) if hasattr(model.config, "get_text_config") else model.config
-        kinds = set(getattr(cfg, "layer_types", None) or
-                    ["sliding_attention" if getattr(cfg, "sliding_window", None) else "full_attention"])
-        if kinds != {"full_attention"} or getattr(cfg, "is_encoder_decoder", False):
-            # our decoding loop keeps one full key/value buffer per layer (prefix_cache.generate_greedy)
-            raise NavcotError(f"{model_path}: {cfg.model_type} has {', '.join(sorted(kinds))} layers; the local backend "
-                              "decodes decoder-only models with full attention in every layer (Llama, Qwen2, ...): "
-                              "serve this one with vLLM and use --backend openai")
+        model, self.tok = load_causal_lm(model_dir, adapter_dir, getattr(torch, self.dtype), self.device)
         if self.tok.pad_token_id is None:  # Llama tokenizers ship without one
             self.tok.pad_token = self.tok.eos_token or self.tok.unk_token
-        self.model = model.to(device).eval()
-        self.name = f"hf:{model_path.resolve()}" + (f"+{Path(adapter).resolve()}" if adapter else "")
-        self.batch_size = batch_size
+        self.model = model.eval()
+        self.name = f"hf:{model_label(model_dir)}" + (f"+{model_label(adapter_dir)}" if adapter_dir else "")
+        self.batch_size = batch_size  # a cap on rows per decoding call (None: from the memory budget)
+        self.memory_fraction = memory_fraction
         self.lookahead = lookahead  # prompt-lookup draft tokens checked per decoding step (0: one token a step)
-        self.max_len = getattr(self.model.config, "max_position_embeddings", 4096)
+        cfg = text_config(self.model.config)
+        self.max_len = getattr(cfg, "max_position_embeddings", None) or getattr(cfg, "n_positions", None) or 4096
+        self.kv_per_token = kv_bytes_per_token(cfg, self.dtype)
+        self.window = _window(cfg)  # the shortest sliding window (None: every layer attends to everything)
+        self.why_slow = loop_unsupported(self.model)  # None: our loop is proven on this model
+        if self.why_slow:
+            say_once(f"{model_path}: decoding with transformers' generate ({self.why_slow}): same answers, slower")
         self.truncated = 0  # prompts cut from the left to fit the context
         self.store = BlockStore(block, prefix_cache_mb) if prefix_cache_mb > 0 else None
         self.pool = NgramPool()  # earlier answers, for draft tokens
         self._letter_ids = _letter_token_table(self.tok)
+        self._cfg = cfg
+
+    # ------------------------------------------------------------ how each call decodes
+    def decoding(self, longest: int, max_new_tokens: int) -> str:
+        """"loop" (ours) or "generate" for sequences of up to `longest` prompt tokens."""
+        if self.why_slow:
+            return "generate"
+        if self.window is not None:
+            # the loop's buffer also holds rejected drafts: the window must cover every column
+            need = longest + max_new_tokens * (1 + self.lookahead)
+            if need > self.window:
+                say_once(f"sliding window {self.window} < {need} cache columns: those calls decode with "
+                         "transformers' generate (same answers, slower)")
+                return "generate"
+        return "loop"
+
+    def rows_per_call(self, longest: int, max_new_tokens: int) -> int:
+        """Rows whose key/value cache (plus prefill activations and draft logits) fits the budget."""
+        from .placement import free_memory_bytes, rows_for_budget
+
+        budget = self.memory_fraction * free_memory_bytes(self.device)
+        if self.store is not None:
+            budget -= max(0, self.store.capacity - self.store.bytes)  # what the prefix store may still take
+        c, b = self._cfg, 2 if self.dtype != "float32" else 4
+        hidden = getattr(c, "hidden_size", 0) or 0
+        inter = getattr(c, "intermediate_size", None) or 4 * hidden
+        vocab = getattr(c, "vocab_size", 0) or 0
+        tokens = longest + max_new_tokens * (1 + self.lookahead)
+        per_row_extra = longest * (4 * hidden + 2 * inter) * b + (1 + self.lookahead) * vocab * 4
+        rows = rows_for_budget(budget, self.kv_per_token + per_row_extra // max(1, tokens), tokens)
+        return min(rows, self.batch_size) if self.batch_size else rows
+
+    def suggested_batch(self, prompt_tokens: int = 1024, max_new_tokens: int = 64) -> int:
+        """Episodes in flight for `navcot rollout` when no --batch-size is given."""
+        return self.rows_per_call(prompt_tokens, max_new_tokens)
 
     def _encode(self, texts: Sequence[str], room: int) -> list[list[int]]:
         ids = self.tok(list(texts))["input_ids"] if texts else []  # one batched call: the Rust tokenizer in parallel
@@ -74,33 +129,104 @@ class TransformersBackend:
                 self.truncated += 1
         return ids
 
-    def _chunks(self, n: int):
-        step = self.batch_size or n or 1
-        return [range(s, min(s + step, n)) for s in range(0, n, step)]
+    def _decode_rows(self, ids: list[list[int]], max_new_tokens: int, control):
+        """All rows, in calls of at most rows_per_call; on out-of-memory the calls get half as wide."""
+        import torch
+
+        from .hf_generate import generate_with_transformers
+        from .prefix_cache import GreedyResult, generate_greedy
+
+        oom = getattr(torch, "OutOfMemoryError", torch.cuda.OutOfMemoryError)
+        longest = max((len(x) for x in ids), default=1)
+        how = self.decoding(longest, max_new_tokens)
+        step = max(1, min(len(ids), self.rows_per_call(longest, max_new_tokens)))
+        tokens, forced, logits, i = [], set(), [], 0
+        while i < len(ids):
+            rows = list(range(i, min(i + step, len(ids))))
+            sub = _SubControl(control, rows[0]) if control is not None else None
+            try:
+                if how == "loop":
+                    res = generate_greedy(self.model, [ids[r] for r in rows], max_new_tokens, self.store, sub,
+                                          self.tok.eos_token_id, self.tok.pad_token_id,
+                                          self.lookahead if max_new_tokens else 0, self.pool if max_new_tokens else None)
+                else:
+                    res = generate_with_transformers(self.model, [ids[r] for r in rows], max_new_tokens, sub,
+                                                     self.tok.eos_token_id, self.tok.pad_token_id)
+            except oom:
+                if step == 1:
+                    raise NavcotError("out of memory decoding a single prompt: use a smaller --dtype, a shorter "
+                                      "--max-new-tokens or a bigger device") from None
+                step = max(1, step // 2)
+                self.batch_size = step  # remembered: later calls start there
+                if torch.cuda.is_available():
+                    torch.cuda.empty_cache()
+                say_once(f"out of memory: decoding at most {step} rows at once from now on")
+                continue
+            tokens += res.tokens
+            forced |= {rows[0] + r for r in res.forced}
+            if res.last_logits is not None:
+                logits.append(res.last_logits)
+            i += len(rows)
+        return GreedyResult(tokens, torch.cat(logits) if logits else None, forced)
 
     def generate(self, prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]:
-        from .prefix_cache import generate_greedy
-
+        control = _Control(self.tok, prompts, letters, stop, self._letter_ids)
+        res = self._decode_rows(self._encode(prompts, max_new_tokens), max_new_tokens, control)
         out: list[Generation] = []
-        for chunk in self._chunks(len(prompts)):
-            ps = [prompts[i] for i in chunk]
-            ls = [letters[i] for i in chunk] if letters is not None else None
-            control = _Control(self.tok, ps, ls, stop, self._letter_ids)
-            res = generate_greedy(self.model, self._encode(ps, max_new_tokens), max_new_tokens, self.store, control,
-                                  self.tok.eos_token_id, self.tok.pad_token_id, self.lookahead, self.pool)
-            for r, ids in enumerate(res.tokens):
-                if self.tok.eos_token_id in ids:
-                    ids = ids[: ids.index(self.tok.eos_token_id)]
-                text = self.tok.decode(ids, skip_special_tokens=True)
-                out.append(Generation(finish_text(text, stop, ls), constrained=r in res.forced))
+        for r, ids in enumerate(res.tokens):
+            if self.tok.eos_token_id in ids:
+                ids = ids[: ids.index(self.tok.eos_token_id)]
+            text = self.tok.decode(ids, skip_special_tokens=True)
+            out.append(Generation(finish_text(text, stop, letters[r] if letters is not None else None),
+                                  constrained=r in res.forced))
         return out
 
     def pick_letter(self, prefixes, letters) -> list[str | None]:
-        from .prefix_cache import generate_greedy
-
-        res = generate_greedy(self.model, self._encode(prefixes, 1), 0, self.store, None, self.tok.eos_token_id,
-                              self.tok.pad_token_id)
+        res = self._decode_rows(self._encode(prefixes, 1), 0, None)
         return [_best_letter(res.last_logits[i], ls, self._letter_ids) for i, ls in enumerate(letters)]
+
+
+class _SubControl:
+    """A control's view of rows offset.. (the decoding functions number their rows from 0)."""
+
+    def __init__(self, control, offset: int):
+        self.control, self.offset = control, offset
+
+    def allowed(self, row, gen):
+        return self.control.allowed(row + self.offset, gen)
+
+    def finished(self, row, gen):
+        return self.control.finished(row + self.offset, gen)
+
+
+def _window(cfg) -> int | None:
+    kinds = getattr(cfg, "layer_types", None)
+    window = getattr(cfg, "sliding_window", None)
+    if kinds is not None:
+        return window if "sliding_attention" in kinds else None
+    if window and getattr(cfg, "use_sliding_window", True) is not False:
+        return window
+    return None
+
+
+def load_causal_lm(model_dir: Path, adapter_dir: Path | None, dtype, device: str):
+    """(model, tokenizer) with the weights loaded straight onto `device` in `dtype`."""
+    from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    if adapter_dir and _is_navcot_run(adapter_dir):  # `navcot finetune` output: its own loader
+        from .peft_methods import load_trained
+
+        return load_trained(adapter_dir, base_model=str(model_dir), dtype=dtype, device=device)
+    tok_dir = adapter_dir if adapter_dir and any(adapter_dir.glob("tokenizer*")) else model_dir
+    try:
+        tok = AutoTokenizer.from_pretrained(tok_dir)
+        model = AutoModelForCausalLM.from_pretrained(model_dir, dtype=dtype, device_map={"": device})
+    except (OSError, ValueError, KeyError) as e:  # unknown architecture, missing weights, ...
+        raise NavcotError(f"{model_dir}: transformers cannot load it as a causal LM "
+                          f"({str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__})") from None
+    if adapter_dir:
+        model = _load_adapter(model, adapter_dir, device)
+    return model, tok
 
 
 def _letter_token_table(tok) -> dict[str, list[int]]:
@@ -163,7 +289,7 @@ def _is_navcot_run(path: Path) -> bool:
     return any((d / METHOD_FILE).exists() for d in (path, path / "adapter", path / "model"))
 
 
-def _load_adapter(model, adapter: Path):
+def _load_adapter(model, adapter: Path, device: str):
     if (adapter / "adapter_config.json").exists():
         from peft import PeftModel
 
@@ -175,5 +301,5 @@ def _load_adapter(model, adapter: Path):
     if (adapter / "config.json").exists():  # a full finetuned model saved in the adapter's place
         from transformers import AutoModelForCausalLM
 
-        return AutoModelForCausalLM.from_pretrained(adapter, dtype=model.dtype)
+        return AutoModelForCausalLM.from_pretrained(adapter, dtype=model.dtype, device_map={"": device})
     raise NavcotError(f"{adapter}: not an adapter folder (no adapter_config.json or config.json)")

@@ -3,15 +3,15 @@
 - bias: LLaMA-Adapter V2 / LLaMA2-Accessory `llama_peft` "normBias" tuning, the paper's LLaMA-2
   setting: every linear layer of every decoder block (q, k, v, o, gate, up, down) gets a trainable
   bias, and the RMSNorm weights (two per block and the final one) are unfrozen; everything else is
-  frozen. Llama's linear layers have *no* bias, so we add zero-initialised ones (the model's output
+  frozen. Other families the same way: every Linear / Conv1D but the output head, every norm. Llama's linear layers have *no* bias, so we add zero-initialised ones (the model's output
   is unchanged at step 0). peft 0.22 has no such method: its `bias="all"|"lora_only"` option only
   unfreezes biases that already exist (none in Llama) and comes attached to LoRA weights. On the
   LLaMA-2-7B architecture this is 32 x (4x4096 + 2x11008 + 4096 + 2x4096) + 4096 = 1,626,112
   trainable parameters, the paper's "1.6 M".
 - adapter: LLaMA-Adapter, peft's `AdaptionPromptConfig` (learnable prompts with zero-init gates in
-  the top `adapter_layers` layers). Paper sizes adapter_len 10, adapter_layers 30 -> on LLaMA-7B
+  the top `adapter_layers` layers); only the model types peft implements it for (`adapter_families`). Paper sizes adapter_len 10, adapter_layers 30 -> on LLaMA-7B
   30 x (10 x 4096 + 1) = 1,228,830 trainable, the paper's "1.2 M".
-- lora: peft LoRA on the attention projections.
+- lora: peft LoRA on the attention projections (`lora_targets`: found among the model's own linears).
 - full: every parameter (only sensible for the small embedded backbones).
 
 Saved layout inside a run folder: `adapter/` (bias: `bias_tuning.safetensors`; adapter/lora:
@@ -29,7 +29,6 @@ from pathlib import Path
 from ..errors import NavcotError
 
 METHODS = ("bias", "adapter", "lora", "full")
-BIAS_TARGETS = ("q_proj", "k_proj", "v_proj", "o_proj", "gate_proj", "up_proj", "down_proj")
 METHOD_FILE = "navcot_method.json"
 
 
@@ -43,29 +42,83 @@ class MethodConfig:
     lora_dropout: float = 0.05
 
 
+# ---------------------------------------------------------------- which layers
+
+def _linear_types():
+    import torch
+    from transformers.pytorch_utils import Conv1D  # GPT-2's transposed linear
+
+    return (torch.nn.Linear, Conv1D)
+
+
+def _is_norm(mod) -> bool:
+    return "norm" in type(mod).__name__.lower()  # RMSNorm, LayerNorm, Gemma2RMSNorm, ...
+
+
+def block_linears(model) -> list[tuple[str, object]]:
+    """The model's own linear layers inside the transformer (every Linear / Conv1D but the output head)."""
+    head = model.get_output_embeddings() if hasattr(model, "get_output_embeddings") else None
+    types = _linear_types()
+    return [(n, m) for n, m in model.named_modules() if isinstance(m, types) and m is not head]
+
+
+def lora_targets(model) -> list[str]:
+    """LoRA's target module names: the usual attention projections where the model has them, else its
+    own attention linears (GPT-2 c_attn/c_proj, GPT-NeoX query_key_value/dense, Phi-3 qkv_proj/o_proj),
+    else every block linear."""
+    names = {n.rsplit(".", 1)[-1] for n, _ in block_linears(model)}
+    usual = [t for t in ("q_proj", "k_proj", "v_proj", "o_proj") if t in names]
+    if len(usual) == 4:
+        return usual
+    attn = sorted({n.rsplit(".", 1)[-1] for n, _ in block_linears(model)
+                   if any(k in n.lower() for k in ("attn", "attention"))})
+    return attn or sorted(names)
+
+
+def adapter_families() -> tuple[str, ...]:
+    """The model types peft's adaption prompt (LLaMA-Adapter) supports."""
+    from peft.tuners.adaption_prompt.config import TRANSFORMERS_MODEL_CONFIG
+
+    return tuple(sorted(TRANSFORMERS_MODEL_CONFIG))
+
+
+def check_method(method: str, model_type: str, source: str = "--model") -> None:
+    """One line for a method this model family cannot take (call it before tokenizing any data)."""
+    if method not in METHODS:
+        raise NavcotError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
+    if method == "adapter" and model_type not in adapter_families():
+        raise NavcotError(f"{source}: --method adapter (peft's adaption prompt) supports the model types "
+                          f"{', '.join(adapter_families())}, not {model_type}; use --method bias, lora or full")
+
+
 # ---------------------------------------------------------------- bias tuning
 
 def add_biases(model) -> int:
-    """Give every decoder linear layer a zero bias (in place); return how many were added."""
+    """Give every block linear layer without one a zero bias (in place); return how many were added."""
     import torch
 
     n = 0
-    for name, mod in model.named_modules():
-        if isinstance(mod, torch.nn.Linear) and name.rsplit(".", 1)[-1] in BIAS_TARGETS and mod.bias is None:
+    for _, mod in block_linears(model):
+        if mod.bias is None:
             w = mod.weight
-            mod.bias = torch.nn.Parameter(torch.zeros(mod.out_features, device=w.device, dtype=w.dtype))
+            out = w.shape[1] if type(mod).__name__ == "Conv1D" else w.shape[0]  # Conv1D stores (in, out)
+            mod.bias = torch.nn.Parameter(torch.zeros(out, device=w.device, dtype=w.dtype))
             n += 1
     return n
 
 
-def _is_bias_trainable(name: str) -> bool:
-    return name.endswith(".bias") or ("norm" in name and name.endswith(".weight"))
-
-
 def apply_bias_tuning(model):
+    """Trainable: every block linear's bias (zero-initialised where it had none) and every norm's
+    parameters; on Llama exactly LLaMA-Adapter V2's normBias set."""
     add_biases(model)
-    for name, p in model.named_parameters():
-        p.requires_grad_(_is_bias_trainable(name))
+    for p in model.parameters():
+        p.requires_grad_(False)
+    for _, mod in block_linears(model):
+        mod.bias.requires_grad_(True)
+    for mod in model.modules():
+        if _is_norm(mod):
+            for p in mod.parameters(recurse=False):
+                p.requires_grad_(True)
     return model
 
 
@@ -73,8 +126,7 @@ def apply_bias_tuning(model):
 
 def apply_method(model, cfg: MethodConfig):
     """Return the model prepared for training with `cfg.method` (trainable flags set)."""
-    if cfg.method not in METHODS:
-        raise NavcotError(f"--method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    check_method(cfg.method, getattr(model.config, "model_type", "?"))
     if cfg.method == "full":
         for p in model.parameters():
             p.requires_grad_(True)
@@ -88,7 +140,8 @@ def apply_method(model, cfg: MethodConfig):
         pcfg = AdaptionPromptConfig(task_type="CAUSAL_LM", adapter_len=cfg.adapter_len, adapter_layers=layers)
     else:
         pcfg = LoraConfig(task_type="CAUSAL_LM", r=cfg.lora_r, lora_alpha=cfg.lora_alpha,
-                          lora_dropout=cfg.lora_dropout, target_modules=["q_proj", "k_proj", "v_proj", "o_proj"])
+                          lora_dropout=cfg.lora_dropout, target_modules=lora_targets(model),
+                          fan_in_fan_out=any(type(m).__name__ == "Conv1D" for _, m in block_linears(model)))
     return get_peft_model(model, pcfg)
 
 
@@ -171,23 +224,24 @@ def load_trained_into(model, trained_dir: Path, cfg: MethodConfig) -> None:
     load_trainable_state(model, state, str(trained_dir))
 
 
-def load_trained(path, base_model: str | None = None, dtype=None):
+def load_trained(path, base_model: str | None = None, dtype=None, device: str = "cpu"):
     """(model, tokenizer) ready for generation from a `navcot finetune` output folder."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
+
+    from .hub import resolve_model
 
     tdir = find_trained_dir(Path(path))
     saved = read_method(tdir)
     cfg = MethodConfig(**{k: v for k, v in saved.items() if k in MethodConfig.__dataclass_fields__})
     run_dir = tdir.parent
-    tok_dir = run_dir / "tokenizer" if (run_dir / "tokenizer").exists() else (base_model or saved["base_model"])
+    base = None if cfg.method == "full" else resolve_model(base_model or saved["base_model"],
+                                                           f"{tdir / METHOD_FILE}: base model")
+    tok_dir = run_dir / "tokenizer" if (run_dir / "tokenizer").exists() else base
     tokenizer = AutoTokenizer.from_pretrained(tok_dir)
     if cfg.method == "full":
-        model = AutoModelForCausalLM.from_pretrained(tdir, dtype=dtype)
+        model = AutoModelForCausalLM.from_pretrained(tdir, dtype=dtype, device_map={"": device})
     else:
-        base = base_model or saved["base_model"]
-        if not Path(base).exists():
-            raise NavcotError(f"{tdir / METHOD_FILE}: base model '{base}' not found (pass base_model=...)")
-        model = apply_method(AutoModelForCausalLM.from_pretrained(base, dtype=dtype), cfg)
+        model = apply_method(AutoModelForCausalLM.from_pretrained(base, dtype=dtype, device_map={"": device}), cfg)
         load_trained_into(model, tdir, cfg)
     model.eval()
     return model, tokenizer

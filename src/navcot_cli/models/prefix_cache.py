@@ -120,7 +120,8 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
     import torch
     from transformers import DynamicCache
 
-    dev, cfg = model.device, model.config
+    dev, cfg = model.device, model.config.get_text_config(decoder=True)
+    kw = cache_kwarg(model)  # `cache` (transformers >= 5.2x) or `past_key_values`
     n = len(prompts)
     B = store.block if store is not None else 1
     # 1. reuse: the longest stored run of blocks, leaving at least one token to prefill
@@ -163,10 +164,10 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
                 pos[r, wn - (len(ids) - c) :] = torch.arange(c, len(ids))
                 mask[a + r, W - len(ids) : W] = 1
                 hit, miss = hit + c, miss + len(ids) - c
-            cache = DynamicCache(config=cfg)
+            cache = DynamicCache(config=model.config)
             cache.layers = [_BufferLayer(k[a:b], v[a:b], W - wn) for k, v in kv]  # views: writes land in kv
             out = model(input_ids=input_ids.to(dev), attention_mask=mask[a:b, :W], position_ids=pos.to(dev),
-                        cache=cache, use_cache=True, logits_to_keep=1)
+                        **{kw: cache}, use_cache=True, logits_to_keep=1)
             last_logits[g] = out.logits[:, -1, :]
         if store is not None:
             store.hit_tokens, store.miss_tokens = store.hit_tokens + hit, store.miss_tokens + miss
@@ -178,7 +179,7 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
             return GreedyResult([[] for _ in range(n)], logits[back.to(dev)].float())
 
         # 3. decode the whole batch together; finished rows leave it
-        cache = DynamicCache(config=cfg)
+        cache = DynamicCache(config=model.config)
         cache.layers = [_BufferLayer(k, v, W) for k, v in kv]
         gen: list[list[int]] = [[] for _ in range(n)]
         forced: set[int] = set()
@@ -237,7 +238,7 @@ def generate_greedy(model, prompts: Sequence[Sequence[int]], max_new_tokens: int
                     tok[b, : 1 + len(d)] = torch.tensor([gen[i][-1], *d])
                     mask[b, width : width + 1 + len(d)] = 1
             pos = nxt_pos.unsqueeze(1) + torch.arange(q, device=dev)
-            out = model(input_ids=tok.to(dev), attention_mask=mask[:, : width + q], position_ids=pos, cache=cache,
+            out = model(input_ids=tok.to(dev), attention_mask=mask[:, : width + q], position_ids=pos, **{kw: cache},
                         use_cache=True, logits_to_keep=q)
             verify = out.logits  # (rows, q, V): position j predicts the token after the row's j-th input
             pending = [None] * len(rows)
@@ -316,6 +317,66 @@ class _PromptLookup:
             if e is not None:
                 return ctx[e : e + k]
         return []
+
+
+def cache_kwarg(model) -> str | None:
+    """The name under which the model's forward takes a Cache (transformers renamed it), or None."""
+    import inspect
+
+    base = model.get_base_model() if hasattr(model, "get_base_model") else model  # a peft wrapper: (*args, **kw)
+    names = inspect.signature(type(base).forward).parameters  # the class's: an instance may wrap it
+    return next((k for k in ("cache", "past_key_values") if k in names), None)
+
+
+def loop_unsupported(model) -> str | None:
+    """Why `generate_greedy` cannot serve this model (None: it can): the loop's dependence on
+    transformers' internals, checked on the loaded model instead of assumed. Two padded rows go
+    through the loop (prefill, then decoding in our preallocated cache) and must give the logits and
+    tokens of plain uncached forwards, token by token (teacher-forced on the loop's own picks, so a
+    floating-point near-tie in bf16 is not a failure)."""
+    import torch
+
+    cfg = model.config.get_text_config(decoder=True)
+    if getattr(model.config, "is_encoder_decoder", False):
+        return "an encoder-decoder model"
+    kinds = set(getattr(cfg, "layer_types", None) or ["full_attention"]) - {"full_attention", "sliding_attention"}
+    if kinds:
+        return f"{', '.join(sorted(kinds))} layers"
+    if cache_kwarg(model) is None:
+        return "its forward takes no `cache` / `past_key_values`"
+    try:
+        from transformers import DynamicCache  # noqa: F401
+        from transformers.cache_utils import DynamicLayer
+
+        for attr in ("update", "get_seq_length", "get_mask_sizes"):
+            if not hasattr(DynamicLayer, attr):
+                return f"transformers' DynamicLayer has no {attr}"
+    except ImportError as e:
+        return f"transformers lacks {e.name}"
+    vocab = getattr(cfg, "vocab_size", 0) or 2
+    g = torch.Generator().manual_seed(0)
+    prompts = [torch.randint(0, vocab, (n,), generator=g).tolist() for n in (5, 9)]
+    steps = 3
+    try:
+        with torch.inference_mode():
+            first = generate_greedy(model, prompts, 0, None, lookahead=0).last_logits
+            ours = generate_greedy(model, prompts, steps, None, lookahead=0).tokens
+            for r, p in enumerate(prompts):
+                seq = list(p)
+                for t in range(steps + 1):
+                    ref = model(input_ids=torch.tensor([seq], device=model.device)).logits[0, -1].float()
+                    tol = (1e-3 if model.dtype == torch.float32 else 3e-2) * float(ref.max() - ref.min()) + 1e-6
+                    if t == 0 and not torch.allclose(first[r], ref, atol=tol, rtol=0):
+                        return "its prompt logits differ from a plain forward's"
+                    if t == steps:
+                        break
+                    tok = ours[r][t]
+                    if float(ref.max() - ref[tok]) > tol:
+                        return f"decoding step {t + 1} differs from a plain forward's"
+                    seq.append(tok)
+    except Exception as e:  # noqa: BLE001 - any failure of the loop on this model means: use generate
+        return f"{type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''}"
+    return None
 
 
 def _buffer_layer_class():

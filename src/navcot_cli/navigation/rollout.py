@@ -56,7 +56,7 @@ class RolloutConfig:
     style: str = "navcot"  # direction wording
     history: str = "last"  # "last" (released code) or "full"
     released_start_bug: bool = False  # step 0 directions from heading 0, as the released code
-    batch_size: int = 64
+    batch_size: int | None = None  # episodes in flight (None: the backend's memory budget, else 64)
     max_new_tokens: int | None = None  # default per mode
     max_moves: int | None = None  # moves before a forced stop; default per dataset
     shard: tuple[int, int] = (0, 1)
@@ -71,7 +71,7 @@ class RolloutConfig:
         i, n = self.shard
         if not (n >= 1 and 0 <= i < n):
             raise NavcotError(f"--shard {i}/{n}: expected i/n with 0 <= i < n")
-        if self.batch_size < 1:
+        if self.batch_size is not None and self.batch_size < 1:
             raise NavcotError(f"--batch-size must be >= 1, got {self.batch_size}")
         if self.limit is not None and self.limit < 1:
             raise NavcotError(f"--limit must be >= 1, got {self.limit}")
@@ -348,8 +348,9 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
         ran, decisions, t0 = len(pending), 0, time.perf_counter()
         active: list[_Running] = []
         with progress(len(pending), "rollout", cfg.quiet) as advance:
+            batch = cfg.batch_size or _suggested_batch(backend, cfg)
             while pending or active:
-                while pending and len(active) < cfg.batch_size:  # finished episodes leave, new ones join
+                while pending and len(active) < batch:  # finished episodes leave, new ones join
                     active.append(builder.start(*pending.popleft()))
                 decisions += step_batch(builder, backend, active, cfg, similarity)
                 for r in [r for r in active if r.done]:
@@ -372,7 +373,14 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
                          truncated_prompts=getattr(backend, "truncated", 0), **stats)
 
 
-def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "float32", device: str = "cpu",
+def _suggested_batch(backend, cfg: RolloutConfig) -> int:
+    """Episodes in flight: what the backend's memory budget allows (hf), else 64."""
+    load = getattr(backend, "load", None)  # a LazyBackend: the budget needs the loaded model
+    suggest = getattr(load() if callable(load) else backend, "suggested_batch", None)
+    return suggest(max_new_tokens=cfg.max_new_tokens) if suggest else 64
+
+
+def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "auto", device: str = "auto",
                          threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
                          base_url: str | None = None,
                          served_model: str | None = None, api_key: str | None = None, concurrency: int = 8):
@@ -387,8 +395,15 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
             raise NavcotError(f"{'--base-url' if base_url else '--served-model'} needs --backend openai")
         if lookahead < 0 or prefix_cache_mb < 0:
             raise NavcotError(f"--lookahead ({lookahead}) and --prefix-cache-mb ({prefix_cache_mb}) must be >= 0")
-        return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=dtype, device=device, threads=threads,
-                           prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
+        from ..models.hub import resolve_model
+        from ..models.placement import pick_device, pick_dtype
+
+        # resolved here, so the fingerprint names the cached snapshot and the device/dtype actually used
+        model_path = resolve_model(model_path, "--model")
+        adapter = resolve_model(adapter, "--adapter") if adapter else None
+        device = pick_device(device)
+        return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=pick_dtype(dtype, device), device=device,
+                           threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":
         if not base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")

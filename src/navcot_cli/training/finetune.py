@@ -37,13 +37,15 @@ from pathlib import Path
 from ..errors import NavcotError
 from ..fingerprint import first_difference, make_card, normalise
 from ..jsonl import atomic_open
-from ..models.peft_methods import MethodConfig, apply_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
+from ..models.hub import resolve_model
+from ..models.peft_methods import MethodConfig, apply_method, check_method, find_trained_dir, load_trainable_state, load_trained_into, save_trained, trainable_state
+from ..models.placement import pick_device
 from .sft_data import collate, data_hash, encode_all, global_batch_indices, load_examples
 
 
 @dataclass(frozen=True)
 class FinetuneConfig:
-    model: str  # base model folder (HF format)
+    model: str  # base model: a folder (HF format) or a hub id (org/name[@revision])
     out: str
     train: str | None = None  # build-sft JSONL
     hf_dataset: str | None = None  # or a datasets folder / name
@@ -69,6 +71,7 @@ class FinetuneConfig:
     eval_limit: int | None = 500  # eval examples (None: all)
     gen_tokens: int = 64  # max new tokens when generating for accuracy
     precision: str = "auto"  # auto | no | bf16 | fp16
+    device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     gradient_checkpointing: bool | None = None  # None: on for CUDA
     quiet: bool = False
     command: str = ""
@@ -128,12 +131,33 @@ def _param_groups(model, wd):
     return [{"params": no_decay, "weight_decay": 0.0}, {"params": decay, "weight_decay": wd}]
 
 
+def read_model_type(model_dir: Path) -> str:
+    """The config's model_type, read without loading anything."""
+    import json
+
+    f = Path(model_dir) / "config.json"
+    if not f.exists():
+        raise NavcotError(f"{model_dir}: not a transformers model folder (no config.json)")
+    try:
+        return json.loads(f.read_text()).get("model_type", "?")
+    except ValueError as e:
+        raise NavcotError(f"{f}: not JSON ({e})") from None
+
+
 def _latest_checkpoint(out: Path) -> Path | None:
     ck = sorted((out / "checkpoints").glob("step-*/state.pt"), key=lambda p: int(p.parent.name[5:]))
     return ck[-1] if ck else None
 
 
-def _resume_key(cfg: FinetuneConfig, precision: str | None = None) -> dict:
+def _local(spec: str):
+    """A hub id's cached snapshot (so its content is what is fingerprinted), a folder as it is."""
+    try:
+        return resolve_model(spec)
+    except NavcotError:
+        return spec
+
+
+def _resume_key(cfg: FinetuneConfig, precision: str | None = None, device: str | None = None) -> dict:
     """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval): the
     training settings, and the base model, train data and --init-from run by content hash (a
     changed train file or a model replaced in the same folder is another run)."""
@@ -141,14 +165,16 @@ def _resume_key(cfg: FinetuneConfig, precision: str | None = None) -> dict:
 
     keep = ("lr", "min_lr", "weight_decay", "warmup_frac", "grad_clip", "max_length", "global_batch", "epochs",
             "max_steps", "max_episodes", "seed", "hf_split", "precision")
-    d = {"stage": "finetune", "model": model_ref(cfg.model),
+    d = {"stage": "finetune", "model": model_ref(_local(cfg.model)),
          "train": content_hash(cfg.train) if cfg.train else None,
          "hf_dataset": model_ref(cfg.hf_dataset) if cfg.hf_dataset else None,
-         "init_from": model_ref(cfg.init_from) if cfg.init_from else None,
+         "init_from": model_ref(_local(cfg.init_from)) if cfg.init_from else None,
          "tasks": list(cfg.tasks) if cfg.tasks else None}
     d.update({k: getattr(cfg, k) for k in keep})
     if precision is not None:  # what --precision auto resolved to on this machine
         d["precision"] = precision
+    if device is not None:  # what --device auto resolved to
+        d["device"] = device
     return {**d, "method": asdict(cfg.method)}
 
 
@@ -213,16 +239,17 @@ def finetune(cfg: FinetuneConfig) -> dict:
 
         hf_logging.disable_progress_bar()
     out = Path(cfg.out)
-    if not Path(cfg.model).exists():
-        raise NavcotError(f"--model {cfg.model}: folder not found")
+    model_dir = resolve_model(cfg.model, "--model")
+    init_dir = resolve_model(cfg.init_from, "--init-from") if cfg.init_from else None
     if (out / "run_card.json").exists() and not cfg.resume:
         raise NavcotError(f"{out}: already holds a finished run (run_card.json); pick another --out")
     if cfg.global_batch < 1 or cfg.micro_batch < 1:
         raise NavcotError("--global-batch and --micro-batch must be >= 1")
+    check_method(cfg.method.method, read_model_type(model_dir), f"--model {cfg.model}")  # before any data is read
 
-    cuda = torch.cuda.is_available()
+    cuda = pick_device(cfg.device).startswith("cuda")
     precision = cfg.precision if cfg.precision != "auto" else ("bf16" if cuda and torch.cuda.is_bf16_supported() else "no")
-    acc = Accelerator(mixed_precision=precision)
+    acc = Accelerator(mixed_precision=precision, cpu=not cuda)
     world, rank = acc.num_processes, acc.process_index
     if cfg.global_batch % world:
         raise NavcotError(f"--global-batch {cfg.global_batch} is not divisible by {world} processes")
@@ -232,7 +259,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
     examples = load_examples(cfg.train, cfg.hf_dataset, cfg.hf_split, cfg.tasks)
     if cfg.max_episodes:
         examples = _select_episodes(examples, cfg.max_episodes, cfg.seed)
-    tok_src = Path(cfg.model)
+    tok_src = model_dir
     tokenizer = AutoTokenizer.from_pretrained(tok_src)
     if tokenizer.pad_token_id is None:  # real LLaMA tokenizers have none
         tokenizer.pad_token = tokenizer.unk_token or tokenizer.eos_token
@@ -243,17 +270,19 @@ def finetune(cfg: FinetuneConfig) -> dict:
     total = cfg.max_steps or max(1, int(round(cfg.epochs * per_epoch)))
 
     # --- model
-    base = cfg.model
-    if cfg.init_from and cfg.method.method == "full":
-        base = str(find_trained_dir(Path(cfg.init_from)))  # full: the previous model *is* the base
+    base = model_dir
+    if init_dir and cfg.method.method == "full":
+        base = find_trained_dir(init_dir)  # full: the previous model *is* the base
     half = precision == "bf16" and cfg.method.method != "full"
-    model = AutoModelForCausalLM.from_pretrained(base, dtype=torch.bfloat16 if half else torch.float32)
+    # straight onto this process's device in the training dtype: no fp32 copy of a 7B on the host
+    model = AutoModelForCausalLM.from_pretrained(base, dtype=torch.bfloat16 if half else torch.float32,
+                                                 device_map={"": acc.device})
     model = apply_method(model, cfg.method)
     for p in model.parameters():  # fp32 master copies of what AdamW updates
         if p.requires_grad and p.dtype != torch.float32:
             p.data = p.data.float()
-    if cfg.init_from and cfg.method.method != "full":
-        load_trained_into(model, find_trained_dir(Path(cfg.init_from)), cfg.method)
+    if init_dir and cfg.method.method != "full":
+        load_trained_into(model, find_trained_dir(init_dir), cfg.method)
     gc = cfg.gradient_checkpointing if cfg.gradient_checkpointing is not None else cuda
     if gc:
         model.gradient_checkpointing_enable(gradient_checkpointing_kwargs={"use_reentrant": False})
@@ -263,7 +292,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
     n_total = sum(p.numel() for p in model.parameters())
     optimizer = torch.optim.AdamW(_param_groups(model, cfg.weight_decay), lr=cfg.lr, betas=(0.9, 0.95))
 
-    start, history, key = 0, [], _resume_key(cfg, precision)
+    start, history, key = 0, [], _resume_key(cfg, precision, "cuda" if cuda else "cpu")
     if cfg.resume and (ck := _latest_checkpoint(out)) is not None:
         state = torch.load(ck, map_location="cpu", weights_only=False)
         diff = first_difference(state.get("key") or {}, normalise(key))
@@ -327,7 +356,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
         model.gradient_checkpointing_disable()
         model.config.use_cache = True
     out.mkdir(parents=True, exist_ok=True)
-    save_trained(model, out, cfg.method, base_model=str(Path(cfg.model).resolve()))
+    save_trained(model, out, cfg.method, base_model=cfg.model if not Path(cfg.model).exists() else str(model_dir.resolve()))
     tokenizer.save_pretrained(out / "tokenizer")
     _plot(history, out / "loss_curve.png", f"{cfg.method.method} on {Path(cfg.train or cfg.hf_dataset).name}")
     metrics = {"train_loss_last": history[-1]["loss"] if history else None,

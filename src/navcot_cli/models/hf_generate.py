@@ -1,0 +1,77 @@
+"""The slow, always-works decoding path: transformers' own `generate`, with our rules.
+
+For a model our loop (`prefix_cache.generate_greedy`) is not proven on -- a sliding window shorter
+than the sequence, hybrid layers, a transformers version whose internals the loop's feature test
+rejects -- the local backend decodes with `model.generate` instead: greedy, the whole batch left-padded,
+the same `DecodeControl` deciding per row which tokens may come next (a logits processor that masks
+all but the offered letters after "Action:") and when the row is done (a per-row stopping criterion).
+Same answers as the loop, without the prefix cache or the drafts; the backend says so once.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+from .prefix_cache import DecodeControl, GreedyResult
+
+
+def generate_with_transformers(model, prompts: Sequence[Sequence[int]], max_new_tokens: int,
+                               control: DecodeControl | None = None, eos_id: int | None = None,
+                               pad_id: int = 0) -> GreedyResult:
+    """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt."""
+    import torch
+    from transformers import GenerationConfig, LogitsProcessor, LogitsProcessorList, StoppingCriteria, \
+        StoppingCriteriaList
+
+    n, W = len(prompts), max(len(p) for p in prompts)
+    ids = torch.full((n, W), pad_id, dtype=torch.long)
+    mask = torch.zeros((n, W), dtype=torch.long)
+    for i, p in enumerate(prompts):  # left padding: generate appends on the right
+        ids[i, W - len(p):] = torch.tensor(list(p), dtype=torch.long)
+        mask[i, W - len(p):] = 1
+    dev = model.device
+    # a fresh config: the checkpoint's generation_config (sampling, penalties) must not change greedy decoding
+    gcfg = GenerationConfig(max_new_tokens=max(1, max_new_tokens), do_sample=False, num_beams=1,
+                            eos_token_id=eos_id, pad_token_id=pad_id)
+    if max_new_tokens == 0:
+        with torch.inference_mode():
+            out = model.generate(input_ids=ids.to(dev), attention_mask=mask.to(dev), generation_config=gcfg,
+                                 output_logits=True, return_dict_in_generate=True)
+        return GreedyResult([[] for _ in range(n)], out.logits[0].float())
+
+    done: list[list[int] | None] = [None] * n  # a row's tokens once it finished
+    forced: set[int] = set()
+
+    class Letters(LogitsProcessor):
+        def __call__(self, input_ids, scores):
+            for i in range(n):
+                allowed = control.allowed(i, input_ids[i, W:].tolist()) if done[i] is None else None
+                if allowed:
+                    if int(scores[i].argmax()) not in allowed:
+                        forced.add(i)
+                    keep = scores[i, allowed].clone()
+                    scores[i] = float("-inf")
+                    scores[i, allowed] = keep
+            return scores
+
+    class RowDone(StoppingCriteria):
+        def __call__(self, input_ids, scores, **kwargs):
+            for i in range(n):
+                if done[i] is None:
+                    gen = input_ids[i, W:].tolist()
+                    if gen and (gen[-1] == eos_id or control.finished(i, gen)):
+                        done[i] = gen
+            return torch.tensor([d is not None for d in done], device=input_ids.device)
+
+    extra = {}
+    if control is not None:
+        extra = dict(logits_processor=LogitsProcessorList([Letters()]), stopping_criteria=StoppingCriteriaList([RowDone()]))
+    with torch.inference_mode():
+        out = model.generate(input_ids=ids.to(dev), attention_mask=mask.to(dev), generation_config=gcfg, **extra)
+    tokens = []
+    for i in range(n):
+        gen = done[i] if done[i] is not None else out[i, W:].tolist()
+        if eos_id is not None and eos_id in gen:
+            gen = gen[: gen.index(eos_id) + 1]
+        tokens.append(gen[:max_new_tokens])
+    return GreedyResult(tokens, forced=forced)

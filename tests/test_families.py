@@ -38,7 +38,7 @@ FAMILIES = {
     "Mistral v0.3": ("mistral", dict(num_key_value_heads=2, sliding_window=None)),
     "Gemma-2": ("gemma2", dict(num_key_value_heads=2, head_dim=8, sliding_window=4096)),
     "Gemma-3": ("gemma3_text", dict(num_key_value_heads=2, head_dim=8, sliding_window=512)),
-    "Phi-3": ("phi3", {}),
+    "Phi-3": ("phi3", dict(sliding_window=2047)),
     "OLMo-2": ("olmo2", {}),
     "GPT-NeoX": ("gpt_neox", dict(rotary_pct=0.25)),
     "GPT-2": ("gpt2", dict(n_positions=256)),
@@ -199,7 +199,8 @@ def test_finetune_methods(family_dirs, family, tmp_path):
 def readme_family_table() -> dict[str, list[str]]:
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     rows = {}
-    for line in text.split("<!-- family-table -->")[1].splitlines():
+    table = text.split("<!-- family-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
+    for line in table.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 6 and cells[0] in FAMILIES:
             rows[cells[0]] = cells[1:]

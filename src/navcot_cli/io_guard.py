@@ -144,5 +144,7 @@ def check_model(model: PathLike, flag: str = "--model") -> None:
             raise NavcotError(f"{flag} {p}: is a file, expected a model folder")
         if not (p / "config.json").is_file() and not (p / "adapter_config.json").is_file():
             raise NavcotError(f"{flag} {p}: not a model folder (no config.json in it)")
-    elif not _HUB_ID.match(str(model)):
-        raise NavcotError(f"{flag} {model}: folder not found")
+    else:  # a hub id must be cached (offline) or fetchable: one line naming both tries otherwise
+        from .models.hub import resolve_model
+
+        resolve_model(str(model), flag)

@@ -138,6 +138,7 @@ def finetune_cmd(
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when present), cpu or cuda (several GPUs: accelerate launch).")] = "auto",
     grad_ckpt: Annotated[Optional[bool], typer.Option("--gradient-checkpointing/--no-gradient-checkpointing",
                                                       help="Default: on with CUDA.")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan from the model's config alone (meta device: a folder with only config.json is enough) and exit: model, model_type, method, device, weights_dtype, parameters_total, trainable, trainable_fraction, weights_bytes, gradient_bytes, optimizer_bytes, activation_bytes (estimate), total_bytes, global_batch, micro_batch, accumulation_steps, gradient_checkpointing, max_length.")] = False,
     seed: Seed = 0,
     quiet: Quiet = False,
     json_out: Json = False,
@@ -154,14 +155,29 @@ def finetune_cmd(
 
     Example: navcot finetune --model runs/small --train sft_train.jsonl --eval sft_val_unseen.jsonl
     --tasks cot --method bias --max-steps 200 --out runs/ft_cot
+
+    Plan a 7B job: navcot finetune --model meta-llama/Llama-2-7b-hf --method bias --dry-run --json
     """
     from ..io_guard import check_inputs, check_model, check_outputs
     from ..models.peft_methods import MethodConfig
     from ..training.finetune import FinetuneConfig, finetune
 
-    if train is None and hf_dataset is None:
-        from ..errors import NavcotError
+    mcfg = MethodConfig(method=method.value, adapter_len=adapter_len, adapter_layers=adapter_layers, lora_r=lora_r,
+                        lora_alpha=2 * lora_r)
+    if dry_run:
+        from ..models.plan import finetune_plan, table_rows
 
+        plan = finetune_plan(str(model), mcfg, device, precision.value, global_batch, micro_batch, max_length, grad_ckpt)
+        if json_out:
+            typer.echo(json.dumps(plan))
+        else:
+            print_fields(f"finetune --dry-run: {method.value} on {model}", table_rows(plan), header="plan")
+        return
+    from ..errors import NavcotError
+
+    if out is None:
+        raise NavcotError("--out is required (the run folder to write)")
+    if train is None and hf_dataset is None:
         raise NavcotError("finetune needs its data: --train FILE (from build-sft) or --hf-dataset FOLDER")
     check_model(model)
     check_inputs(files=[train, eval_file], folders=[init_from])
@@ -170,7 +186,7 @@ def finetune_cmd(
     cfg = FinetuneConfig(
         model=str(model), out=str(out), train=str(train) if train else None, hf_dataset=hf_dataset, hf_split=hf_split,
         eval=str(eval_file) if eval_file else None, tasks=_tasks(tasks),
-        method=MethodConfig(method=method.value, adapter_len=adapter_len, adapter_layers=adapter_layers, lora_r=lora_r, lora_alpha=2 * lora_r),
+        method=mcfg,
         lr=lr, min_lr=min_lr, weight_decay=weight_decay, warmup_frac=warmup_frac, grad_clip=grad_clip,
         max_length=max_length, global_batch=global_batch, micro_batch=micro_batch, epochs=epochs, max_steps=max_steps,
         max_episodes=max_episodes, seed=seed, save_every=save_every, resume=resume,

@@ -56,6 +56,8 @@ def rollout(
     prefix_cache_mb: Annotated[float, typer.Option("--prefix-cache-mb", min=0, help="hf backend: memory for reusing the key/value states of prompt prefixes seen before; 0 turns it off.")] = 1024,
     lookahead: Annotated[int, typer.Option("--lookahead", min=0, help="hf backend: draft tokens (prompt lookup) the model checks per decoding step; 0: one token a step. Same answers either way.")] = 8,
     sim_model: Annotated[Optional[str], typer.Option("--sim-model", help="llm-clip: sentence-embedding model folder or hub id (default: the installed MiniLM).")] = None,
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Print the plan from --model's config alone (meta device: a folder with only config.json is enough) and exit: model, model_type, device, dtype, parameters_total, weights_bytes, kv_bytes_per_token, tokens_per_row, kv_bytes_per_row, prefix_cache_bytes, memory_bytes, batch, kv_bytes_in_flight, decoding, prompt_tokens_assumed.")] = False,
+    memory_gb: Annotated[Optional[float], typer.Option("--memory-gb", help="--dry-run: plan for this much device memory (default: what the device has free; 80 for a GPU this machine lacks).")] = None,
     seed: Seed = 0,
     overwrite: Overwrite = False,
     json_out: Json = False,
@@ -73,7 +75,29 @@ def rollout(
     (parse failures are resolved by constraining or scoring the letters, and counted).
 
     Example: navcot rollout --split val_unseen --model runs/tiny --adapter runs/ft --out preds.json --reasoning steps.jsonl
+
+    Plan it: navcot rollout --split val_unseen --model meta-llama/Llama-2-7b-hf --device cuda --dry-run
     """
+    if dry_run:
+        from ..models.plan import rollout_plan, table_rows
+        from ..navigation.rollout import DEFAULT_NEW_TOKENS
+
+        if not model:
+            raise NavcotError("--dry-run plans the transformers backend: give --model")
+        plan = rollout_plan(model, device, getattr(dtype, "value", dtype), max_new_tokens or DEFAULT_NEW_TOKENS.get(mode, 64),
+                            lookahead=lookahead, prefix_cache_mb=prefix_cache_mb, batch_size=batch_size,
+                            memory_gb=memory_gb)
+        if json_out:
+            typer.echo(json.dumps(plan))
+        else:
+            from .tables import print_fields
+
+            print_fields(f"rollout --dry-run: {model}", table_rows(plan), header="plan")
+        return
+    if out is None:
+        raise NavcotError("--out is required (the predictions file to write)")
+    import torch
+
     from ..datadir import resolve_data_dir
     from ..io_guard import check_inputs, check_model, check_outputs
     from ..navigation.rollout import (RolloutConfig, check_prompts_match_training, make_rollout_backend, run_rollout,

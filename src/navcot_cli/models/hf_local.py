@@ -48,8 +48,7 @@ class TransformersBackend:
         import torch
 
         from .hub import model_label, resolve_model
-        from .placement import kv_bytes_per_token, pick_device, pick_dtype, text_config
-        from .prefix_cache import BlockStore, NgramPool, loop_unsupported
+        from .placement import pick_device, pick_dtype
 
         self.device = pick_device(device)
         self.dtype = pick_dtype(dtype, self.device)
@@ -65,11 +64,28 @@ class TransformersBackend:
             raise NavcotError(f"{model_path}: not a transformers model folder (no config.json)")
         if threads:
             torch.set_num_threads(threads)
-        model, self.tok = load_causal_lm(model_dir, adapter_dir, getattr(torch, self.dtype), self.device)
+        model, tok = load_causal_lm(model_dir, adapter_dir, getattr(torch, self.dtype), self.device)
+        name = f"hf:{model_label(model_dir)}" + (f"+{model_label(adapter_dir)}" if adapter_dir else "")
+        self._setup(model, tok, name, str(model_path), batch_size, prefix_cache_mb, block, lookahead, memory_fraction)
+
+    @classmethod
+    def from_model(cls, model, tok, name: str = "hf:in-memory", batch_size: int | None = None,
+                   prefix_cache_mb: float = 1024, block: int = 16, lookahead: int = 8, memory_fraction: float = 0.85):
+        """A backend over a model already in memory (benchmarks: random weights made on the device)."""
+        self = cls.__new__(cls)
+        self.device, self.dtype = str(model.device), str(model.dtype).removeprefix("torch.")
+        self._setup(model, tok, name, name, batch_size, prefix_cache_mb, block, lookahead, memory_fraction)
+        return self
+
+    def _setup(self, model, tok, name, shown, batch_size, prefix_cache_mb, block, lookahead, memory_fraction):
+        from .placement import kv_bytes_per_token, text_config
+        from .prefix_cache import BlockStore, NgramPool, loop_unsupported
+
+        self.tok = tok
         if self.tok.pad_token_id is None:  # Llama tokenizers ship without one
             self.tok.pad_token = self.tok.eos_token or self.tok.unk_token
         self.model = model.eval()
-        self.name = f"hf:{model_label(model_dir)}" + (f"+{model_label(adapter_dir)}" if adapter_dir else "")
+        self.name = name
         self.batch_size = batch_size  # a cap on rows per decoding call (None: from the memory budget)
         self.memory_fraction = memory_fraction
         self.lookahead = lookahead  # prompt-lookup draft tokens checked per decoding step (0: one token a step)
@@ -79,7 +95,7 @@ class TransformersBackend:
         self.window = _window(cfg)  # the shortest sliding window (None: every layer attends to everything)
         self.why_slow = loop_unsupported(self.model)  # None: our loop is proven on this model
         if self.why_slow:
-            say_once(f"{model_path}: decoding with transformers' generate ({self.why_slow}): same answers, slower")
+            say_once(f"{shown}: decoding with transformers' generate ({self.why_slow}): same answers, slower")
         self.truncated = 0  # prompts cut from the left to fit the context
         self.store = BlockStore(block, prefix_cache_mb) if prefix_cache_mb > 0 else None
         self.pool = NgramPool()  # earlier answers, for draft tokens

@@ -1,0 +1,144 @@
+"""`--dry-run`: what a finetune or a rollout would take, from the model's config alone.
+
+The model is built on torch's meta device (shapes, no weights), so a folder holding only
+`config.json` -- or a hub id whose config is cached -- is enough: a 7B job is planned on a laptop.
+
+finetune_plan keys: model, model_type, method, device, weights_dtype, parameters_total, trainable,
+  trainable_fraction, weights_bytes (frozen weights in the training dtype + fp32 trainables),
+  gradient_bytes, optimizer_bytes (AdamW: two fp32 moments), activation_bytes (an estimate per
+  micro-batch: checkpointed layer inputs + one layer recomputed + the logits), total_bytes,
+  global_batch, micro_batch, accumulation_steps, gradient_checkpointing, max_length.
+rollout_plan keys: model, model_type, device, dtype, parameters_total, weights_bytes,
+  kv_bytes_per_token, tokens_per_row (prompt + new tokens and their drafts), kv_bytes_per_row,
+  prefix_cache_bytes, memory_bytes (the device's, or --memory-gb), batch (episodes in flight),
+  kv_bytes_in_flight, decoding (our loop, or transformers' generate for a window the rows outgrow).
+"""
+
+from __future__ import annotations
+
+from ..errors import NavcotError
+from .placement import BYTES, kv_bytes_per_token, pick_dtype, rows_for_budget, text_config
+
+GiB = 2**30
+
+
+def _device(device: str) -> str:
+    """Like placement.pick_device, but a plan may be for a GPU this machine lacks."""
+    import torch
+
+    if device in (None, "", "auto"):
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return device
+
+
+def _meta_model(spec: str):
+    """(resolved folder, config, model on the meta device)."""
+    import torch
+    from transformers import AutoConfig, AutoModelForCausalLM
+
+    from .hub import resolve_model
+
+    path = resolve_model(spec, "--model")
+    if not (path / "config.json").exists():
+        raise NavcotError(f"{spec}: no config.json (a model folder, or a folder holding just its config.json)")
+    try:
+        config = AutoConfig.from_pretrained(path)
+        with torch.device("meta"):
+            model = AutoModelForCausalLM.from_config(config)
+    except (ValueError, KeyError, OSError) as e:
+        raise NavcotError(f"{path / 'config.json'}: transformers cannot build a causal LM from it "
+                          f"({str(e).strip().splitlines()[0][:160] if str(e).strip() else type(e).__name__})") from None
+    return path, config, model
+
+
+def finetune_plan(model: str, method, device: str = "auto", precision: str = "auto", global_batch: int = 16,
+                  micro_batch: int = 4, max_length: int = 400, gradient_checkpointing: bool | None = None) -> dict:
+    from .peft_methods import apply_method, check_method
+
+    path, config, net = _meta_model(model)
+    check_method(method.method, config.model_type, f"--model {model}")
+    net = apply_method(net, method)
+    total = sum(p.numel() for p in net.parameters())
+    trainable = sum(p.numel() for p in net.parameters() if p.requires_grad)
+    dev = _device(device)
+    cuda = dev.startswith("cuda")
+    if precision == "auto":
+        precision = "bf16" if cuda else "no"
+    half = precision == "bf16" and method.method != "full"  # the frozen base in bf16 (finetune does the same)
+    wbytes = 2 if half else 4
+    gc = gradient_checkpointing if gradient_checkpointing is not None else cuda
+    c = text_config(config)
+    hidden, layers = c.hidden_size, c.num_hidden_layers
+    inter = getattr(c, "intermediate_size", None) or 4 * hidden
+    act_b = 2 if precision in ("bf16", "fp16") else 4
+    tokens = micro_batch * max_length
+    per_layer = tokens * (10 * hidden + 3 * inter) * act_b  # one layer's saved activations
+    act = (layers * tokens * hidden * act_b + per_layer) if gc else layers * per_layer
+    act += tokens * c.vocab_size * (act_b + 4 + 4)  # logits, their fp32 copy and its gradient
+    weights = (total - trainable) * wbytes + trainable * 4
+    plan = {
+        "model": str(model), "model_type": config.model_type, "method": method.method, "device": dev,
+        "weights_dtype": "bfloat16" if half else "float32", "parameters_total": total, "trainable": trainable,
+        "trainable_fraction": trainable / total, "weights_bytes": weights, "gradient_bytes": trainable * 4,
+        "optimizer_bytes": trainable * 8, "activation_bytes": act,
+        "global_batch": global_batch, "micro_batch": micro_batch,
+        "accumulation_steps": max(1, global_batch // max(1, micro_batch)), "gradient_checkpointing": bool(gc),
+        "max_length": max_length,
+    }
+    plan["total_bytes"] = weights + plan["gradient_bytes"] + plan["optimizer_bytes"] + act
+    return plan
+
+
+def rollout_plan(model: str, device: str = "auto", dtype: str = "auto", max_new_tokens: int = 64,
+                 prompt_tokens: int = 1024, lookahead: int = 8, prefix_cache_mb: float = 1024,
+                 batch_size: int | None = None, memory_gb: float | None = None) -> dict:
+    from .hf_local import _window
+    from .placement import free_memory_bytes
+
+    path, config, net = _meta_model(model)
+    dev = _device(device)
+    if dtype == "auto" and dev.startswith("cuda"):
+        import torch
+
+        dtype = "bfloat16" if not torch.cuda.is_available() or torch.cuda.is_bf16_supported() else "float16"
+    dtype = pick_dtype(dtype, dev)
+    total = sum(p.numel() for p in net.parameters())
+    weights = total * BYTES[dtype]
+    kv = kv_bytes_per_token(config, dtype)
+    tokens = prompt_tokens + max_new_tokens * (1 + lookahead)
+    if memory_gb is not None:
+        memory = int(memory_gb * GiB)
+    else:
+        import torch
+
+        memory = free_memory_bytes(dev) if (not dev.startswith("cuda") or torch.cuda.is_available()) else 80 * GiB
+    prefix = int(prefix_cache_mb * 2**20)
+    budget = 0.85 * max(0, memory - weights) - prefix  # the backend's memory_fraction, after the weights load
+    batch = batch_size or rows_for_budget(budget, kv, tokens)
+    window = _window(text_config(config))
+    return {
+        "model": str(model), "model_type": config.model_type, "device": dev, "dtype": dtype, "parameters_total": total,
+        "weights_bytes": weights, "kv_bytes_per_token": kv, "tokens_per_row": tokens, "kv_bytes_per_row": kv * tokens,
+        "prefix_cache_bytes": prefix, "memory_bytes": memory, "batch": batch, "kv_bytes_in_flight": batch * kv * tokens,
+        "decoding": "loop" if window is None or window >= tokens else f"generate (sliding window {window} < {tokens})",
+        "prompt_tokens_assumed": prompt_tokens,
+    }
+
+
+def human(v) -> str:
+    """A plan value for the table: bytes as GiB/MiB, counts with thousands separators."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.6f}"
+    return f"{v:,}"
+
+
+def table_rows(plan: dict) -> dict:
+    out = {}
+    for k, v in plan.items():
+        if k.endswith("_bytes") and isinstance(v, int):
+            out[k] = f"{v / GiB:.2f} GiB" if v >= GiB / 4 else f"{v / 2**20:.1f} MiB"
+        else:
+            out[k] = human(v)
+    return out

@@ -1,0 +1,147 @@
+"""`finetune --dry-run` / `rollout --dry-run` from a folder holding only the real models' config.json.
+
+The configs are the released checkpoints' (the fields that decide shapes), written as plain dicts:
+nothing is downloaded, nothing but the meta device is built. The paper's counts come out exactly
+(LLaMA-2-7B bias 1,626,112; LLaMA-7B adapter 1,228,830), and README's table of trainable
+parameters per family is what `--dry-run` prints.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("torch")
+from typer.testing import CliRunner  # noqa: E402
+
+from navcot_cli.cli import app  # noqa: E402
+
+LLAMA = dict(architectures=["LlamaForCausalLM"], model_type="llama", hidden_size=4096, intermediate_size=11008,
+             num_attention_heads=32, num_hidden_layers=32, vocab_size=32000)
+REAL = {  # family -> (checkpoint, its config.json)
+    "LLaMA-1": ("huggyllama/llama-7b", dict(LLAMA, max_position_embeddings=2048, rms_norm_eps=1e-6)),
+    "Llama-2": ("meta-llama/Llama-2-7b-hf", dict(LLAMA, num_key_value_heads=32, max_position_embeddings=4096,
+                                                 rms_norm_eps=1e-5)),
+    "Llama-3.x": ("meta-llama/Llama-3.1-8B", dict(LLAMA, intermediate_size=14336, num_key_value_heads=8,
+                                                  vocab_size=128256, max_position_embeddings=131072, rms_norm_eps=1e-5,
+                                                  rope_theta=500000.0,
+                                                  rope_scaling={"rope_type": "llama3", "factor": 8.0, "low_freq_factor": 1.0,
+                                                                "high_freq_factor": 4.0,
+                                                                "original_max_position_embeddings": 8192})),
+    "Qwen2.5": ("Qwen/Qwen2.5-7B", dict(architectures=["Qwen2ForCausalLM"], model_type="qwen2", hidden_size=3584,
+                                         intermediate_size=18944, num_attention_heads=28, num_key_value_heads=4,
+                                         num_hidden_layers=28, vocab_size=152064, max_position_embeddings=131072,
+                                         sliding_window=131072, use_sliding_window=False, rope_theta=1000000.0,
+                                         tie_word_embeddings=False)),
+    "Qwen3": ("Qwen/Qwen3-8B", dict(architectures=["Qwen3ForCausalLM"], model_type="qwen3", hidden_size=4096,
+                                     intermediate_size=12288, num_attention_heads=32, num_key_value_heads=8, head_dim=128,
+                                     num_hidden_layers=36, vocab_size=151936, max_position_embeddings=40960,
+                                     tie_word_embeddings=False)),
+    "Mistral v0.1": ("mistralai/Mistral-7B-v0.1", dict(architectures=["MistralForCausalLM"], model_type="mistral",
+                                                        hidden_size=4096, intermediate_size=14336, num_attention_heads=32,
+                                                        num_key_value_heads=8, num_hidden_layers=32, vocab_size=32000,
+                                                        max_position_embeddings=32768, sliding_window=4096)),
+    "Mistral v0.3": ("mistralai/Mistral-7B-v0.3", dict(architectures=["MistralForCausalLM"], model_type="mistral",
+                                                        hidden_size=4096, intermediate_size=14336, num_attention_heads=32,
+                                                        num_key_value_heads=8, num_hidden_layers=32, vocab_size=32768,
+                                                        max_position_embeddings=32768, sliding_window=None)),
+    "Gemma-2": ("google/gemma-2-9b", dict(architectures=["Gemma2ForCausalLM"], model_type="gemma2", hidden_size=3584,
+                                           intermediate_size=14336, num_attention_heads=16, num_key_value_heads=8,
+                                           head_dim=256, num_hidden_layers=42, vocab_size=256000, sliding_window=4096,
+                                           query_pre_attn_scalar=256, max_position_embeddings=8192)),
+    "Gemma-3": ("google/gemma-3-12b-pt (text)", dict(architectures=["Gemma3ForCausalLM"], model_type="gemma3_text",
+                                                     hidden_size=3840, intermediate_size=15360, num_attention_heads=16,
+                                                     num_key_value_heads=8, head_dim=256, num_hidden_layers=48,
+                                                     vocab_size=262208, sliding_window=1024, max_position_embeddings=131072)),
+    "Phi-3": ("microsoft/Phi-3-mini-4k-instruct", dict(architectures=["Phi3ForCausalLM"], model_type="phi3",
+                                                        hidden_size=3072, intermediate_size=8192, num_attention_heads=32,
+                                                        num_key_value_heads=32, num_hidden_layers=32, vocab_size=32064,
+                                                        max_position_embeddings=4096, sliding_window=2047,
+                                                        pad_token_id=32000)),
+    "OLMo-2": ("allenai/OLMo-2-1124-7B", dict(architectures=["Olmo2ForCausalLM"], model_type="olmo2", hidden_size=4096,
+                                               intermediate_size=11008, num_attention_heads=32, num_key_value_heads=32,
+                                               num_hidden_layers=32, vocab_size=100352, max_position_embeddings=4096,
+                                               pad_token_id=100277)),
+    "GPT-NeoX": ("EleutherAI/pythia-6.9b", dict(architectures=["GPTNeoXForCausalLM"], model_type="gpt_neox",
+                                                 hidden_size=4096, intermediate_size=16384, num_attention_heads=32,
+                                                 num_hidden_layers=32, vocab_size=50432, rotary_pct=0.25,
+                                                 max_position_embeddings=2048, use_parallel_residual=True)),
+    "GPT-2": ("openai-community/gpt2-xl", dict(architectures=["GPT2LMHeadModel"], model_type="gpt2", n_embd=1600,
+                                               n_layer=48, n_head=25, vocab_size=50257, n_positions=1024)),
+}
+
+
+def config_dir(root: Path, family: str) -> Path:
+    d = root / re.sub(r"\W+", "_", family)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "config.json").write_text(json.dumps(REAL[family][1]))
+    return d
+
+
+def dry_run(*args) -> dict:
+    r = CliRunner().invoke(app, [*args, "--dry-run", "--json"])
+    assert r.exit_code == 0, r.output
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def test_paper_counts_from_config_json_alone(tmp_path):
+    plan = dry_run("finetune", "--model", str(config_dir(tmp_path, "Llama-2")), "--method", "bias")
+    assert plan["trainable"] == 1626112 and plan["parameters_total"] == 6_738_149_376 + 1626112
+    assert plan["optimizer_bytes"] == 8 * 1626112 and plan["gradient_bytes"] == 4 * 1626112
+    plan = dry_run("finetune", "--model", str(config_dir(tmp_path, "LLaMA-1")), "--method", "adapter")
+    assert plan["trainable"] == 1228830
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == ["config.json", "config.json"]  # wrote nothing
+
+
+def test_finetune_dry_run_table_and_unsupported_adapter(tmp_path):
+    r = CliRunner().invoke(app, ["finetune", "--model", str(config_dir(tmp_path, "Llama-2")), "--dry-run"])
+    assert r.exit_code == 0 and "1,626,112" in r.stdout and "trainable" in r.stdout
+    r = CliRunner().invoke(app, ["finetune", "--model", str(config_dir(tmp_path, "Qwen2.5")), "--method", "adapter",
+                                 "--dry-run"])
+    assert r.exit_code != 0 and "llama" in str(r.exception) and "qwen2" in str(r.exception)
+
+
+def test_rollout_dry_run_sizes_the_batch_from_the_kv_budget(tmp_path):
+    d = config_dir(tmp_path, "Llama-2")
+    plan = dry_run("rollout", "--split", "val_unseen", "--model", str(d), "--device", "cuda", "--memory-gb", "80")
+    assert plan["dtype"] == "bfloat16" and plan["kv_bytes_per_token"] == 2 * 32 * 32 * 128 * 2  # 0.5 MiB
+    assert plan["weights_bytes"] == 2 * plan["parameters_total"]
+    free = 0.85 * (80 * 2**30 - plan["weights_bytes"]) - plan["prefix_cache_bytes"]
+    assert plan["batch"] == min(256, int(free // plan["kv_bytes_per_row"])) and plan["decoding"] == "loop"
+    small = dry_run("rollout", "--split", "val_unseen", "--model", str(d), "--device", "cuda", "--memory-gb", "24")
+    assert 1 <= small["batch"] < plan["batch"]
+    gemma3 = dry_run("rollout", "--split", "val_unseen", "--model", str(config_dir(tmp_path, "Gemma-3")),
+                     "--device", "cuda", "--memory-gb", "80")
+    assert gemma3["decoding"].startswith("generate (sliding window 1024")
+
+
+def readme_counts() -> dict[str, list[str]]:
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    rows = {}
+    table = text.split("<!-- dry-run-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 6 and cells[0] in REAL:
+            rows[cells[0]] = cells[2:]
+    return rows
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("family", list(REAL))
+def test_readme_dry_run_counts(tmp_path, family):
+    """README's trainable parameters per method are what --dry-run prints (adapter: where peft has it)."""
+    from navcot_cli.errors import NavcotError
+    from navcot_cli.models.peft_methods import MethodConfig
+    from navcot_cli.models.plan import finetune_plan
+
+    d = config_dir(tmp_path, family)
+    want = []
+    for method in ("bias", "lora", "adapter", "full"):
+        try:
+            want.append(f"{finetune_plan(str(d), MethodConfig(method=method), device='cpu')['trainable']:,}")
+        except NavcotError:
+            want.append("-")
+    assert readme_counts()[family] == want

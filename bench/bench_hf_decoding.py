@@ -44,7 +44,7 @@ def main() -> None:
     from navcot_cli.models.hf_generate import generate_with_transformers
     from navcot_cli.models.hf_local import TransformersBackend, _Control
     from navcot_cli.models.tiny import train_tokenizer
-    from navcot_cli.navigation.rollout import RolloutConfig, StepBuilder, select_episodes
+    from navcot_cli.navigation.rollout import RolloutConfig, AgentSteps, select_episodes
     from navcot_cli.text.captions import CaptionStore
 
     torch.set_num_threads(a.threads)
@@ -55,7 +55,7 @@ def main() -> None:
         data = Path(tempfile.mkdtemp()) / "synthetic"
         make_synthetic_world(data, val_paths=a.prompts)
     cfg = RolloutConfig(split="val_unseen", limit=a.prompts, quiet=True).resolved()
-    builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
+    builder = AgentSteps(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
     runs = [builder.start(k, e) for k, e in select_episodes(data, cfg)]
     opts = [builder.options(r) for r in runs]
     prompts = [builder.prompt(r, o) for r, o in zip(runs, opts)]

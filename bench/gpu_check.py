@@ -161,7 +161,7 @@ def main(argv=None) -> dict:
     from navcot_cli.env import NavGraphs
     from navcot_cli.models.hf_local import TransformersBackend
     from navcot_cli.models.tiny import train_tokenizer
-    from navcot_cli.navigation.rollout import RolloutConfig, StepBuilder, select_episodes
+    from navcot_cli.navigation.rollout import RolloutConfig, AgentSteps, select_episodes
     from navcot_cli.text.captions import CaptionStore
 
     t_all = time.perf_counter()
@@ -181,7 +181,7 @@ def main(argv=None) -> dict:
         make_synthetic_world(data, val_paths=max(1, episodes_n // 3 + 1))
 
     cfg = RolloutConfig(split="val_unseen", limit=episodes_n, max_new_tokens=new_tokens, quiet=True).resolved()
-    builder = StepBuilder(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
+    builder = AgentSteps(NavGraphs.from_data_dir(data), CaptionStore.open(cfg.captions, data_dir=data), cfg)
     episodes = select_episodes(data, cfg)
     # a tokenizer trained on the prompts themselves (no download): real text, an in-domain BPE
     first = [builder.prompt(r, builder.options(r)) for r in (builder.start(k, e) for k, e in episodes)]

@@ -116,3 +116,20 @@ def test_cli_rollout_with_an_uncached_id_fails_before_loading(hub, tmp_path):
     r = CliRunner().invoke(app, ["rollout", "--split", "val_unseen", "--out", str(tmp_path / "p.json"),
                                  "--model", "navcot-test/absent", "--data-dir", str(tmp_path)])
     assert r.exit_code != 0 and not (tmp_path / "p.json").exists()
+
+
+def test_blip_and_clip_by_id(hub, tmp_path):
+    """caption's BLIP and label-imagination's CLIP: the id loads the cached snapshot."""
+    from PIL import Image
+
+    from navcot_cli.labelling.caption import BlipCaptioner
+    from navcot_cli.models.embedders import HFClipEmbedder
+    from tiny_vision import make_tiny_blip, make_tiny_hf_clip
+
+    blip, clip = make_tiny_blip(tmp_path / "blip"), make_tiny_hf_clip(tmp_path / "clip")
+    _cache(tmp_path / "hf_home", "navcot-test/tiny-blip", blip)
+    _cache(tmp_path / "hf_home", "navcot-test/tiny-clip", clip)
+    img = [Image.new("RGB", (32, 32), (200, 30, 30))]
+    assert BlipCaptioner("navcot-test/tiny-blip", "cpu")(img, "", 4) == BlipCaptioner(blip, "cpu")(img, "", 4)
+    a = HFClipEmbedder("navcot-test/tiny-clip", "cpu").encode_text(["a door"])
+    assert (abs(a - HFClipEmbedder(clip, "cpu").encode_text(["a door"])) < 1e-6).all()

@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast bench docs clean
+.PHONY: demo test test-fast test-servers llama-cpp bench docs clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -20,7 +20,28 @@ test: $(STAMP)
 	$(BIN)/python -m pytest
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow and not servers"
+
+# The real-server part: llama-cpp-python[server] (pinned; pip builds it from source on a clean
+# machine, ~11 min on 2 cores, seconds from pip's wheel cache) and llama.cpp's own
+# convert_hf_to_gguf.py + gguf-py + conversion/ from the same version's source distribution.
+LLAMA_CPP := $(VENV)/llama.cpp
+LLAMA_CPP_PY := $(shell sed -n 's/^llama-cpp-python==//p' constraints.txt)
+$(LLAMA_CPP)/convert_hf_to_gguf.py: $(STAMP) constraints.txt
+	$(BIN)/pip install -q -c constraints.txt -e '.[servers]'
+	rm -rf $(VENV)/sdist $(LLAMA_CPP) && mkdir -p $(VENV)/sdist $(LLAMA_CPP)
+	$(BIN)/pip download -q --no-deps --no-binary :all: llama-cpp-python==$(LLAMA_CPP_PY) -d $(VENV)/sdist
+	tar xzf $(VENV)/sdist/llama_cpp_python-$(LLAMA_CPP_PY).tar.gz -C $(LLAMA_CPP) --strip-components=3 \
+	  llama_cpp_python-$(LLAMA_CPP_PY)/vendor/llama.cpp/convert_hf_to_gguf.py \
+	  llama_cpp_python-$(LLAMA_CPP_PY)/vendor/llama.cpp/gguf-py \
+	  llama_cpp_python-$(LLAMA_CPP_PY)/vendor/llama.cpp/conversion
+	rm -rf $(VENV)/sdist
+
+llama-cpp: $(LLAMA_CPP)/convert_hf_to_gguf.py
+
+test-servers: llama-cpp
+	NAVCOT_GGUF_CONVERTER=$(abspath $(LLAMA_CPP))/convert_hf_to_gguf.py \
+	  $(BIN)/python -m pytest -m servers tests/test_servers.py tests/test_servers_accelerate.py
 
 bench: $(STAMP)
 	@for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done

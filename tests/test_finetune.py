@@ -346,8 +346,10 @@ def test_init_model_builds_a_loadable_backbone(assets, tmp_path):
     tok = AutoTokenizer.from_pretrained(tmp_path / "m")
     assert info["parameters"] == sum(p.numel() for p in model.parameters())
     assert model.config.vocab_size == len(tok) <= 512 and tok.pad_token_id is not None
-    text = "Imagination: door. Filtered observation: B matches the imagination. Action: B."
-    assert tok.decode(tok(text, add_special_tokens=False)["input_ids"]) == text  # byte-level BPE round-trips
+    # a completion (it starts with a space) round-trips through the SentencePiece tokenizer
+    text = " Imagination: door. Filtered observation: B matches the imagination. Action: B."
+    assert tok.decode(tok(text, add_special_tokens=False)["input_ids"]) == text
+    assert (tmp_path / "m" / "tokenizer.model").exists()  # what llama.cpp's converter reads
     # trained on the corpus: its words are single tokens, far fewer tokens than bytes
     assert len(tok(text, add_special_tokens=False)["input_ids"]) < len(text) / 3
     with pytest.raises(NavcotError, match="--size"):

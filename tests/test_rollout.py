@@ -244,6 +244,13 @@ class _Server:
             def log_message(self, *a):
                 pass
 
+            def do_GET(self):  # /v1/models; "openai": a server that cannot constrain the letter
+                data = json.dumps({"data": [{"id": "default", "owned_by": "openai"}]}).encode()
+                self.send_response(200)
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 with outer.lock:
@@ -293,7 +300,7 @@ def test_openai_backend_concurrent_and_scored(world, tmp_path):
 
 def test_openai_backend_unreachable_is_a_clear_error():
     with pytest.raises(NavcotError, match="cannot reach"):
-        OpenAIBackend("http://127.0.0.1:9/v1", timeout=2).generate(["x"], 4, letters=[["A"]])
+        OpenAIBackend("http://127.0.0.1:9/v1", timeout=2, deadline=1).generate(["x"], 4, letters=[["A"]])
 
 
 # --------------------------------------------------------------------------- the command line

@@ -20,8 +20,20 @@ class _Echo(BaseHTTPRequestHandler):
     def log_message(self, *a):
         pass
 
+    def do_GET(self):  # /v1/models, which the backend asks first: a 401, or gpt-x served by "openai"
+        if type(self).status == 401:
+            return self._answer()
+        data = json.dumps({"data": [{"id": "gpt-x", "object": "model", "owned_by": "openai"}]}).encode()
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
     def do_POST(self):
         self.rfile.read(int(self.headers["Content-Length"]))
+        self._answer()
+
+    def _answer(self):
         key = self.headers.get("Authorization", "").removeprefix("Bearer ")
         if type(self).status == 401:  # what OpenAI answers to a wrong key, with the key quoted
             body = {"error": {"message": f"Incorrect API key provided: {key}. You can find your API key at ...",

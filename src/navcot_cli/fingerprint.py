@@ -32,7 +32,8 @@ from typing import Any, Iterable
 CARD_SUFFIX = ".run.json"
 
 # Constructor arguments of a backend that do not change its answers (or must never be stored).
-NOT_DECIDING = {"batch_size", "threads", "concurrency", "api_key", "timeout", "retries", "quiet", "block"}
+NOT_DECIDING = {"batch_size", "threads", "concurrency", "api_key", "timeout", "retries", "quiet", "block",
+                "deadline", "server_timeout"}  # (server_timeout: how long to wait for a server, not what it says)
 # Constructor arguments that name a local model, adapter or file: fingerprinted by content.
 PATH_ARGS = {"model_path", "adapter", "checkpoint", "path", "model_dir"}
 # Files in a model folder that do not decide its answers (a run's logs, plots, checkpoints).

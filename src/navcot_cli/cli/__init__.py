@@ -20,7 +20,7 @@ from ..errors import NavcotError
 
 # `navcot --help` lists the commands in the order a run goes through them.
 PIPELINE = ("data", "schema", "caption", "extract-landmarks", "label-imagination", "label", "build-sft", "init-model",
-            "finetune", "rollout", "merge-rollouts", "score", "report")
+            "finetune", "export", "rollout", "merge-rollouts", "score", "report")
 
 
 class PipelineOrder(TyperGroup):
@@ -51,7 +51,7 @@ data_app = typer.Typer(
 app.add_typer(data_app, name="data")
 
 # Command modules register themselves on import; each owns one stage's options.
-for _name in ("data", "records", "labelling", "finetune", "rollout", "score", "report"):
+for _name in ("data", "records", "labelling", "finetune", "rollout", "score", "report", "export"):
     try:
         __import__(f"{__name__}.{_name}")
     except ModuleNotFoundError as e:  # a stage not built yet

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from .options import (BaseUrl, BatchSize, Captions, ClipKind, DataDir, Dataset, DatasetName, Device, ImageLayout, Json,
+from .options import (Api, ApiKind, Concurrency, Server, ServerFlavour, ServerTimeout, SystemPrompt, BaseUrl, BatchSize, Captions, ClipKind, DataDir, Dataset, DatasetName, Device, ImageLayout, Json,
                       LabelMode, LandmarkBackend, Limit, MaxNewTokens, OutJsonl, Overwrite, Quiet, ServedModel, Split, split_list)
 from .tables import print_fields
 
@@ -74,6 +74,11 @@ def landmarks_cmd(
     model: Annotated[Optional[str], typer.Option("--model", help="hf backend: the model (a local folder or a hub id).")] = None,
     served_model: ServedModel = None,
     base_url: BaseUrl = None,
+    server: Server = ServerFlavour.auto,
+    api: Api = ApiKind.chat,
+    system_prompt: SystemPrompt = None,
+    server_timeout: ServerTimeout = 300.0,
+    concurrency: Concurrency = 8,
     cache: Annotated[Optional[Path], typer.Option("--cache", help="Request cache JSONL of the hf/openai backends (default: OUT.cache.jsonl).")] = None,
     dataset: Dataset = DatasetName.r2r,
     split: Split = "val_unseen",
@@ -98,8 +103,9 @@ def landmarks_cmd(
 
     cfg = LandmarkConfig(
         dataset=dataset.value, split=split, backend=backend.value, model_path=model, base_url=base_url,
-        served_model=served_model, device=device, batch_size=batch_size, max_new_tokens=max_new_tokens, limit=limit,
-        quiet=quiet, overwrite=overwrite,
+        served_model=served_model, server=server.value, api=api.value, system_prompt=system_prompt,
+        concurrency=concurrency, server_timeout=server_timeout, device=device, batch_size=batch_size,
+        max_new_tokens=max_new_tokens, limit=limit, quiet=quiet, overwrite=overwrite,
     )
     if backend.value == "hf" and model:
         check_model(model)

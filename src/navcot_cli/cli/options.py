@@ -122,6 +122,35 @@ class CaptionFormat(_Choice):
     jsonl = "jsonl"
 
 
+class ServerFlavour(_Choice):
+    """Which OpenAI-compatible server: decides the greedy fields and how the letter is constrained."""
+
+    auto = "auto"
+    vllm = "vllm"
+    llamacpp = "llamacpp"
+    sglang = "sglang"
+    openai = "openai"
+
+
+class ApiKind(_Choice):
+    completions = "completions"
+    chat = "chat"
+
+
+class GgufType(_Choice):
+    f32 = "f32"
+    f16 = "f16"
+    bf16 = "bf16"
+    q8_0 = "q8_0"
+
+
+class ExportDtype(_Choice):
+    auto = "auto"
+    float32 = "float32"
+    bfloat16 = "bfloat16"
+    float16 = "float16"
+
+
 class ModelSize(_Choice):
     tiny = "tiny"
     small = "small"
@@ -228,8 +257,18 @@ Predictions = Annotated[Path, typer.Argument(help="Predictions: JSON list or JSO
 # Models and backends.
 Device = Annotated[str, typer.Option("--device", help="torch device: auto (CUDA when present), cpu, cuda, cuda:N or mps.", callback=_device)]
 ServedModel = Annotated[
-    Optional[str], typer.Option("--served-model", help="openai backend: the model name the server knows (default: the server's).")
+    Optional[str], typer.Option("--served-model", help="openai backend: the model name the server serves, checked "
+                                "against its /v1/models (default: the one it serves).")
 ]
+Server = Annotated[ServerFlavour, typer.Option("--server", help="openai backend: which server (auto asks /v1/models); "
+                                               "decides the greedy fields and how the letter is constrained.")]
+Api = Annotated[ApiKind, typer.Option("--api", help="openai backend: completions (the prompt as text) or chat (one user "
+                                      "message in the server's chat template, for instruction-tuned models).")]
+SystemPrompt = Annotated[Optional[str], typer.Option("--system-prompt", help="--api chat: a system message before the prompt.")]
+ServerTimeout = Annotated[float, typer.Option(
+    "--server-timeout", callback=_finite_positive,
+    help="openai backend: seconds to keep retrying a server that refuses, times out or answers 5xx/429 (rides out a restart).")]
+Concurrency = Annotated[int, typer.Option("--concurrency", min=1, help="openai backend: requests in flight at once (the server batches them).")]
 BaseUrl = Annotated[
     Optional[str],
     typer.Option("--base-url", help="openai backend: server URL, e.g. http://127.0.0.1:8000/v1 (key from $OPENAI_API_KEY)."),

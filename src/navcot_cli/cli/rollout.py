@@ -12,7 +12,8 @@ import typer
 from . import app
 from .options import (BaseUrl, Captions, DataDir, Dataset, DatasetName, Device, DirectionStyle, History, HistoryMode,
                       Json, LMBackend, Limit, Mode, ModelDtype, Dtype, OutPredictions, Quiet, ReleasedStartBug, Seed,
-                      ServedModel, Split, Style, Template, Overwrite, value)
+                      ServedModel, Split, Style, Template, Overwrite, value, Api, ApiKind, Concurrency, Server,
+                      ServerFlavour, ServerTimeout, SystemPrompt)
 from .tables import print_metrics
 
 from ..errors import NavcotError
@@ -49,7 +50,11 @@ def rollout(
     backend: Annotated[LMBackend, typer.Option("--backend", help="hf (local --model [--adapter]) or openai (a server at --base-url).")] = LMBackend.hf,
     base_url: BaseUrl = None,
     served_model: ServedModel = None,
-    concurrency: Annotated[int, typer.Option("--concurrency", min=1, help="openai backend: parallel requests to the server.")] = 8,
+    server: Server = ServerFlavour.auto,
+    api: Api = ApiKind.completions,
+    system_prompt: SystemPrompt = None,
+    server_timeout: ServerTimeout = 300.0,
+    concurrency: Concurrency = 8,
     dtype: ModelDtype = Dtype.auto,
     device: Device = "auto",
     threads: Annotated[Optional[int], typer.Option("--threads", min=1, help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).")] = None,
@@ -73,6 +78,12 @@ def rollout(
     OUT.episodes.jsonl (one line per finished episode: a rerun skips those) and, with --reasoning,
     one JSON line per step. Decoding is greedy; the action is always one of the offered options
     (parse failures are resolved by constraining or scoring the letters, and counted).
+
+    Servers (--backend openai): greedy with every sampling knob of the --server flavour, the
+    letter after "Action:" constrained by the server itself (vLLM structured_outputs, SGLang regex,
+    llama.cpp grammar); unreachable servers are retried up to --server-timeout, then the run stops
+    and a rerun resumes. Under `accelerate launch --num_processes N $(which navcot) rollout ...`
+    each process rolls out its shard and rank 0 writes the merged OUT.
 
     Example: navcot rollout --split val_unseen --model runs/tiny --adapter runs/ft --out preds.json --reasoning steps.jsonl
 
@@ -100,8 +111,9 @@ def rollout(
 
     from ..datadir import resolve_data_dir
     from ..io_guard import check_inputs, check_model, check_outputs
-    from ..navigation.rollout import (RolloutConfig, check_prompts_match_training, make_rollout_backend, run_rollout,
-                                      work_path)
+    from ..models.openai_compat import ServerConfig
+    from ..navigation.rollout import (RolloutConfig, check_prompts_match_training, make_rollout_backend,
+                                      run_rollout_launched, work_path)
 
     cfg = RolloutConfig(split=split, dataset=dataset.value, mode=mode.value, template=value(template), captions=captions,
                         style=style.value, history=history.value, released_start_bug=released_start_bug,
@@ -116,14 +128,18 @@ def rollout(
         check_model(model, "--model")
     check_outputs(files=[out, work_path(out), reasoning], inputs=[caption_file, adapter, model], data_dir=dd)
     check_prompts_match_training(cfg, model_path=model, adapter=adapter)
+    srv = ServerConfig(base_url=base_url, served_model=served_model, server=server.value, api=api.value,
+                       system_prompt=system_prompt, concurrency=concurrency, server_timeout=server_timeout).check() \
+        if base_url else None
     be = make_rollout_backend(backend.value, model_path=model, adapter=adapter, dtype=dtype.value, device=device,
-                              threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, base_url=base_url,
-                              served_model=served_model, api_key=os.environ.get("OPENAI_API_KEY"),
-                              concurrency=concurrency)
+                              threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead, server=srv,
+                              api_key=os.environ.get("OPENAI_API_KEY"))
     import torch
 
     torch.manual_seed(seed)  # greedy decoding needs no seed; this pins anything a backend might sample
-    result = run_rollout(dd, out, cfg, be, reasoning=reasoning)
+    result = run_rollout_launched(dd, out, cfg, be, reasoning=reasoning)
+    if result is None:  # a non-zero rank of `accelerate launch`: rank 0 reports the merged rollout
+        return
     err = str(out) == "-"  # the predictions went to stdout
     if json_out:
         typer.echo(json.dumps(result.as_dict()), err=err)

@@ -92,7 +92,12 @@ class LandmarkConfig:
     backend: str = "offline"  # offline | hf | openai | fake
     model_path: str | None = None  # hf
     base_url: str | None = None  # openai
-    served_model: str | None = None  # openai: the model name the server knows (None: gpt-3.5-turbo)
+    served_model: str | None = None  # openai: the model name the server serves (None: the only one it serves)
+    server: str = "auto"  # openai: auto | vllm | sglang | llamacpp | openai (models.openai_compat)
+    api: str = "chat"  # openai: chat (the server's chat template) or completions
+    system_prompt: str | None = None  # openai, chat: a system message first
+    concurrency: int = 8  # openai: requests in flight
+    server_timeout: float = 300.0  # openai: seconds of retries before giving up
     device: str = "auto"
     batch_size: int = 8
     max_new_tokens: int = 64
@@ -225,9 +230,16 @@ def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
         kw = dict(model_path=path, device=device, dtype=pick_dtype("auto", device), batch_size=cfg.batch_size)
         return kw, f"hf:{model_label(path)}"
     if cfg.backend == "openai":
-        served = cfg.served_model or "gpt-3.5-turbo"
-        kw = dict(base_url=cfg.base_url, model=served, chat=True)
-        return kw, f"openai:{cfg.base_url.rstrip('/')}:{served}:chat"
+        from ..models.openai_compat import ServerConfig
+
+        ServerConfig(cfg.base_url or "", cfg.served_model, cfg.server, cfg.api, cfg.system_prompt, cfg.concurrency,
+                     cfg.server_timeout).check()
+        kw = dict(base_url=cfg.base_url, model=cfg.served_model, api=cfg.api, server=cfg.server,
+                  system_prompt=cfg.system_prompt, concurrency=cfg.concurrency, deadline=cfg.server_timeout)
+        # the cache key names what decides the answer (never the key)
+        name = (f"openai:{cfg.base_url.rstrip('/')}:{cfg.served_model or 'default'}:{cfg.server}:{cfg.api}"
+                + (f":system={cfg.system_prompt}" if cfg.system_prompt else ""))
+        return kw, name
     if cfg.backend == "fake":
         return {}, "fake"
     raise NavcotError(f"unknown landmark backend {cfg.backend!r} (offline, hf, openai, fake)")

@@ -1,10 +1,10 @@
 """Embedded Llama-architecture backbones built offline: tokenizer trained on the spot, random weights.
 
 The whole pipeline (build-sft -> finetune -> rollout) must run on a machine with no
-downloaded weights: tests, CI, the demo. `make_tiny_llama` trains a byte-level BPE
-tokenizer on the given texts (the SFT corpus, say) with `tokenizers`, builds a
+downloaded weights: tests, CI, the demo. `make_tiny_llama` trains a SentencePiece BPE
+tokenizer (as LLaMA's) on the given texts (the SFT corpus, say) with `sentencepiece`, builds a
 `LlamaForCausalLM` from a config with a fixed seed and saves both as an ordinary
-Hugging Face folder, so every later stage loads it with
+Hugging Face folder (with the SentencePiece `tokenizer.model`, so llama.cpp converts it as it is), so every later stage loads it with
 `AutoModelForCausalLM.from_pretrained(dir)` / `AutoTokenizer.from_pretrained(dir)`
 exactly like a real LLaMA-2 checkpoint.
 
@@ -13,7 +13,7 @@ Sizes (`SIZES`; parameter counts with the default vocabulary, embeddings include
 - small: vocab 2048, hidden 128, 4 heads, 4 layers, MLP 344   ->  ~1.3 M parameters (CPU experiments:
   sized so a few minutes of training on a shared 2-core machine are tens of optimizer steps)
 
-Byte-level BPE means any string encodes (no <unk> surprises on unseen captions).
+Byte fallback means any string encodes (no <unk> surprises on unseen captions).
 Special tokens: <s> (bos), </s> (eos), <pad> (pad; a real LLaMA tokenizer has none,
 and batching needs one), <unk>.
 """
@@ -35,24 +35,55 @@ SIZES: dict[str, dict] = {
 
 
 def train_tokenizer(texts: Iterable[str], vocab_size: int = 512):
-    """A fast byte-level BPE tokenizer trained on `texts`, wrapped as `PreTrainedTokenizerFast`."""
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors, trainers
-    from transformers import PreTrainedTokenizerFast
+    """A SentencePiece BPE tokenizer trained on `texts`, as LLaMA's own, wrapped as `PreTrainedTokenizerFast`.
 
-    tok = Tokenizer(models.BPE(unk_token="<unk>"))
-    tok.pre_tokenizer = pre_tokenizers.ByteLevel(add_prefix_space=False)
-    tok.decoder = decoders.ByteLevel()
-    trainer = trainers.BpeTrainer(
-        vocab_size=vocab_size,
-        special_tokens=SPECIAL_TOKENS,
-        initial_alphabet=pre_tokenizers.ByteLevel.alphabet(),  # every byte encodable
-        show_progress=False,
+    Like LLaMA-2's `tokenizer.model`: BPE pieces with scores, byte fallback (any string encodes:
+    a character the pieces lack becomes its UTF-8 bytes `<0x..>`), a "▁" before the text,
+    <unk>=0, <s>=1, </s>=2 (plus <pad>=3). The SentencePiece model itself is kept on the
+    returned tokenizer (`.spm_model`, bytes) and saved as `tokenizer.model`, so llama.cpp's
+    `convert_hf_to_gguf.py` reads it as it reads LLaMA's. Byte fallback needs 4 specials + 256
+    bytes + the distinct characters of `texts`; a smaller `vocab_size` counts the learnt pieces on
+    top of those. A corpus that cannot fill the vocabulary gives fewer pieces (a soft limit).
+    """
+    import io
+
+    import sentencepiece as spm
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers, processors
+    from transformers import PreTrainedTokenizerFast
+    from transformers.tokenization_utils_base import generate_merges
+
+    texts = [t for t in texts if t]
+    need = len(SPECIAL_TOKENS) + 256 + len(set("".join(texts)) - {" "}) + 1
+    size = vocab_size if vocab_size >= need else need + vocab_size  # below the fallback's own: learnt pieces on top
+    buf = io.BytesIO()
+    spm.SentencePieceTrainer.train(
+        sentence_iterator=iter(texts), model_writer=buf, vocab_size=size, hard_vocab_limit=False,
+        model_type="bpe", byte_fallback=True, character_coverage=1.0, split_digits=True,
+        unk_id=0, bos_id=1, eos_id=2, pad_id=3, pad_piece="<pad>",
+        add_dummy_prefix=True, remove_extra_whitespaces=False, normalization_rule_name="identity",
+        allow_whitespace_only_pieces=True, max_sentence_length=1 << 20,
+        num_threads=1, minloglevel=2,  # one thread: the same pieces on every run
     )
-    tok.train_from_iterator(list(texts), trainer=trainer)
+    sp = spm.SentencePieceProcessor(model_proto=buf.getvalue())
+    # The same pieces as a fast tokenizer: BPE merges in score order (what SentencePiece's and
+    # llama.cpp's encoders do: join the best-scoring adjacent pair first), byte fallback.
+    pieces = [sp.id_to_piece(i) for i in range(sp.get_piece_size())]
+    vocab = {p: i for i, p in enumerate(pieces)}
+    special = [p for i, p in enumerate(pieces) if sp.is_control(i) or sp.is_unknown(i) or sp.is_byte(i)]
+    tok = Tokenizer(models.BPE(vocab=vocab, merges=generate_merges(vocab, skip_tokens=special), unk_token="<unk>",
+                               fuse_unk=True, byte_fallback=True))
+    # Spaces become "▁" and one goes before a text that does not start with a space, as in
+    # transformers' own (non-legacy) Llama tokenizer: a completion " Action: B" encodes alone as it
+    # does inside prompt + completion. SentencePiece and llama.cpp prepend "▁" always; the two
+    # agree on every text that starts with no space (prompts do).
+    tok.pre_tokenizer = pre_tokenizers.Metaspace(replacement="\u2581", prepend_scheme="first", split=False)
+    # Unlike LLaMA's, no Strip of the first space: a continuation (" Action: B") decodes with its
+    # leading space, as servers return it, so prompt + decoded text is the text the model saw.
+    # A completion-style text (starting with a space) round-trips: decode(encode(" x")) == " x".
+    tok.decoder = decoders.Sequence([decoders.Replace("\u2581", " "), decoders.ByteFallback(), decoders.Fuse()])
     # Like LLaMA: prepend <s>, no eos (the trainer appends eos after the completion itself).
-    bos = tok.token_to_id("<s>")
-    tok.post_processor = processors.TemplateProcessing(single="<s> $A", pair="<s> $A <s> $B", special_tokens=[("<s>", bos)])
-    return PreTrainedTokenizerFast(
+    tok.post_processor = processors.TemplateProcessing(single="<s> $A", pair="<s> $A <s> $B", special_tokens=[("<s>", 1)])
+    tokenizer = PreTrainedTokenizerFast(
         tokenizer_object=tok,
         bos_token="<s>",
         eos_token="</s>",
@@ -60,7 +91,18 @@ def train_tokenizer(texts: Iterable[str], vocab_size: int = 512):
         pad_token="<pad>",
         padding_side="right",
         model_max_length=4096,
+        add_prefix_space=True,
     )
+    tokenizer.spm_model = buf.getvalue()
+    return tokenizer
+
+
+def save_tokenizer(tokenizer, out_dir: Path) -> None:
+    """`save_pretrained`, plus the SentencePiece model as `tokenizer.model` where there is one."""
+    tokenizer.save_pretrained(out_dir)
+    spm_model = getattr(tokenizer, "spm_model", None)
+    if spm_model:
+        (Path(out_dir) / "tokenizer.model").write_bytes(spm_model)
 
 
 def llama_config(tokenizer, hidden_size: int, num_layers: int, num_heads: int | None = None,
@@ -116,7 +158,7 @@ def make_tiny_llama(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         model.save_pretrained(tmp)
-        tokenizer.save_pretrained(tmp)
+        save_tokenizer(tokenizer, tmp)
         if out_dir.exists():
             shutil.rmtree(out_dir)
         os.replace(tmp, out_dir)

@@ -8,11 +8,13 @@ Load the episodes, then loop:
      reference view), force `A. stop` at the dataset's step limit (R2R 15, R4R 30, RxR 20);
   3. one backend call for all prompts; resolve each answer to one of the offered letters:
        parsed       the CoT parsed and its action is an offered letter
-       constrained  the letter after "Action:" was forced among the options (a logits mask in the decoding loop)
+       constrained  the letter after "Action:" was forced among the options (a logits mask in the decoding
+                    loop; on a server, every letter comes from a request the server constrains)
        scored       no usable action: the model's best offered letter after "...Action:"
        similarity   llm-clip: the option whose text is nearest the imagination
        forced_stop  the step limit
-       fallback_stop  a server returned no offered letter in its top logprobs (counted)
+       fallback_stop  a server that cannot constrain (OpenAI's API without the letters' token ids) had no
+                    offered letter in its top logprobs (counted)
      never a random action;
   4. move; an episode that chose stop is appended, as a `records.RolloutEpisode` with all its
      `records.RolloutStep`s, to the work file `<out>.episodes.jsonl` (`records.RecordWriter`):
@@ -21,7 +23,8 @@ Load the episodes, then loop:
 At the end the predictions (`records.Prediction`, R2R submission format, split order) and the
 reasoning file (one `RolloutStep` line per step) are written atomically from the work file, and
 scored when the split has ground truth. Predictions to '-' go to standard output; then there is
-no work file (the episodes stay in memory) and nothing resumes. `--shard i/n` takes episodes i, i+n, ...; `merge_rollouts` joins shards.
+no work file (the episodes stay in memory) and nothing resumes. `--shard i/n` takes episodes i, i+n, ...; `merge_rollouts` joins shards;
+`run_rollout_launched` does both under `accelerate launch --num_processes N`.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from ..env.geometry import AgentState, move_to, start_state
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
 from ..fingerprint import digest, normalise
+from ..models.openai_compat import ServerUnavailable
 from ..progress import progress
 from ..records import (ParsedAnswer, Prediction, RecordWriter, RolloutEpisode, RolloutStep, StepOption, is_stdio,
                        read_records, write_record_list, write_records)
@@ -347,14 +351,20 @@ def run_rollout(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasonin
         pending = deque((k, e) for k, e in selected if e.instr_id not in writer.done)
         ran, decisions, t0 = len(pending), 0, time.perf_counter()
         active: list[_Running] = []
+        finished = len(selected) - len(pending)
         with progress(len(pending), "rollout", cfg.quiet) as advance:
             batch = cfg.batch_size or _suggested_batch(backend, cfg)
             while pending or active:
                 while pending and len(active) < batch:  # finished episodes leave, new ones join
                     active.append(builder.start(*pending.popleft()))
-                decisions += step_batch(builder, backend, active, cfg, similarity)
+                try:
+                    decisions += step_batch(builder, backend, active, cfg, similarity)
+                except ServerUnavailable as e:  # what is in the work file stays; a rerun goes on from there
+                    raise ServerUnavailable(f"{e}; {finished} of {len(selected)} episodes are finished and kept in "
+                                            f"{wpath}: rerun the same command to resume") from None
                 for r in [r for r in active if r.done]:
                     writer.write(RolloutEpisode(r.ep.instr_id, r.index, tuple(r.trajectory), tuple(r.steps), fp))
+                    finished += 1
                     advance()
                 active = [r for r in active if not r.done]
         seconds = time.perf_counter() - t0
@@ -380,19 +390,94 @@ def _suggested_batch(backend, cfg: RolloutConfig) -> int:
     return suggest(max_new_tokens=cfg.max_new_tokens) if suggest else 64
 
 
+# --------------------------------------------------------------------------- several processes
+def launched_rank() -> tuple[int, int]:
+    """(rank, world) of a process started by `accelerate launch` / `torchrun` (their RANK and
+    WORLD_SIZE), (0, 1) otherwise."""
+    import os
+
+    try:
+        return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
+    except ValueError:
+        raise NavcotError(f"RANK={os.environ.get('RANK')!r} / WORLD_SIZE={os.environ.get('WORLD_SIZE')!r}: not integers") from None
+
+
+def shard_path(path: Path, rank: int, world: int) -> Path:
+    path = Path(path)
+    return path.with_name(f"{path.stem}.rank{rank}of{world}{path.suffix}")
+
+
+def _shard_done(data_dir: Path, cfg: RolloutConfig, part: Path) -> bool:
+    """Does this shard's work file hold every episode of its shard (its predictions may follow)?"""
+    wanted = {e.instr_id for _, e in select_episodes(data_dir, cfg)}
+    w = work_path(part)
+    if not w.exists():
+        return False
+    have = set()
+    for line in w.read_text().splitlines():
+        try:
+            have.add(json.loads(line)["instr_id"])
+        except (ValueError, KeyError, TypeError):  # a line being written
+            continue
+    return wanted <= have
+
+
+def run_rollout_launched(data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasoning: Path | None = None,
+                         poll_s: float = 0.5) -> RolloutResult | None:
+    """`run_rollout`, spread over the processes of `accelerate launch --num_processes N`.
+
+    Process `rank` rolls out shard rank/N into `OUT.rank{r}of{N}.json` (its own work file, so a
+    rerun resumes each shard); rank 0 then waits until every shard's work file is complete and
+    writes the merged predictions and reasoning to OUT (`merge_rollouts`) and scores them. The
+    other ranks return None. One process: `run_rollout` itself.
+    """
+    from dataclasses import replace
+
+    rank, world = launched_rank()
+    if world <= 1:
+        return run_rollout(data_dir, out, cfg, backend, reasoning)
+    if tuple(cfg.shard) != (0, 1):
+        raise NavcotError(f"--shard {cfg.shard[0]}/{cfg.shard[1]} and a launch of {world} processes both split the "
+                          "episodes; use one of them")
+    data_dir, out = Path(data_dir), Path(out)
+    mine = replace(cfg, shard=(rank, world))
+    part = shard_path(out, rank, world)
+    result = run_rollout(data_dir, part, mine, backend, shard_path(reasoning, rank, world) if reasoning else None)
+    if rank != 0:
+        return None
+    parts = [shard_path(out, r, world) for r in range(world)]
+    t0 = time.perf_counter()
+    for r, p in enumerate(parts):  # the launcher ends every process when one fails, so this wait ends
+        while not _shard_done(data_dir, replace(cfg, shard=(r, world)), p):
+            time.sleep(poll_s)
+    stats = merge_rollouts(parts, out, reasoning)
+    selected = select_episodes(data_dir, cfg.resolved())
+    scores = None
+    if all(e.has_ground_truth for _, e in selected):
+        records = sorted((rec for p in parts for _, rec in read_records(work_path(p), RolloutEpisode)), key=lambda r: r.index)
+        preds = [(k, rec.prediction()) for k, rec in enumerate(records, 1)]
+        scores = score_subset(data_dir, cfg, preds, full=cfg.limit is None)
+    return RolloutResult(episodes=stats["episodes"], ran=result.ran, decisions=result.decisions,
+                         seconds=result.seconds + (time.perf_counter() - t0), resolutions=stats["resolutions"],
+                         parse_status=stats["parse_status"], failures=stats["failures"], scores=scores,
+                         predictions=str(out), reasoning=str(reasoning) if reasoning else None,
+                         work_file=", ".join(str(work_path(p)) for p in parts),
+                         truncated_prompts=result.truncated_prompts)
+
+
 def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "auto", device: str = "auto",
                          threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
-                         base_url: str | None = None,
-                         served_model: str | None = None, api_key: str | None = None, concurrency: int = 8):
-    """The backend `navcot rollout` asked for, with its options checked; the model loads on the first
-    call, after run_rollout has checked the work file's settings (a refused resume loads nothing)."""
+                         server=None, api_key: str | None = None):
+    """The backend `navcot rollout` asked for, with its options checked (`server`: a ServerConfig); the
+    model loads (or the server is asked what it serves) on the first call, after run_rollout has checked
+    the work file's settings (a refused resume loads nothing)."""
     from ..models.base import LazyBackend
 
     if name in ("transformers", "hf"):
         if not model_path:
             raise NavcotError("--backend hf needs --model (a local model folder or hub id)")
-        if base_url or served_model:
-            raise NavcotError(f"{'--base-url' if base_url else '--served-model'} needs --backend openai")
+        if server is not None:
+            raise NavcotError("--base-url needs --backend openai")
         if lookahead < 0 or prefix_cache_mb < 0:
             raise NavcotError(f"--lookahead ({lookahead}) and --prefix-cache-mb ({prefix_cache_mb}) must be >= 0")
         from ..models.hub import resolve_model
@@ -405,13 +490,15 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
         return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=pick_dtype(dtype, device), device=device,
                            threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":
-        if not base_url:
+        if server is None or not server.base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
         if model_path or adapter:
             raise NavcotError(f"{'--model' if model_path else '--adapter'} needs --backend hf (a server knows its model "
                               "by --served-model)")
-        return LazyBackend("openai", base_url=base_url, model=served_model or "default", api_key=api_key,
-                           concurrency=concurrency)
+        server.check()
+        return LazyBackend("openai", base_url=server.base_url, model=server.served_model, api=server.api,
+                           server=server.server, system_prompt=server.system_prompt, api_key=api_key,
+                           concurrency=server.concurrency, deadline=server.server_timeout)
     raise NavcotError(f"unknown backend {name!r} (choose hf or openai)")
 
 

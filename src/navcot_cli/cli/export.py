@@ -1,0 +1,44 @@
+"""`navcot export`: a finetune run as a plain transformers folder (and GGUF) for vLLM / llama.cpp."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from .options import ExportDtype, GgufType, Json, OutFolder
+
+
+@app.command("export")
+def export_cmd(
+    run: Annotated[Path, typer.Argument(help="A `navcot finetune` output folder.")],
+    out: OutFolder,
+    gguf: Annotated[bool, typer.Option("--gguf", help="Also convert to GGUF with llama.cpp's convert_hf_to_gguf.py.")] = False,
+    gguf_type: Annotated[GgufType, typer.Option("--gguf-type", help="GGUF tensor type (f32: the same greedy answers).")] = GgufType.f32,
+    converter: Annotated[Optional[Path], typer.Option("--converter", help="llama.cpp's convert_hf_to_gguf.py (default: $NAVCOT_GGUF_CONVERTER).")] = None,
+    base_model: Annotated[Optional[Path], typer.Option("--base-model", help="The run's base model folder, if it moved since training.")] = None,
+    dtype: Annotated[ExportDtype, typer.Option("--dtype", help="Weights' dtype: auto (the base model's).")] = ExportDtype.auto,
+    json_out: Json = False,
+) -> None:
+    """Turn a finetune run into a standard model folder that vLLM, SGLang and llama.cpp load as they are.
+
+    Reads RUN (adapter/ or model/, tokenizer/, run_card.json) and its base model. Writes OUT:
+    the weights (LoRA merged; bias tuning folded in with the family's bias switches, Llama's
+    attention_bias / mlp_bias; full finetunes copied), the tokenizer (with tokenizer.model),
+    README.md (model card: run, method, data hash, navcot version), navcot_export.json and, with
+    --gguf, OUT/model-f32.gguf. The export is checked to give the run's logits before it appears.
+
+    Example: navcot export runs/ft --out exported/ft --gguf && python -m llama_cpp.server --model exported/ft/model-f32.gguf
+    """
+    from ..training.export import ExportConfig, export_run
+
+    info = export_run(ExportConfig(run=str(run), out=str(out), gguf=gguf, gguf_type=gguf_type.value,
+                                   converter=str(converter) if converter else None,
+                                   base_model=str(base_model) if base_model else None, dtype=dtype.value))
+    if json_out:
+        typer.echo(json.dumps(info))
+        return
+    typer.echo(f"{info['method']} run {run} -> {info['out']} ({info['how']})" + (f"; GGUF {info['gguf']}" if "gguf" in info else ""))

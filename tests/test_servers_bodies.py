@@ -1,0 +1,210 @@
+"""The HTTP backend's request bodies, flavour by flavour, against each server's documented fields.
+
+No vLLM or SGLang runs here, so a stdlib stand-in records what the backend sends and answers like
+the flavour would (its `/v1/models` `owned_by`, completions with the stop string dropped). The
+fields are the documented ones:
+- vLLM >= 0.12 structured outputs: `{"structured_outputs": {"choice": [...]}}` ("guided_choice ->
+  {"structured_outputs": {"choice": ...}}", https://docs.vllm.ai/en/latest/features/structured_outputs/);
+  sampling: temperature, top_p, top_k (-1: all), min_p, repetition_penalty, presence/frequency_penalty,
+  seed (vllm.SamplingParams, https://docs.vllm.ai/en/v0.8.3/api/inference_params.html).
+- SGLang: `regex` and the same sampling names (https://docs.sglang.io/basic_usage/sampling_params.html).
+- llama.cpp (llama-cpp-python's server, CreateCompletionRequest): `grammar` (GBNF), `repeat_penalty`,
+  `top_k`, `min_p`, `mirostat_mode`; the real server is exercised in tests/test_servers.py.
+- OpenAI: `logit_bias` (token id -> bias, https://platform.openai.com/docs/api-reference/completions/create).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import pytest
+
+from navcot_cli.errors import NavcotError
+from navcot_cli.models.openai_compat import (GREEDY, OpenAIBackend, ServerConfig, ServerUnavailable,
+                                             letter_constraint)
+
+
+class StandIn:
+    """Answers /v1/models as `owner`; a CoT request gets `cot` cut at its stop strings, a letter request "<space>B"."""
+
+    def __init__(self, owner="vllm", models=("m",), cot="Imagination: a door. Filtered observation: B fits. Action: B. More",
+                 fail_first=0, delay=0.0):
+        self.bodies, self.fail_first, self.lock = [], fail_first, threading.Lock()
+        self.inflight = self.peak = 0
+        outer = self
+
+        class H(BaseHTTPRequestHandler):
+            def log_message(self, *a):
+                pass
+
+            def _send(self, code, obj):
+                data = json.dumps(obj).encode()
+                self.send_response(code)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                self.wfile.write(data)
+
+            def do_GET(self):
+                outer.auth = self.headers.get("Authorization")
+                self._send(200, {"object": "list", "data": [{"id": m, "object": "model", "owned_by": owner} for m in models]})
+
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                with outer.lock:
+                    if outer.fail_first > 0:
+                        outer.fail_first -= 1
+                        return self._send(503, {"error": "loading"})
+                    outer.bodies.append((self.path, body))
+                    outer.inflight += 1
+                    outer.peak = max(outer.peak, outer.inflight)
+                time.sleep(delay)
+                with outer.lock:
+                    outer.inflight -= 1
+                constrained = any(k in body for k in ("structured_outputs", "regex", "grammar", "logit_bias"))
+                if constrained:
+                    text, finish = " B", "stop"
+                else:
+                    text, finish = cot, "length"
+                    for s in body.get("stop") or []:
+                        if s in text:
+                            text, finish = text[: text.index(s)], "stop"
+                key = "text" if self.path.endswith("/completions") and "messages" not in body else None
+                choice = {"text": text} if key else {"message": {"role": "assistant", "content": text}}
+                self._send(200, {"choices": [{**choice, "finish_reason": finish}]})
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()
+
+
+@pytest.fixture()
+def stand_in(request):
+    servers = []
+
+    def make(**kw):
+        servers.append(StandIn(**kw))
+        return servers[-1]
+
+    yield make
+    for s in servers:
+        s.close()
+
+
+@pytest.mark.parametrize("flavour, field", [("vllm", "structured_outputs"), ("sglang", "regex"), ("llamacpp", "grammar")])
+def test_step_is_cot_then_a_letter_the_server_constrains(stand_in, flavour, field):
+    srv = stand_in(owner={"llamacpp": "me"}.get(flavour, flavour))
+    be = OpenAIBackend(srv.url)  # --server auto: read from owned_by
+    assert be.server == flavour and be.constrains
+    gens = be.generate(["Instruction: go.\nAnswer:"], 48, letters=[["A", "B", "C"]])
+    assert gens[0].text == "Imagination: a door. Filtered observation: B fits. Action: B" and gens[0].constrained
+    (r1, cot), (r2, letter) = srv.bodies
+    assert r1 == r2 == "/v1/completions"
+    assert cot["stop"] == ["Action:"] and cot["max_tokens"] == 48 and field not in cot
+    assert letter["prompt"] == "Instruction: go.\nAnswer:Imagination: a door. Filtered observation: B fits. Action:"
+    assert letter["max_tokens"] == 2 and "stop" not in letter
+    for body in (cot, letter):  # greedy, every knob the flavour documents
+        assert {k: body[k] for k in GREEDY[flavour]} == GREEDY[flavour] and body["temperature"] == 0
+    if flavour == "vllm":
+        assert letter["structured_outputs"] == {"choice": [" A", " B", " C", "A", "B", "C"]}
+        assert "guided_choice" not in letter  # removed in vLLM 0.12
+        assert cot["repetition_penalty"] == 1.0 and cot["top_k"] == -1 and cot["min_p"] == 0
+    elif flavour == "sglang":
+        assert letter["regex"] == " ?(A|B|C)" and re.fullmatch(letter["regex"], " C") and not re.fullmatch(letter["regex"], " D")
+        assert cot["repetition_penalty"] == 1.0
+    else:  # llama.cpp applies repeat_penalty 1.1 and min_p 0.05 unless told
+        assert letter["grammar"] == 'root ::= " "? ("A" | "B" | "C")'
+        assert cot["repeat_penalty"] == 1.0 and cot["min_p"] == 0 and cot["top_k"] == 0 and cot["mirostat_mode"] == 0
+
+
+def test_pick_letter_is_one_constrained_request(stand_in):
+    srv = stand_in(owner="sglang")
+    be = OpenAIBackend(srv.url, server="sglang")
+    assert be.pick_letter(["x Action:", "y Action:"], [["A", "B"], ["A", "C"]]) == ["B", None]  # C offered, B came
+    assert sorted(b["regex"] for _, b in srv.bodies) == [" ?(A|B)", " ?(A|C)"]  # concurrent: any order
+
+
+def test_openai_logit_bias_on_letter_tokens():
+    assert letter_constraint("openai", ["A", "B"], {"A": [32], "B": [33, 426]}) == {"logit_bias": {"32": 100, "33": 100, "426": 100}}
+    assert letter_constraint("openai", ["A"], None) == {}  # no token ids: not constrained (top logprobs, counted)
+
+
+def test_openai_without_token_ids_reads_top_logprobs(stand_in):
+    srv = stand_in(owner="openai", models=("gpt-x",))
+    be = OpenAIBackend(srv.url, "gpt-x")
+    assert be.server == "openai" and not be.constrains  # tiktoken does not know "gpt-x"
+    be.generate(["p"], 16, letters=[["A", "B"]])
+    (_, body), = srv.bodies
+    assert body["temperature"] == 0 and "top_k" not in body and "repeat_penalty" not in body  # only OpenAI's own fields
+
+
+def test_served_model_checked_against_v1_models(stand_in):
+    srv = stand_in(models=("llama-7b", "qwen-7b"))
+    with pytest.raises(NavcotError, match=r"model 'gpt-4' is not served \(served: llama-7b, qwen-7b\)"):
+        OpenAIBackend(srv.url, "gpt-4")
+    with pytest.raises(NavcotError, match="pick one with --served-model"):
+        OpenAIBackend(srv.url)
+    assert OpenAIBackend(srv.url, "qwen-7b").model == "qwen-7b"
+
+
+def test_auto_refuses_an_unknown_server(stand_in):
+    srv = stand_in(owner="acme")
+    with pytest.raises(NavcotError, match="cannot tell which server.*--server"):
+        OpenAIBackend(srv.url)
+    assert OpenAIBackend(srv.url, server="vllm").server == "vllm"
+
+
+def test_chat_system_prompt_and_prefill(stand_in):
+    srv = stand_in(owner="vllm")
+    be = OpenAIBackend(srv.url, api="chat", system_prompt="You navigate.")
+    be.generate(["Instruction: go."], 32, letters=[["A", "B"]])
+    (r1, cot), (r2, letter) = srv.bodies
+    assert r1 == r2 == "/v1/chat/completions"
+    assert cot["messages"] == [{"role": "system", "content": "You navigate."}, {"role": "user", "content": "Instruction: go."}]
+    # the letter continues the assistant's own answer (vLLM: continue_final_message, no new turn)
+    assert letter["messages"][-1]["role"] == "assistant" and letter["messages"][-1]["content"].endswith("Action:")
+    assert letter["continue_final_message"] is True and letter["add_generation_prompt"] is False
+
+
+def test_concurrency_is_honoured_and_order_kept(stand_in):
+    srv = stand_in(owner="vllm", delay=0.1, cot="echo")
+    out = OpenAIBackend(srv.url, concurrency=3).generate([f"p{i}" for i in range(9)], 8)
+    assert srv.peak == 3 and [g.text for g in out] == ["echo"] * 9
+    assert sorted(b["prompt"] for _, b in srv.bodies) == [f"p{i}" for i in range(9)]
+    srv.peak = 0
+    OpenAIBackend(srv.url, concurrency=1).generate(["a", "b"], 8)
+    assert srv.peak == 1
+
+
+def test_retries_5xx_then_succeeds_and_deadline_ends_with_one_line(stand_in):
+    srv = stand_in(owner="vllm", fail_first=2)
+    assert OpenAIBackend(srv.url).generate(["p"], 4)[0].text.startswith("Imagination")
+    t0 = time.monotonic()
+    with pytest.raises(ServerUnavailable, match=r"no answer for \d+ s \(cannot reach the server.*--server-timeout 1 s\)"):
+        OpenAIBackend("http://127.0.0.1:9/v1", deadline=1.0)
+    assert time.monotonic() - t0 < 5
+
+
+def test_key_only_in_the_header(stand_in, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-secret-123")
+    srv = stand_in(owner="vllm")
+    be = OpenAIBackend(srv.url)
+    be.generate(["p"], 4)
+    assert srv.auth == "Bearer sk-secret-123"
+    assert "sk-secret" not in be.name and "sk-secret" not in json.dumps(srv.bodies)
+
+
+def test_server_config_checks_options_before_connecting():
+    for kw, msg in [({"server": "tgi"}, "--server 'tgi'"), ({"api": "responses"}, "--api 'responses'"),
+                    ({"system_prompt": "x"}, "--system-prompt needs --api chat"), ({"concurrency": 0}, "--concurrency"),
+                    ({"server_timeout": 0}, "--server-timeout"), ({"base_url": "localhost:8000"}, "expected http://")]:
+        with pytest.raises(NavcotError, match=re.escape(msg)):
+            ServerConfig(**{"base_url": "http://127.0.0.1:9/v1", **kw}).check()

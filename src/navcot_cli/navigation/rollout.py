@@ -467,11 +467,16 @@ def run_rollout_launched(data_dir: Path, out: Path, cfg: RolloutConfig, backend,
 
 def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = "auto", device: str = "auto",
                          threads: int | None = None, prefix_cache_mb: float = 1024, lookahead: int = 8,
-                         server=None, api_key: str | None = None):
+                         server=None, api_key: str | None = None, base_url: str | None = None,
+                         served_model: str | None = None, concurrency: int = 8):
     """The backend `navcot rollout` asked for, with its options checked (`server`: a ServerConfig); the
     model loads (or the server is asked what it serves) on the first call, after run_rollout has checked
     the work file's settings (a refused resume loads nothing)."""
     from ..models.base import LazyBackend
+    from ..models.openai_compat import ServerConfig
+
+    if server is None and base_url:  # the plain keywords: a ServerConfig with the defaults
+        server = ServerConfig(base_url, served_model, concurrency=concurrency)
 
     if name in ("transformers", "hf"):
         if not model_path:

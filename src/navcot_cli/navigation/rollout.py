@@ -29,6 +29,7 @@ no work file (the episodes stay in memory) and nothing resumes. `--shard i/n` ta
 
 from __future__ import annotations
 
+import json
 import time
 from collections import Counter, deque
 from dataclasses import asdict, dataclass, field

@@ -33,7 +33,8 @@ def base(tmp_path_factory):
         v = rng.sample(OBJS, 2)
         prompt = f"Instruction: walk to the {v[0]}.\nOptions:\nA. stop\nB. turn left to <a {v[0]}>\nC. go to <{v[1]}>\nAnswer:"
         recs.append({"id": str(i), "instr_id": f"{i}_0", "step": 0, "task": "cot", "prompt": prompt,
-                     "completion": f" Imagination: {v[0]}. Filtered observation: B matches the imagination. Action: B."})
+                     "completion": f" Imagination: {v[0]}. Filtered observation: B matches the imagination. Action: B.",
+                     "letters": ["A", "B", "C"], "action": "B"})
     (d / "train.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     model = make_tiny_llama(d / "base", [r["prompt"] + r["completion"] for r in recs], vocab_size=300,
                             hidden_size=32, num_layers=2, num_heads=2, intermediate_size=64)

@@ -63,7 +63,7 @@ def inputs(tmp_path_factory):
     good = json.loads(p.sft.read_text().splitlines()[0])
     p.bad_sft.write_text(json.dumps(good) + "\n" + json.dumps({**good, "completion": 3}) + "\n")
     p.preds = root / "preds.json"
-    write_json(p.preds, oracle_predictions(w, OracleConfig(split="val_unseen")))
+    write_json(p.preds, [x.to_json() for x in oracle_predictions(w, OracleConfig(split="val_unseen"))])
     p.preds_badline = root / "preds_badline.jsonl"
     p.preds_badline.write_text(json.dumps({"instr_id": eps[0].instr_id, "trajectory": [[eps[0].start, 0, 0]]})
                                + "\n{not json\n")

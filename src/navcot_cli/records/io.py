@@ -50,19 +50,33 @@ def open_text(path) -> Iterator[io.TextIOBase]:
 class _CountedLines:
     """The lines of a text stream, counting them (jsonlines does not say which line it read)."""
 
-    def __init__(self, f):
-        self.f, self.n = f, 0
+    def __init__(self, f, name: str):
+        self.f, self.n, self.name = f, 0, name
 
     def __iter__(self):
-        for line in self.f:
+        it = iter(self.f)
+        while True:
+            try:
+                line = next(it)
+            except StopIteration:
+                return
+            except UnicodeDecodeError as e:  # e.g. a gzip file without .gz
+                raise NavcotError(f"{where(self.name, self.n + 1)}: not UTF-8 text ({e.reason})") from None
             self.n += 1
             yield line
+
+
+def _read_all(f, name: str) -> str:
+    try:
+        return f.read()
+    except UnicodeDecodeError as e:
+        raise NavcotError(f"{name}: not UTF-8 text (byte {e.start}: {e.reason})") from None
 
 
 def _json_lines(f, name: str, on_error: Callable[[str], None] | None = None) -> Iterator[tuple[int, object]]:
     """(line number, decoded value) of each non-empty line; an undecodable line raises, or goes to
     `on_error` and reading goes on."""
-    lines = _CountedLines(f)
+    lines = _CountedLines(f, name)
     reader = jsonlines.Reader(lines)
     while True:
         try:
@@ -91,7 +105,7 @@ def read_json_document(path):
     """One JSON document (a list or an object) from a file or '-'."""
     name = display(path)
     with open_text(path) as f:
-        text = f.read()
+        text = _read_all(f, name)
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
@@ -102,7 +116,7 @@ def read_record_list(path, cls: type[R]) -> list[tuple[int, R]]:
     """Records of a JSON list (line = item number) or of JSON lines, whichever the file holds."""
     name = display(path)
     with open_text(path) as f:
-        text = f.read()
+        text = _read_all(f, name)
     if text.lstrip().startswith("["):
         try:
             items = json.loads(text)
@@ -232,7 +246,7 @@ def validate_file(path, cls: type[Record], document: str = "lines") -> tuple[int
     errors: list[str] = []
     n = 0
     with open_text(path) as f:
-        text = f.read()
+        text = _read_all(f, name)
     if document == "object" or (document == "list" and text.lstrip().startswith(("[", "{")) and
                                 not _looks_like_lines(text)):
         try:

@@ -38,9 +38,9 @@ def _variant(world: Path, dest: Path, edit) -> Path:
 def inputs(tmp_path_factory):
     from navcot_cli.datasets import load_episodes
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.jsonl import write_json, write_jsonl
+    from navcot_cli.jsonl import write_jsonl
     from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
-    from navcot_cli.navigation.oracle import OracleConfig, oracle_predictions
+    from navcot_cli.navigation.oracle import OracleConfig, write_oracle
     from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
 
     root = tmp_path_factory.mktemp("inputs")
@@ -63,7 +63,7 @@ def inputs(tmp_path_factory):
     good = json.loads(p.sft.read_text().splitlines()[0])
     p.bad_sft.write_text(json.dumps(good) + "\n" + json.dumps({**good, "completion": 3}) + "\n")
     p.preds = root / "preds.json"
-    write_json(p.preds, [x.to_json() for x in oracle_predictions(w, OracleConfig(split="val_unseen"))])
+    write_oracle(w, p.preds, OracleConfig(split="val_unseen"))
     p.preds_badline = root / "preds_badline.jsonl"
     p.preds_badline.write_text(json.dumps({"instr_id": eps[0].instr_id, "trajectory": [[eps[0].start, 0, 0]]})
                                + "\n{not json\n")

@@ -184,6 +184,7 @@ def test_partner_flags_say_what_they_need(navcot, tmp_path):
         (("rollout", "--split", "val_unseen", "--backend", "openai"), "--backend openai needs --base-url"),
         (("rollout", "--split", "val_unseen", "--backend", "openai", "--base-url", "http://x", "--model", "org/m"),
          "--model needs --backend hf"),
+        (("rollout", "--split", "val_unseen", "--model", "org/m", "--sim-model", "org/minilm"), "--sim-model needs --mode llm-clip"),
     ]
     for args, needle in cases:
         r = navcot(*args, "--data-dir", world, "--out", out / "x.json")

@@ -15,8 +15,8 @@ import typer
 
 from ..records.formats import FORMATS
 from . import data_app
-from .options import (CaptionFormat, DataDir, Dataset, DatasetName, Json, OutFile, OutFolder, OutPredictions, R4RFile,
-                      ReverieVersion, Seed, Split)
+from .options import (CaptionFormat, DataDir, Dataset, DatasetName, Json, OutPredictions, R4RFile, ReverieVersion, Seed,
+                      Split)
 
 
 RecordFormat = Literal[tuple(FORMATS)]  # type: ignore[valid-type]  # the names `navcot schema` lists

@@ -10,7 +10,7 @@ import typer
 
 from . import app
 from .tables import print_metrics
-from .options import DataDir, Dataset, DatasetName, Json, OutFolder, Predictions, Quiet, Seed, Split
+from .options import DataDir, Dataset, DatasetName, Json, Predictions, Quiet, Seed, Split
 
 
 @app.command("report")

@@ -84,6 +84,8 @@ class RolloutConfig:
             raise NavcotError(f"--max-moves must be >= 1, got {self.max_moves}")
         if self.max_new_tokens is not None and self.max_new_tokens < 1:
             raise NavcotError(f"--max-new-tokens must be >= 1, got {self.max_new_tokens}")
+        if self.sim_model and self.mode != "llm-clip":
+            raise NavcotError("--sim-model needs --mode llm-clip (the only mode that compares texts)")
         steps = self.max_moves or MAX_MOVES.get(self.dataset.lower(), 15)
         from dataclasses import replace
 

@@ -42,9 +42,16 @@ def open_text(path) -> Iterator[io.TextIOBase]:
     path = Path(path)
     if not path.is_file():
         raise NavcotError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
-    opener = gzip.open if path.name.endswith(".gz") else open
-    with opener(path, "rt", encoding="utf-8") as f:
-        yield f
+    gz = path.name.endswith(".gz")
+    if not gz:
+        with open(path, "rb") as raw:
+            if raw.read(2) == b"\x1f\x8b":  # gzip bytes under a plain name: say so, not a decode error
+                raise NavcotError(f"{path}: holds gzip bytes but its name does not end in .gz (rename it or gunzip it)")
+    with (gzip.open if gz else open)(path, "rt", encoding="utf-8") as f:
+        try:
+            yield f
+        except UnicodeDecodeError as e:  # raised while the caller reads: name the file
+            raise NavcotError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
 
 
 class _CountedLines:

@@ -246,6 +246,7 @@ Overwrite = Annotated[bool, typer.Option(
                         "other settings (it names the first that differs; the settings are in OUT.run.json).")]
 
 # Outputs: every command that writes takes --out/-o.
+OutFolder = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
 OutJsonl = Annotated[Path, typer.Option("--out", "-o", help="Output JSONL (appended to and resumed if it exists; '-': standard output, never resumed).")]
 OutPredictions = Annotated[Path, typer.Option("--out", "-o", help="Predictions file to write (R2R submission JSON; '-': standard output).")]
 

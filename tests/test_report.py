@@ -288,7 +288,8 @@ def test_help_says_what_it_reads_and_writes(navcot):
 
 def test_report_reads_a_real_rollout(tmp_path, data_dir):
     """End to end with `navcot rollout`'s own files (a scripted model): the report's metrics are the
-    rollout's scores, its parse failures are the rollout's non-ok parses, forced stops excluded."""
+    rollout's scores, its parse failures are the ones the rollout counted (contradictions included,
+    forced stops excluded)."""
     from navcot_cli.models.fake import FakeBackend
     from navcot_cli.navigation.rollout import RolloutConfig, run_rollout
 
@@ -305,8 +306,11 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
     for k in ("tl", "ne", "sr", "spl", "ndtw", "cls"):
         assert s["metrics"][k] == pytest.approx(res.scores[k]), k
     steps = [json.loads(x) for x in reas.read_text().splitlines()]
-    bad = sum(x["parsed"]["status"] not in ("ok", "contradiction", "not_asked") for x in steps)
-    assert bad > 0 and s["parse_failures"] == bad and s["steps"] == len(steps)
+    # The scripted answer names C and acts B: a contradiction, which the rollout counts as a failure;
+    # the report must print the rollout's own count, not a count of its own.
+    assert any(k.startswith("contradiction") for k in res.failures) and any(k.startswith("missing") for k in res.failures)
+    assert s["parse_failures"] == sum(res.failures.values()) and s["failures"] == res.failures
+    assert s["steps"] == len(steps)
     assert s["resolutions"] == res.resolutions
     page = (tmp_path / "rep" / "report.html").read_text()
     assert "no idea &lt;b&gt;bold&lt;/b&gt;" in page and "<b>bold</b>" not in page

@@ -19,13 +19,17 @@ of text that came from a model or a data file is HTML-escaped.
 
 from __future__ import annotations
 
+import bisect
+import math
 import random
-import time
 import re
+import time
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Optional
+
+import numpy as np
 
 from ..env.expert import expert_next
 from ..errors import NavcotError, where
@@ -33,13 +37,10 @@ from ..evaluation.metrics import SUCCESS_M
 from ..jsonl import atomic_open, write_json
 from ..progress import progress
 from ..records import Landmarks, RolloutStep, display, read_records
-# text/parser.py statuses that are not parse failures: "contradiction" parsed fine, its filtered
-# observation just names another option than the action (counted as a disagreement instead);
-# the rollout writes "not_asked" for a stop forced at the step limit (no model output).
-OK_STATUSES = {"ok", "contradiction", "not_asked"}
+from ..text.parser import is_parse_failure
+
 ARTICLES = {"a", "an", "the"}
-LENGTH_BINS = (0, 6, 8, 10, 12, 14, 16, 20)  # ground-truth path length bin edges, metres
-MAX_STEPS_BIN = 10  # "10+" moves share one bin
+MAX_BINS = 7  # bars per binned chart; the edges follow the data (R2R's ~10 m paths, R4R's ~30 m ones)
 
 
 @dataclass(frozen=True)
@@ -181,7 +182,7 @@ def _analyse_step(rec: RolloutStep, graph, gt: list[str], gt_set: set[str], goal
         "expert_letter": expert_letter,
         "verdict": verdict,
         "left_gt": verdict in ("LEAVES path", "stops early"),
-        "parse_failed": parsed.status not in OK_STATUSES,
+        "parse_failed": is_parse_failure(parsed.status),  # the rollout's count, same rule
         "fo_disagrees": fo_letter is not None and rec.action is not None and fo_letter != rec.action,
         "imagination_match": match,
         "match_kind": "landmark" if landmarks else "instruction",
@@ -222,25 +223,62 @@ def _mean(xs) -> Optional[float]:
     return sum(xs) / len(xs) if xs else None
 
 
-def _bins(rows: list[dict], key: Callable[[dict], tuple[int, str]]) -> list[dict]:
-    groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
+def bin_edges(values: list[float], step_choices: tuple[float, ...], max_bins: int = MAX_BINS) -> list[float]:
+    """Inner edges e1 < ... < e(k-1) of at most max_bins bins (-inf, e1), [e1, e2), ..., [e(k-1), inf):
+    the smallest "nice" step whose grid from the 5th to the 95th percentile needs no more bins, so the
+    bins follow the dataset and only its tails share the open-ended first and last bins."""
+    if not values:
+        return []
+    lo, hi = (float(x) for x in np.quantile(values, [0.05, 0.95]))
+    for step in step_choices:
+        a, b = math.floor(lo / step) * step, math.ceil(hi / step) * step
+        if (b - a) / step <= max_bins:
+            break
+    inner = [a + k * step for k in range(1, round((b - a) / step))]
+    return inner
+
+
+def _binned(rows: list[dict], key: str, edges: list[float], unit: str, integer: bool) -> list[dict]:
+    """Rows grouped by value of `key` into the bins of `edges` (see bin_edges), with SR and nDTW per bin."""
+    groups: dict[int, list[dict]] = defaultdict(list)
     for r in rows:
-        groups[key(r)].append(r)
-    return [{"label": lab, "n": len(g), "sr": _mean(r["sr"] for r in g), "ndtw": _mean(r["ndtw"] for r in g)}
-            for (_, lab), g in sorted(groups.items())]
+        groups[bisect.bisect_right(edges, r[key])].append(r)
+
+    def num(x: float) -> str:
+        return f"{x:g}"
+
+    def label(k: int) -> str:
+        if not edges:
+            return "all"
+        if k == 0:
+            return f"≤{num(edges[0] - 1)}{unit}" if integer else f"<{num(edges[0])}{unit}"
+        if k == len(edges):
+            return f"≥{num(edges[-1])}{unit}"
+        a, b = edges[k - 1], edges[k]
+        if integer:  # [a, b) of whole numbers
+            return f"{num(a)}{unit}" if b - a == 1 else f"{num(a)}–{num(b - 1)}{unit}"
+        return f"{num(a)}–{num(b)}{unit}"
+
+    return [{"label": label(k), "n": len(g), "sr": _mean(r["sr"] for r in g), "ndtw": _mean(r["ndtw"] for r in g)}
+            for k, g in sorted(groups.items())]
 
 
-def _length_bin(r: dict) -> tuple[int, str]:
-    edges = LENGTH_BINS
-    for k in range(len(edges) - 1, -1, -1):
-        if r["gt_length"] >= edges[k]:
-            return k, (f"{edges[k]}-{edges[k + 1]} m" if k + 1 < len(edges) else f"{edges[k]}+ m")
-    return 0, "0 m"
+def length_bins(rows: list[dict]) -> list[dict]:
+    """By ground-truth path length, metres."""
+    edges = bin_edges([r["gt_length"] for r in rows], (1, 2, 2.5, 5, 10, 20, 50, 100))
+    return _binned(rows, "gt_length", edges, " m", integer=False)
 
 
-def _moves_bin(r: dict) -> tuple[int, str]:
-    m = min(r["moves"], MAX_STEPS_BIN)
-    return m, f"{m}+" if m == MAX_STEPS_BIN else str(m)
+def moves_bins(rows: list[dict]) -> list[dict]:
+    """By the agent's number of moves: one bar per count where that fits, else ranges."""
+    moves = [r["moves"] for r in rows]
+    if moves and max(moves) - min(moves) < MAX_BINS:
+        groups: dict[int, list[dict]] = defaultdict(list)
+        for r in rows:
+            groups[r["moves"]].append(r)
+        return [{"label": str(m), "n": len(g), "sr": _mean(r["sr"] for r in g), "ndtw": _mean(r["ndtw"] for r in g)}
+                for m, g in sorted(groups.items())]
+    return _binned(rows, "moves", bin_edges(moves, (1, 2, 5, 10, 20, 50)), "", integer=True)
 
 
 def _by_step(rows: list[dict], per_step: Callable[[dict, dict], dict]) -> list[dict]:
@@ -269,8 +307,11 @@ def summarize_rows(rows: list[dict], landmark_source: str) -> dict:
     matched = [s["imagination_match"] for s in steps if s["imagination_match"] is not None]
     fo_known = [s for s in steps if s["fo_letter"] is not None and s["action"] is not None]
     resolutions: dict[str, int] = defaultdict(int)
+    failures: dict[str, int] = defaultdict(int)  # "status -> resolution", as `navcot rollout` prints them
     for s in steps:
         resolutions[s["resolution"] or "?"] += 1
+        if s["parse_failed"]:
+            failures[f"{s['status'] or '?'} -> {s['resolution'] or '?'}"] += 1
     return {
         "episodes": n,
         "metrics": metrics,
@@ -278,6 +319,7 @@ def summarize_rows(rows: list[dict], landmark_source: str) -> dict:
         "episodes_without_reasoning": sum(1 for r in rows if not r["chain"]),
         "parse_failures": sum(s["parse_failed"] for s in steps),
         "resolutions": dict(sorted(resolutions.items())),
+        "failures": dict(sorted(failures.items())),
         "imagination_match_rate": _mean(matched),
         "imagination_match_source": landmark_source,
         "fo_action_disagreements": sum(s["fo_disagrees"] for s in steps),
@@ -286,8 +328,8 @@ def summarize_rows(rows: list[dict], landmark_source: str) -> dict:
         "fo_disagree_fo_right": sum(s["fo_disagrees"] and s["fo_letter"] == s["expert_letter"] for s in steps),
         "fo_disagree_action_right": sum(s["fo_disagrees"] and s["action"] == s["expert_letter"] for s in steps),
         "left_gt_episodes": sum(1 for r in rows if r["left_gt_at"] is not None),
-        "by_gt_length": _bins(rows, _length_bin),
-        "by_moves": _bins(rows, _moves_bin),
+        "by_gt_length": length_bins(rows),
+        "by_moves": moves_bins(rows),
         "imagination_by_step": _by_step(rows, lambda r, s: {
             "success": s["imagination_match"] if r["sr"] else None,
             "failure": s["imagination_match"] if not r["sr"] else None}),

@@ -31,8 +31,9 @@ figcaption{font-size:12px;color:#555;max-width:470px}
 tr.ok td:nth-child(3){color:#1a7f37;font-weight:600}tr.fail td:nth-child(3){color:#b3261e;font-weight:600}
 .episode{background:#fff;border:1px solid #ddd;border-radius:6px;padding:10px;margin:14px 0}
 .instr{margin:2px 0 6px;font-style:italic}.epmetrics{font-size:12px;color:#444}
-.ep-body{display:flex;gap:14px;align-items:flex-start}.map{margin:0;flex:0 0 auto}.map img{width:400px;height:auto;border:1px solid #ccc}
-.chain{flex:1 1 auto;margin:0;padding-left:0;list-style:none;min-width:0}
+.ep-body{display:flex;flex-wrap:wrap;gap:14px;align-items:flex-start}.map{margin:0;flex:0 1 auto;max-width:100%}
+.map img{max-width:100%;height:auto;border:1px solid #ccc}
+.chain{flex:1 1 380px;margin:0;padding-left:0;list-style:none;min-width:0}
 .step{border-left:4px solid #8bc48a;padding:4px 8px;margin-bottom:8px;background:#f7fbf7}
 .step.bad{border-left-color:#e4572e;background:#fdf3f0}.step.off{border-left-color:#e0a030;background:#fdf8ee}
 .step-head{font-weight:600;font-size:13px}.verdict{padding:0 5px;border-radius:3px;background:#e3f1e3}
@@ -96,7 +97,9 @@ def _stats(s: dict) -> str:
     fo = s["fo_action_disagreements"], s["fo_action_checked"]
     items = [
         f"{s['steps']} steps in {s['episodes']} episodes ({s['episodes_without_reasoning']} without reasoning lines)",
-        f"parse failures: {s['parse_failures']} steps; actions resolved by: {res}",
+        f"parse failures (as <code>navcot rollout</code> counts them: any status but ok): {s['parse_failures']} steps"
+        + (" (" + ", ".join(f"{esc(k)}: {v}" for k, v in s.get("failures", {}).items()) + ")" if s.get("failures") else "")
+        + f"; actions resolved by: {res}",
         f"imagination matched {esc(s['imagination_match_source'])}: {_pct(s['imagination_match_rate'])} of steps",
         f"filtered observation names a different option than the action: {fo[0]} of {fo[1]} steps where it names one"
         f" (then the filtered observation was the ground-truth option {s['fo_disagree_fo_right']} times, "

@@ -45,6 +45,7 @@ from ..models.openai_compat import ServerUnavailable
 from ..progress import progress
 from ..records import (ParsedAnswer, Prediction, RecordWriter, RolloutEpisode, RolloutStep, StepOption, is_stdio,
                        read_records, write_record_list, write_records)
+from ..text.parser import is_parse_failure
 
 MAX_MOVES = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
 MODES = {"navcot": "navcot", "dap": "dap", "zero-shot": "zero-shot-cot", "llm-clip": "navcot"}  # mode -> template
@@ -558,7 +559,7 @@ def write_outputs(records: list[RolloutEpisode], out: Path, reasoning: Path | No
             res[s.resolution] += 1
             st = s.parsed.status
             status[st] += 1
-            if st not in ("ok", "not_asked"):
+            if is_parse_failure(st):
                 fail[f"{st} -> {s.resolution}"] += 1
     return {"resolutions": dict(res), "parse_status": dict(status), "failures": dict(fail)}
 

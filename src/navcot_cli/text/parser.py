@@ -42,6 +42,16 @@ STATUSES = (
     "contradiction",
 )
 
+# Not parse failures: "ok", and "not_asked", which the rollout records for a stop forced at the
+# step limit (no model output). Every other status, "contradiction" included (the reasoning names
+# one option, the action another), is a failure; rollout and report count them with this one rule.
+NOT_FAILURES = frozenset({"ok", "not_asked"})
+
+
+def is_parse_failure(status: str) -> bool:
+    return status not in NOT_FAILURES
+
+
 _CONTINUATION = re.compile(r"\n\s*Input\s*:|Input:\s*Instruction:", re.IGNORECASE)
 _FIELD = re.compile(r"(imagination|filtered\s+observation|action)\s*:", re.IGNORECASE)
 _LETTER = re.compile(r"\s*[\(\[<\"']?\s*([A-Z])(?![A-Za-z])")

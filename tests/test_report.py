@@ -314,3 +314,108 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
     assert s["resolutions"] == res.resolutions
     page = (tmp_path / "rep" / "report.html").read_text()
     assert "no idea &lt;b&gt;bold&lt;/b&gt;" in page and "<b>bold</b>" not in page
+
+
+# --- the maps and charts read true on every dataset ---------------------------------------------
+
+def _two_floor_case(data_dir, graphs):
+    """A real R2R scan with floors 3+ m apart: the goal of a val_unseen path, and the viewpoint on
+    another floor that lies closest to it seen from above (a failed stop that a flat map puts on the goal)."""
+    import numpy as np
+
+    from navcot_cli.datasets import load_episodes
+    from navcot_cli.evaluation.report_plots import ScanPlotter
+
+    for ep in load_episodes(data_dir, "r2r", "val_unseen"):
+        g = graphs[ep.scan]
+        plotter = ScanPlotter(g, dpi=60)
+        goal = g.ix(ep.path[-1])
+        others = np.flatnonzero(plotter.floor != plotter.floor[goal])
+        if len(others):
+            xy = g.positions[:, :2]
+            below = others[np.argmin(np.linalg.norm(xy[others] - xy[goal], axis=1))]
+            if np.linalg.norm(xy[below] - xy[goal]) < 1.0:
+                return ep, g, plotter, g.ids[below]
+        plotter.close()
+    pytest.skip("no such episode")
+
+
+
+def test_multi_floor_scans_are_drawn_floor_by_floor(data_dir, graphs):
+    import numpy as np
+
+    from navcot_cli.evaluation.report_plots import floor_levels
+
+    ep, g, plotter, under = _two_floor_case(data_dir, graphs)
+    goal = ep.path[-1]
+    # Straight above/below the goal (< 1 m apart on a flat map) but more than 3 m away: a failure.
+    assert g.distance(under, goal) >= 3.0 and abs(g.position(under)[2] - g.position(goal)[2]) > 2.0
+    # Its own panel: the agent that stops there is drawn on another floor than the goal ...
+    agent = g.shortest_path(ep.path[0], under)
+    floors = plotter.panels(list(ep.path), agent)
+    assert len(floors) >= 2 and plotter.floor[g.ix(under)] != plotter.floor[g.ix(goal)]
+    # ... and outside the viewpoints where stopping succeeds (the scorer's 3 m, along the graph).
+    ok = set(plotter.success_viewpoints(goal).tolist())
+    assert g.ix(goal) in ok and g.ix(under) not in ok
+    assert all(g.distance(g.ids[i], goal) < 3.0 for i in ok)
+    import io
+
+    from PIL import Image
+
+    one = Image.open(io.BytesIO(plotter.render(list(ep.path), list(ep.path))))
+    two = Image.open(io.BytesIO(plotter.render(list(ep.path), agent)))
+    panels = len(plotter.panels(list(ep.path), list(ep.path)))
+    assert two.size[0] == one.size[0] * len(floors) // panels  # one panel per floor touched, side by side
+    # Floors: every single-floor scan stays one floor, stairs go to the nearest floor.
+    z = np.concatenate([np.full(30, 0.0), np.full(20, 3.1), [1.0, 1.6, 2.2]])
+    levels, floor = floor_levels(z + np.random.default_rng(0).normal(0, 0.05, len(z)))
+    assert len(levels) == 2 and levels[1] - levels[0] == pytest.approx(3.1, abs=0.2)
+    assert list(floor[-3:]) == [0, 1, 1]
+    assert len(floor_levels(np.random.default_rng(1).normal(0, 0.3, 80))[0]) == 1
+    plotter.close()
+
+
+def test_step_numbers_never_hide_the_goal(graphs, monkeypatch):
+    """An agent that circles the goal and stops on it: every label lands near the star, none on it."""
+    from navcot_cli.evaluation import report_plots
+
+    monkeypatch.setattr(report_plots, "_png_quantized", lambda im: im)  # keep the raster to compare pixels
+    g = next(graphs[s] for s in sorted(graphs.scans()) if len(graphs[s].ids) > 40)
+    plotter = report_plots.ScanPlotter(g, dpi=60)
+    goal = max(g.ids, key=lambda v: len(g.adjacent(v)))
+    around = []
+    for nb in g.adjacent(goal):
+        around += [nb, goal]
+    gt = [g.adjacent(goal)[0], goal]
+    f = int(plotter.floor[g.ix(goal)])
+    with_labels = plotter.render(gt, around)
+    fl = plotter._figure(f)
+    box = plotter._marker_box(fl, g.ix(goal), fl.fig.canvas.get_width_height()[1], 12)
+    monkeypatch.setattr(report_plots.ScanPlotter, "_step_numbers", lambda *a, **k: None)
+    without = plotter.render(gt, around)
+    top = 0 if len(plotter.levels) == 1 else plotter.font.size + 8
+    x0 = plotter.panels(gt, around).index(f) * fl.fig.canvas.get_width_height()[0]
+    shift = (box[0] + x0, box[1] + top, box[2] + x0, box[3] + top)
+    assert with_labels.crop(shift).tobytes() == without.crop(shift).tobytes()
+    assert with_labels.tobytes() != without.tobytes()  # the labels were drawn, just not on the star
+    plotter.close()
+
+
+def test_chart_bins_follow_the_dataset():
+    from navcot_cli.evaluation.report import length_bins, moves_bins
+
+    def rows(lengths, moves=None):
+        return [{"gt_length": x, "moves": m, "sr": 1.0, "ndtw": 1.0}
+                for x, m in zip(lengths, moves or [5] * len(lengths))]
+
+    r2r = [6 + 0.01 * k for k in range(900)]  # 6-15 m
+    r4r = [15 + 0.04 * k for k in range(900)]  # 15-51 m: one "20+ m" bin with fixed R2R edges
+    for lengths in (r2r, r4r):
+        bins = length_bins(rows(lengths))
+        assert 4 <= len(bins) <= 7 and sum(b["n"] for b in bins) == len(lengths)
+        assert max(b["n"] for b in bins) < 0.35 * len(lengths), bins  # no bin swallows the dataset
+    assert length_bins(rows(r4r))[-1]["label"].startswith("≥") and "m" in length_bins(rows(r4r))[-1]["label"]
+    # Moves: one bar per count where few, ranges for R4R's up to 30 moves.
+    assert [b["label"] for b in moves_bins(rows(r2r[:4], [3, 4, 4, 6]))] == ["3", "4", "6"]
+    many = moves_bins(rows(r4r, [k % 31 for k in range(900)]))
+    assert 4 <= len(many) <= 7 and sum(b["n"] for b in many) == 900

@@ -1,16 +1,20 @@
-"""`make demo`: the whole NavCoT pipeline, command by command, on a small slice of R2R.
+"""`make demo`: the whole NavCoT pipeline, command by command, ending on the agent beside its yardsticks.
 
-    landmarks -> imagination labels -> build-sft -> init-model + finetune -> rollout -> score
+    landmarks -> imagination labels -> build-sft -> init-model + finetune (CoT, and DAP)
+      -> rollout -> baselines (random walk, shortest-path oracle) -> one comparison table -> report
 
-Every stage runs as the `navcot` command a user would type (printed before it runs), and
-every output stays in one run folder, `runs/demo-<timestamp>/`. The data is a small real
-slice of R2R when the data folder is found ($NAVCOT_DATA, else ../shared/data next to the
-repository, else ./data); without it, a small synthetic world that navcot generates (the one
-the tests use), and the demo says so. The slice is written as a data folder of its own
-(`data/`: the real connectivity and captions linked in, R2R split files with only the
-sliced paths), so the scorer scores exactly the episodes rolled out.
+Every stage runs as the `navcot` command a user would type (printed before it runs), and every
+output stays in one run folder, `runs/demo-<timestamp>/`. The data is a small real slice of R2R
+when the data folder is found ($NAVCOT_DATA, else ../shared/data next to the repository, else
+./data); without it, a small synthetic world that navcot generates (the one the tests use), and
+the demo says so. The slice is written as a data folder of its own (`data/`: the real
+connectivity and captions linked in, R2R split files with only the sliced paths), so every agent
+is scored on exactly the same episodes.
 
-Usage: python examples/demo.py [--runs-dir runs] [--train-paths 120] [--val-paths 40] [--steps 300] [--synthetic]
+The defaults are the measured ones (README, "What `make demo` can learn on a CPU"): the best
+budget that keeps the demo under 8 minutes on a shared 2-core machine.
+
+Usage: python examples/demo.py [--synthetic] [--quick] [--train-paths N] [--steps N] [--dap-steps N] ...
 """
 
 from __future__ import annotations
@@ -24,7 +28,11 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-NAVCOT = str(Path(sys.executable).parent / "navcot")
+MAX_MOVES = 15  # R2R's step limit: an episode with this many moves was stopped by the limit, not the agent
+
+# The measured defaults (see README); --quick is the CI smoke run on the synthetic world.
+DEFAULTS = dict(train_paths=400, val_paths=40, steps=1000, dap_steps=1000, batch=8, lr=3e-3, size="small")
+QUICK = dict(train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny")
 
 
 def find_data() -> Path | None:
@@ -46,36 +54,70 @@ def slice_real(src: Path, dst: Path, train_paths: int, val_paths: int) -> str:
     return f"real R2R from {src}: first {train_paths} train paths, first {val_paths} val_unseen paths (3 instructions each)"
 
 
-def navcot(*args, log: list, quiet_json: bool = False) -> dict | None:
-    cmd = [NAVCOT, *map(str, args)]
-    shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
-    print(f"\n$ {shown}", flush=True)
-    t0 = time.perf_counter()
-    r = subprocess.run(cmd, stdout=subprocess.PIPE if quiet_json else None, text=True)
-    dt = time.perf_counter() - t0
-    log.append({"command": shown, "seconds": round(dt, 1), "exit": r.returncode})
-    if r.returncode != 0:
-        sys.exit(f"demo: step failed (exit {r.returncode}): {shown}")
-    print(f"  ({dt:.1f} s)", flush=True)
-    return json.loads(r.stdout) if quiet_json else None
+class Pipeline:
+    """Runs `navcot` commands, prints each one, and logs its wall time for demo_summary.json."""
+
+    def __init__(self):
+        self.log: list[dict] = []
+
+    def __call__(self, *args, capture: bool = False) -> str:
+        shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
+        print(f"\n$ {shown}", flush=True)
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "navcot_cli", *map(str, args)],
+                           stdout=subprocess.PIPE if capture else None, text=True)
+        dt = time.perf_counter() - t0
+        self.log.append({"command": shown, "seconds": round(dt, 1), "exit": r.returncode})
+        if r.returncode != 0:
+            sys.exit(f"demo: step failed (exit {r.returncode}): {shown}")
+        print(f"  ({dt:.1f} s)", flush=True)
+        return r.stdout if capture else ""
 
 
-def main() -> None:
+def agent_row(name: str, scores: dict, predictions: Path) -> dict:
+    """One line of the comparison: the scorer's metrics, plus how often the agent stopped by itself."""
+    trajectories = [e["trajectory"] for e in json.loads(predictions.read_text())]
+    moves = [sum(1 for a, b in zip(t, t[1:]) if a[0] != b[0]) for t in trajectories]
+    stopped = sum(m < MAX_MOVES for m in moves)
+    return {"agent": name, **{k: scores[k] for k in ("tl", "ne", "osr", "sr", "spl", "ndtw")},
+            "stop_rate": 100.0 * stopped / len(moves), "moves": sum(moves) / len(moves), "episodes": len(moves)}
+
+
+def print_comparison(rows: list[dict], title: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("agent", "TL", "NE", "OSR", "SR", "SPL", "nDTW", "stops itself", "moves"):
+        table.add_column(col, justify="left" if col == "agent" else "right")
+    for r in rows:
+        table.add_row(r["agent"], *(f"{r[k]:.2f}" for k in ("tl", "ne", "osr", "sr", "spl", "ndtw")),
+                      f"{r['stop_rate']:.0f}%", f"{r['moves']:.1f}")
+    Console(width=120).print(table)
+
+
+def main(argv: list[str] | None = None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs-dir", type=Path, default=Path("runs"))
-    ap.add_argument("--train-paths", type=int, default=120)
-    ap.add_argument("--val-paths", type=int, default=40)
-    ap.add_argument("--steps", type=int, default=300, help="finetune optimizer steps (300 x 8 learns the CoT format and to stop)")
-    ap.add_argument("--batch", type=int, default=8, help="finetune global batch")
-    ap.add_argument("--size", default="small", help="init-model size: tiny or small")
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic world even if real data is found")
-    a = ap.parse_args()
+    ap.add_argument("--quick", action="store_true", help="a smoke run in a minute or two (tiny model, few steps): CI")
+    ap.add_argument("--train-paths", type=int, help=f"R2R train paths (default {DEFAULTS['train_paths']})")
+    ap.add_argument("--val-paths", type=int, help=f"val_unseen paths, 3 episodes each (default {DEFAULTS['val_paths']})")
+    ap.add_argument("--steps", type=int, help=f"CoT finetune optimizer steps (default {DEFAULTS['steps']})")
+    ap.add_argument("--dap-steps", type=int, help=f"DAP finetune optimizer steps, 0 to skip (default {DEFAULTS['dap_steps']})")
+    ap.add_argument("--batch", type=int, help=f"finetune global batch (default {DEFAULTS['batch']})")
+    ap.add_argument("--lr", type=float, help=f"finetune peak learning rate (default {DEFAULTS['lr']})")
+    ap.add_argument("--size", help=f"init-model size: tiny or small (default {DEFAULTS['size']})")
+    a = ap.parse_args(argv)
+    for k, v in (QUICK if a.quick else DEFAULTS).items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
 
     t_start = time.perf_counter()
     run = a.runs_dir / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     data = run / "data"
     run.mkdir(parents=True)
-    log: list = []
+    navcot = Pipeline()
     src = None if a.synthetic else find_data()
     if src is not None:
         what = slice_real(src, data, a.train_paths, a.val_paths)
@@ -83,29 +125,67 @@ def main() -> None:
         print("demo: no R2R data folder found ($NAVCOT_DATA, ../shared/data, ./data): "
               "using a small SYNTHETIC world that navcot generates instead", flush=True)
         navcot("data", "synthetic", "--out", data, "--scans", 6, "--train-paths", a.train_paths,
-               "--val-paths", a.val_paths, log=log)
+               "--val-paths", a.val_paths)
         what = f"synthetic world (navcot data synthetic): {a.train_paths} train paths, {a.val_paths} val_unseen paths"
     print(f"demo: {what}\ndemo: run folder {run}", flush=True)
-    d = ["--data-dir", data]
-    q = ["--quiet"]
+    d, q = ["--data-dir", data], ["--quiet"]
 
+    # 1. Data: landmarks, imagination labels, and the SFT files of both tasks.
     for split in ("train", "val_unseen"):
-        navcot("extract-landmarks", "--split", split, *d, "--out", run / f"landmarks_{split}.jsonl", *q, log=log)
+        navcot("extract-landmarks", "--split", split, *d, "--out", run / f"landmarks_{split}.jsonl", *q)
         navcot("label-imagination", "--split", split, *d, "--landmarks", run / f"landmarks_{split}.jsonl",
-               "--captions", "langnav", "--out", run / f"labels_{split}.jsonl", *q, log=log)
+               "--captions", "langnav", "--out", run / f"labels_{split}.jsonl", *q)
         navcot("build-sft", "--split", split, *d, "--tasks", "cot", "--labels", run / f"labels_{split}.jsonl",
-               "--out", run / f"sft_{split}.jsonl", *q, log=log)
-    navcot("init-model", "--sft", run / "sft_train.jsonl", "--out", run / "model", "--size", a.size,
-           "--bench-steps", 0, log=log)
+               "--out", run / f"sft_{split}.jsonl", *q)
+        if a.dap_steps:
+            navcot("build-sft", "--split", split, *d, "--tasks", "dap", "--out", run / f"sft_dap_{split}.jsonl", *q)
+
+    # 2. One embedded backbone, finetuned twice: NavCoT's chain of thought, and direct action (DAP).
+    sft = ["--sft", run / "sft_train.jsonl"] + (["--sft", run / "sft_dap_train.jsonl"] if a.dap_steps else [])
+    navcot("init-model", *sft, "--out", run / "model", "--size", a.size, "--bench-steps", 0)
+    recipe = ["--method", "full", "--global-batch", a.batch, "--lr", a.lr, "--warmup-frac", "0.1", "--eval-limit", 48]
     navcot("finetune", "--model", run / "model", "--train", run / "sft_train.jsonl", "--eval", run / "sft_val_unseen.jsonl",
-           "--tasks", "cot", "--method", "full", "--max-steps", a.steps, "--global-batch", a.batch, "--lr", "3e-3", "--warmup-frac", "0.1", "--eval-limit", 48, "--out", run / "finetune",
-           *q, log=log)
+           "--tasks", "cot", "--max-steps", a.steps, *recipe, "--out", run / "finetune", *q)
+    if a.dap_steps:
+        navcot("finetune", "--model", run / "model", "--train", run / "sft_dap_train.jsonl",
+               "--eval", run / "sft_dap_val_unseen.jsonl", "--tasks", "dap", "--max-steps", a.dap_steps, *recipe,
+               "--out", run / "finetune_dap", *q)
+
+    # 3. The same val_unseen episodes for every agent: two rollouts, two baselines.
+    agents = [("navcot CoT (trained agent)", run / "predictions.json")]
     navcot("rollout", "--split", "val_unseen", *d, "--model", run / "model", "--adapter", run / "finetune",
-           "--out", run / "predictions.json", "--reasoning", run / "reasoning.jsonl", "--threads", 1, *q, log=log)
-    navcot("score", run / "predictions.json", "--split", "val_unseen", *d, log=log)
-    summary = {"data": what, "run": str(run), "seconds": round(time.perf_counter() - t_start, 1), "stages": log}
+           "--out", run / "predictions.json", "--reasoning", run / "reasoning.jsonl", "--threads", 1, *q)
+    if a.dap_steps:
+        agents.append(("same backbone, DAP", run / "predictions_dap.json"))
+        navcot("rollout", "--split", "val_unseen", *d, "--mode", "dap", "--model", run / "model",
+               "--adapter", run / "finetune_dap", "--out", run / "predictions_dap.json",
+               "--reasoning", run / "reasoning_dap.jsonl", "--threads", 1, *q)
+    navcot("data", "random-walk", "--split", "val_unseen", *d, "--out", run / "random_walk.json")
+    navcot("data", "oracle", "--split", "val_unseen", *d, "--out", run / "oracle.json")
+    agents += [("random walk (5 moves)", run / "random_walk.json"), ("shortest-path oracle", run / "oracle.json")]
+    rows = []
+    for name, pred in agents:
+        scores = json.loads(navcot("score", pred, "--split", "val_unseen", *d, "--json", capture=True))
+        rows.append(agent_row(name, scores, pred))
+
+    # 4. The report on the trained agent's rollout.
+    navcot("report", "--predictions", run / "predictions.json", "--reasoning", run / "reasoning.jsonl",
+           "--split", "val_unseen", *d, "--landmarks", run / "landmarks_val_unseen.jsonl", "--out", run / "report", *q)
+
+    seconds = round(time.perf_counter() - t_start, 1)
+    settings = {k: getattr(a, k) for k in ("train_paths", "val_paths", "steps", "dap_steps", "batch", "lr", "size")}
+    (run / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")
+    summary = {"data": what, "run": str(run), "settings": settings, "seconds": seconds, "comparison": rows,
+               "stages": navcot.log}
     (run / "demo_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    print(f"\ndemo: done in {summary['seconds']:.0f} s; every output is in {run}/ (demo_summary.json lists the commands)")
+    print()
+    print_comparison(rows, f"{rows[0]['episodes']} val_unseen episodes, every agent on the same ones "
+                           f"(stops itself: fewer than {MAX_MOVES} moves)")
+    print(f"demo: done in {seconds:.0f} s; every output is in {run}/ (demo_summary.json lists the commands)")
+    print(f"demo: the report is {run / 'report' / 'report.html'}")
+    print("demo: open it in a browser: the charts show where the agent succeeds, then each episode puts the map "
+          "(green: ground truth, orange: the agent) beside the step-by-step reasoning, red where an action left the path.")
+    return run
 
 
 if __name__ == "__main__":

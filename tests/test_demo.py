@@ -1,0 +1,72 @@
+"""`make demo` on the synthetic world (`--synthetic --quick`, as CI runs it): the run folder holds
+every stage's output, one comparison table of the same episodes, and the report."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _demo_module():
+    spec = importlib.util.spec_from_file_location("navcot_demo", REPO / "examples" / "demo.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_demo_run_folder_holds_every_stage(tmp_path, monkeypatch, capsys):
+    # The demo runs `python -m navcot_cli`; make its children import this checkout.
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
+    run = _demo_module().main(["--synthetic", "--quick", "--runs-dir", str(tmp_path)])
+    out = capsys.readouterr().out
+
+    # Every stage's output, for both splits and both tasks.
+    for split in ("train", "val_unseen"):
+        for name in (f"landmarks_{split}.jsonl", f"labels_{split}.jsonl", f"sft_{split}.jsonl", f"sft_dap_{split}.jsonl"):
+            assert (run / name).stat().st_size > 0, name
+    assert (run / "model" / "config.json").exists()
+    for ft in ("finetune", "finetune_dap"):
+        card = json.loads((run / ft / "run_card.json").read_text())
+        assert card["config"]["tasks"] == (["cot"] if ft == "finetune" else ["dap"])
+    for preds in ("predictions.json", "predictions_dap.json", "random_walk.json", "oracle.json"):
+        assert json.loads((run / preds).read_text()), preds
+    assert (run / "reasoning.jsonl").stat().st_size > 0 and (run / "reasoning_dap.jsonl").stat().st_size > 0
+
+    # One table, every agent scored on the same episodes; the oracle is perfect, the random walk stops itself.
+    episodes = {e["instr_id"] for e in json.loads((run / "predictions.json").read_text())}
+    for preds in ("predictions_dap.json", "random_walk.json", "oracle.json"):
+        assert {e["instr_id"] for e in json.loads((run / preds).read_text())} == episodes
+    rows = {r["agent"]: r for r in json.loads((run / "comparison.json").read_text())}
+    assert list(rows) == ["navcot CoT (trained agent)", "same backbone, DAP", "random walk (5 moves)", "shortest-path oracle"]
+    assert all(r["episodes"] == len(episodes) for r in rows.values())
+    assert rows["shortest-path oracle"]["sr"] == 100 and rows["shortest-path oracle"]["ne"] == 0
+    assert rows["random walk (5 moves)"]["stop_rate"] == 100
+    for name in rows:
+        assert name in out  # the printed table names every agent
+
+    # The report on the agent's rollout, with the same parse-failure count the rollout's reasoning holds.
+    report = run / "report" / "report.html"
+    page = report.read_text()
+    assert page.count('<section class="episode"') == len(episodes)
+    summary = json.loads((run / "report" / "summary.json").read_text())
+    steps = [json.loads(x) for x in (run / "reasoning.jsonl").read_text().splitlines()]
+    assert summary["parse_failures"] == sum(s["parsed"]["status"] not in ("ok", "not_asked") for s in steps)
+
+    # The last lines say where the report is and how to read it; demo_summary.json lists the commands.
+    last = out.strip().splitlines()[-2:]
+    assert str(report) in last[0] and "browser" in last[1]
+    stages = json.loads((run / "demo_summary.json").read_text())["stages"]
+    commands = [re.match(r"navcot (\S+(?: (?:random-walk|oracle|synthetic))?)", s["command"]).group(1) for s in stages]
+    for cmd in ("data synthetic", "extract-landmarks", "label-imagination", "build-sft", "init-model", "finetune",
+                "rollout", "data random-walk", "data oracle", "score", "report"):
+        assert cmd in commands, cmd
+    assert all(s["exit"] == 0 for s in stages)

@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 MAX_MOVES = 15  # R2R's step limit: an episode with this many moves was stopped by the limit, not the agent
 
 # The measured defaults (see README); --quick is the CI smoke run on the synthetic world.
-DEFAULTS = dict(train_paths=400, val_paths=40, steps=1000, dap_steps=1000, batch=8, lr=3e-3, size="small")
+DEFAULTS = dict(train_paths=1000, val_paths=40, steps=600, dap_steps=300, batch=8, lr=3e-3, size="small")
 QUICK = dict(train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny")
 
 
@@ -54,6 +54,13 @@ def slice_real(src: Path, dst: Path, train_paths: int, val_paths: int) -> str:
     return f"real R2R from {src}: first {train_paths} train paths, first {val_paths} val_unseen paths (3 instructions each)"
 
 
+def _children_cpu() -> float:
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 class Pipeline:
     """Runs `navcot` commands, prints each one, and logs its wall time for demo_summary.json."""
 
@@ -63,11 +70,13 @@ class Pipeline:
     def __call__(self, *args, capture: bool = False) -> str:
         shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
         print(f"\n$ {shown}", flush=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _children_cpu()
         r = subprocess.run([sys.executable, "-m", "navcot_cli", *map(str, args)],
                            stdout=subprocess.PIPE if capture else None, text=True)
         dt = time.perf_counter() - t0
-        self.log.append({"command": shown, "seconds": round(dt, 1), "exit": r.returncode})
+        # CPU seconds as well as wall: on a shared machine the wall time says more about the neighbours.
+        self.log.append({"command": shown, "seconds": round(dt, 1), "cpu_seconds": round(_children_cpu() - c0, 1),
+                         "exit": r.returncode})
         if r.returncode != 0:
             sys.exit(f"demo: step failed (exit {r.returncode}): {shown}")
         print(f"  ({dt:.1f} s)", flush=True)
@@ -175,13 +184,14 @@ def main(argv: list[str] | None = None) -> Path:
     seconds = round(time.perf_counter() - t_start, 1)
     settings = {k: getattr(a, k) for k in ("train_paths", "val_paths", "steps", "dap_steps", "batch", "lr", "size")}
     (run / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")
-    summary = {"data": what, "run": str(run), "settings": settings, "seconds": seconds, "comparison": rows,
+    cpu = round(sum(s["cpu_seconds"] for s in navcot.log), 1)
+    summary = {"data": what, "run": str(run), "settings": settings, "seconds": seconds, "cpu_seconds": cpu, "comparison": rows,
                "stages": navcot.log}
     (run / "demo_summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print()
     print_comparison(rows, f"{rows[0]['episodes']} val_unseen episodes, every agent on the same ones "
                            f"(stops itself: fewer than {MAX_MOVES} moves)")
-    print(f"demo: done in {seconds:.0f} s; every output is in {run}/ (demo_summary.json lists the commands)")
+    print(f"demo: done in {seconds:.0f} s ({cpu:.0f} CPU s); every output is in {run}/ (demo_summary.json lists the commands)")
     print(f"demo: the report is {run / 'report' / 'report.html'}")
     print("demo: open it in a browser: the charts show where the agent succeeds, then each episode puts the map "
           "(green: ground truth, orange: the agent) beside the step-by-step reasoning, red where an action left the path.")

@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 MAX_MOVES = 15  # R2R's step limit: an episode with this many moves was stopped by the limit, not the agent
 
 # The measured defaults (see README); --quick is the CI smoke run on the synthetic world.
-DEFAULTS = dict(train_paths=1000, val_paths=40, steps=600, dap_steps=300, batch=8, lr=3e-3, size="small")
+DEFAULTS = dict(train_paths=1000, val_paths=40, steps=400, dap_steps=200, batch=8, lr=3e-3, size="small")
 QUICK = dict(train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny")
 
 

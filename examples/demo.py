@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> Path:
         rows.append(agent_row(name, scores, pred))
 
     # 4. The report on the trained agent's rollout.
-    navcot("report", "--predictions", run / "predictions.json", "--reasoning", run / "reasoning.jsonl",
+    navcot("report", run / "predictions.json", "--reasoning", run / "reasoning.jsonl",
            "--split", "val_unseen", *d, "--landmarks", run / "landmarks_val_unseen.jsonl", "--out", run / "report", *q)
 
     seconds = round(time.perf_counter() - t_start, 1)

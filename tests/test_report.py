@@ -341,12 +341,13 @@ def _two_floor_case(data_dir, graphs):
 
 
 
-def test_multi_floor_scans_are_drawn_floor_by_floor(data_dir, graphs):
+def test_multi_floor_scans_are_drawn_floor_by_floor(real_data_dir, real_graphs):
+    """Real R2R: the synthetic world is flat."""
     import numpy as np
 
     from navcot_cli.evaluation.report_plots import floor_levels
 
-    ep, g, plotter, under = _two_floor_case(data_dir, graphs)
+    ep, g, plotter, under = _two_floor_case(real_data_dir, real_graphs)
     goal = ep.path[-1]
     # Straight above/below the goal (< 1 m apart on a flat map) but more than 3 m away: a failure.
     assert g.distance(under, goal) >= 3.0 and abs(g.position(under)[2] - g.position(goal)[2]) > 2.0
@@ -380,7 +381,7 @@ def test_step_numbers_never_hide_the_goal(graphs, monkeypatch):
     from navcot_cli.evaluation import report_plots
 
     monkeypatch.setattr(report_plots, "_png_quantized", lambda im: im)  # keep the raster to compare pixels
-    g = next(graphs[s] for s in sorted(graphs.scans()) if len(graphs[s].ids) > 40)
+    g = max((graphs[s] for s in sorted(graphs.scans())), key=lambda sg: len(sg.ids))
     plotter = report_plots.ScanPlotter(g, dpi=60)
     goal = max(g.ids, key=lambda v: len(g.adjacent(v)))
     around = []

@@ -79,7 +79,7 @@ def test_finetune_and_init_from_by_id(hub, tmp_path):
     from navcot_cli.training.finetune import FinetuneConfig, finetune
 
     recs = [{"id": f"{i}", "instr_id": f"{i}_0", "step": 0, "task": "dap", "prompt": "Instruction: walk to the door.",
-             "completion": " Action: B."} for i in range(8)]
+             "completion": " Action: B.", "letters": ["A", "B"], "action": "B"} for i in range(8)]
     (tmp_path / "train.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     kw = dict(model="navcot-test/tiny-llama", train=str(tmp_path / "train.jsonl"), method=MethodConfig(method="bias"),
               max_steps=1, global_batch=4, micro_batch=4, quiet=True, device="cpu")

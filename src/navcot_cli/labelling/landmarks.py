@@ -226,7 +226,7 @@ def _backend_args(cfg: LandmarkConfig) -> tuple[dict, str]:
         from ..models.placement import pick_device, pick_dtype
 
         path = resolve_model(cfg.model_path, "--model")  # a folder or a cached hub id
-        device = pick_device(cfg.device)
+        device = pick_device(cfg.device, check=False)  # checked when the model loads
         kw = dict(model_path=path, device=device, dtype=pick_dtype("auto", device), batch_size=cfg.batch_size)
         return kw, f"hf:{model_label(path)}"
     if cfg.backend == "openai":

@@ -18,13 +18,15 @@ DTYPES = ("auto", "float32", "bfloat16", "float16")
 BYTES = {"float32": 4, "bfloat16": 2, "float16": 2}
 
 
-def pick_device(device: str | None = "auto") -> str:
+def pick_device(device: str | None = "auto", check: bool = True) -> str:
+    """"auto" resolved; with `check`, a CUDA device torch cannot see is an error (not when only
+    fingerprinting settings before anything loads)."""
     import torch
 
     device = (device or "auto").strip()
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
+    if check and device.startswith("cuda") and not torch.cuda.is_available():
         raise NavcotError(f"--device {device}: torch sees no CUDA device here (use --device cpu or auto)")
     return device
 
@@ -39,7 +41,7 @@ def pick_dtype(dtype: str | None, device: str) -> str:
     if device.startswith("cuda"):
         import torch
 
-        return "bfloat16" if torch.cuda.is_bf16_supported() else "float16"
+        return "bfloat16" if not torch.cuda.is_available() or torch.cuda.is_bf16_supported() else "float16"
     return "float32"
 
 

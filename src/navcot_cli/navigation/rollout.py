@@ -495,7 +495,7 @@ def make_rollout_backend(name: str, model_path=None, adapter=None, dtype: str = 
         # resolved here, so the fingerprint names the cached snapshot and the device/dtype actually used
         model_path = resolve_model(model_path, "--model")
         adapter = resolve_model(adapter, "--adapter") if adapter else None
-        device = pick_device(device)
+        device = pick_device(device, check=False)  # checked when the model loads
         return LazyBackend("hf", model_path=model_path, adapter=adapter, dtype=pick_dtype(dtype, device), device=device,
                            threads=threads, prefix_cache_mb=prefix_cache_mb, lookahead=lookahead)
     if name == "openai":

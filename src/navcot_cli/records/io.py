@@ -16,7 +16,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Generic, Iterable, Iterator, TypeVar
 
-import jsonlines
 
 from ..errors import NavcotError, where
 from .base import Bad, Record
@@ -83,6 +82,8 @@ def _read_all(f, name: str) -> str:
 def _json_lines(f, name: str, on_error: Callable[[str], None] | None = None) -> Iterator[tuple[int, object]]:
     """(line number, decoded value) of each non-empty line; an undecodable line raises, or goes to
     `on_error` and reading goes on."""
+    import jsonlines  # here, not at import: the rollout path runs where only torch/transformers are installed
+
     lines = _CountedLines(f, name)
     reader = jsonlines.Reader(lines)
     while True:
@@ -156,6 +157,8 @@ def open_output(path):
 
 def write_records(path, records: Iterable[Record]) -> int:
     """Write records as JSON lines, all or nothing (to '-': as they come); return how many."""
+    import jsonlines
+
     n = 0
     with open_output(path) as f, jsonlines.Writer(f) as w:
         for rec in records:
@@ -190,6 +193,8 @@ class RecordWriter(Generic[R]):
                  overwrite: bool = False):
         self.path, self.cls, self.key = path, cls, key
         if is_stdio(path):
+            import jsonlines
+
             self._w, self._raw, self.done = jsonlines.Writer(sys.stdout, flush=True), None, set()
             return
         from ..jsonl import ResumableWriter

@@ -5,7 +5,7 @@ One dialect for every command:
   `--served-model` the name an OpenAI-compatible server knows it by.
 - `--out/-o` on every command that writes.
 - Every choice is an Enum, so a typo (`--method bais`) fails at parse time, listing the choices,
-  before anything loads. `tests/test_cli_dialect.py` checks each Enum against the list its stage uses.
+  before anything loads. `tests/cli/test_cli_dialect.py` checks each Enum against the list its stage uses.
 - Numbers carry their range (batch sizes >= 1, `--limit` >= 1, `--lr` finite and > 0, ...).
 - `--max-steps` is always optimizer steps (finetune); a rollout's step cap is `--max-moves`.
 

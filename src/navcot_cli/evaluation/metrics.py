@@ -155,7 +155,7 @@ def score_batch(
     threshold: float = SUCCESS_M,
 ) -> list[EpisodeScores]:
     """`score_episode` for many episodes of one scan at once, as numpy arrays (the same numbers:
-    tests/test_metrics.py checks them against it). Paths are padded to the longest, and masks
+    tests/evaluation/test_metrics.py checks them against it). Paths are padded to the longest, and masks
     keep the padding out of every sum and minimum; the DTW recurrence runs once per table cell
     over all episodes together instead of once per cell per episode."""
     if spl_convention not in SPL_CONVENTIONS:

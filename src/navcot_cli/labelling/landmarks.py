@@ -17,7 +17,7 @@ Two ways to get them:
   first-mention order kept. Single-word names that are mostly direction words
   or verbs in instructions ("left", "end", "top", "stand", ...) are excluded.
   Deterministic; its recall against hand-annotated instructions
-  (tests/fixtures/landmarks_gold.jsonl) is checked in tests/test_landmarks.py.
+  (tests/fixtures/landmarks_gold.jsonl) is checked in tests/labelling/test_landmarks.py.
 
 Output: JSONL of `records.Landmarks`, one line per instr_id `{"instr_id", "instruction", "landmarks"}`.
 """

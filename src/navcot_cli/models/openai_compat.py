@@ -39,7 +39,7 @@ from .base import LETTER_TOKEN, Generation, cut_at_stop, finish_text
 FLAVOURS = ("vllm", "sglang", "llamacpp", "openai")
 APIS = ("completions", "chat")
 
-# Every sampling knob each server knows, set to greedy (documented fields; tests/test_servers_bodies.py).
+# Every sampling knob each server knows, set to greedy (documented fields; tests/models/test_servers_bodies.py).
 GREEDY: dict[str, dict] = {
     "vllm": {"temperature": 0, "top_p": 1, "top_k": -1, "min_p": 0, "repetition_penalty": 1.0,
              "presence_penalty": 0, "frequency_penalty": 0, "seed": 0},

@@ -23,7 +23,7 @@ from navcot_cli.labelling.landmarks import (
     parse_landmarks,
 )
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
 def _lines(path):

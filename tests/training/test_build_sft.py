@@ -21,7 +21,7 @@ from navcot_cli.text.captions import CaptionStore
 from navcot_cli.text.options import build_options
 from navcot_cli.text.parser import parse_cot
 
-FIXTURES = Path(__file__).parent / "fixtures"
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 N_PATHS = 4  # val_seen paths kept by the low-resource sampler in most tests (12 instructions)
 
 

@@ -234,7 +234,7 @@ def _navcot_pipe(*commands, cwd):
     import subprocess
     import sys
 
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1] / "src"), "NAVCOT_DATA": ""}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src"), "NAVCOT_DATA": ""}
     data = None
     for args in commands:
         r = subprocess.run([sys.executable, "-m", "navcot_cli", *map(str, args)], input=data, capture_output=True,

@@ -30,7 +30,7 @@ import pytest
 pytestmark = pytest.mark.servers
 
 llama_cpp = pytest.importorskip("llama_cpp", reason="llama-cpp-python[server] is not installed (make test-servers installs it)")
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 CONVERTER = os.environ.get("NAVCOT_GGUF_CONVERTER") or str(REPO / ".venv" / "llama.cpp" / "convert_hf_to_gguf.py")
 EPISODES = 8  # val_unseen episodes rolled out
 

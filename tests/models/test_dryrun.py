@@ -119,7 +119,7 @@ def test_rollout_dry_run_sizes_the_batch_from_the_kv_budget(tmp_path):
 
 
 def readme_counts() -> dict[str, list[str]]:
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     rows = {}
     table = text.split("<!-- dry-run-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
     for line in table.splitlines():

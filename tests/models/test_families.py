@@ -197,7 +197,7 @@ def test_finetune_methods(family_dirs, family, tmp_path):
 
 
 def readme_family_table() -> dict[str, list[str]]:
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     rows = {}
     table = text.split("<!-- family-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
     for line in table.splitlines():

@@ -25,7 +25,8 @@ RUN = ("import runpy, sys\n"
 
 
 def test_gpu_check_tiny_runs_with_only_the_gpu_machines_packages():
-    env = {**os.environ, "PYTHONPATH": str(REPO / "src"), "HF_HUB_OFFLINE": "1"}
+    path = os.pathsep.join(filter(None, [str(REPO / "src"), os.environ.get("PYTHONPATH")]))  # another transformers may follow
+    env = {**os.environ, "PYTHONPATH": path, "HF_HUB_OFFLINE": "1"}
     r = subprocess.run([sys.executable, "-c", RUN, "--tiny", "--episodes", "2", "--new-tokens", "4",
                         "--train-steps", "1"], cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-2000:]

@@ -254,6 +254,10 @@ def finetune(cfg: FinetuneConfig) -> dict:
     if cfg.global_batch % world:
         raise NavcotError(f"--global-batch {cfg.global_batch} is not divisible by {world} processes")
     torch.manual_seed(cfg.seed)
+    if not cuda:
+        # Small models trained with weight decay drift into subnormal floats, which x86 CPUs compute
+        # many times slower (the demo's 200-step DAP finetune: 663 s, 175 s with this); flush them to 0.
+        torch.set_flush_denormal(True)
 
     # --- data
     examples = load_examples(cfg.train, cfg.hf_dataset, cfg.hf_split, cfg.tasks)

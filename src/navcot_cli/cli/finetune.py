@@ -13,7 +13,7 @@ from . import app
 from .options import (Captions, DataDir, Dataset, DatasetName, DirectionStyle, History, HistoryMode, Json, Method,
                       ModelSize, Precision, Quiet, ReleasedStartBug, Seed, Split, Style, Tasks, Template, TemplateName,
                       _tasks as _check_tasks, fraction, non_negative_float, positive_float, split_list)
-from .tables import print_fields
+from .tables import print_fields, print_plan
 
 
 def _tasks(s: Optional[str]):
@@ -165,13 +165,10 @@ def finetune_cmd(
     mcfg = MethodConfig(method=method.value, adapter_len=adapter_len, adapter_layers=adapter_layers, lora_r=lora_r,
                         lora_alpha=2 * lora_r)
     if dry_run:
-        from ..models.plan import finetune_plan, table_rows
+        from ..models.plan import finetune_plan
 
         plan = finetune_plan(str(model), mcfg, device, precision.value, global_batch, micro_batch, max_length, grad_ckpt)
-        if json_out:
-            typer.echo(json.dumps(plan))
-        else:
-            print_fields(f"finetune --dry-run: {method.value} on {model}", table_rows(plan), header="plan")
+        print_plan(f"finetune --dry-run: {method.value} on {model}", plan, json_out)
         return
     from ..errors import NavcotError
 

@@ -90,7 +90,7 @@ def rollout(
     Plan it: navcot rollout --split val_unseen --model meta-llama/Llama-2-7b-hf --device cuda --dry-run
     """
     if dry_run:
-        from ..models.plan import rollout_plan, table_rows
+        from ..models.plan import rollout_plan
         from ..navigation.rollout import DEFAULT_NEW_TOKENS
 
         if not model:
@@ -98,12 +98,9 @@ def rollout(
         plan = rollout_plan(model, device, getattr(dtype, "value", dtype), max_new_tokens or DEFAULT_NEW_TOKENS.get(mode, 64),
                             lookahead=lookahead, prefix_cache_mb=prefix_cache_mb, batch_size=batch_size,
                             memory_gb=memory_gb)
-        if json_out:
-            typer.echo(json.dumps(plan))
-        else:
-            from .tables import print_fields
+        from .tables import print_plan
 
-            print_fields(f"rollout --dry-run: {model}", table_rows(plan), header="plan")
+        print_plan(f"rollout --dry-run: {model}", plan, json_out)
         return
     if out is None:
         raise NavcotError("--out is required (the predictions file to write)")

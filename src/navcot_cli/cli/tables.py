@@ -38,3 +38,15 @@ def print_fields(title: str, fields: dict, header: str = "what", value: Callable
     for k, v in fields.items():
         table.add_row(k, value(v))
     Console(stderr=err).print(table)
+
+
+def print_plan(title: str, plan: dict, json_out: bool) -> None:
+    """A `--dry-run` plan: one JSON object on stdout, or its field table."""
+    if json_out:
+        import json
+
+        print(json.dumps(plan))
+        return
+    from ..models.plan import table_rows
+
+    print_fields(title, table_rows(plan), header="plan")

@@ -211,7 +211,7 @@ def init_model_cmd(
     seed: Seed = 0,
     json_out: Json = False,
 ) -> None:
-    """Build an embedded Llama-architecture backbone offline: BPE tokenizer trained on the SFT texts + random weights.
+    """Build an embedded Llama-architecture backbone offline: SentencePiece tokenizer (as LLaMA's) trained on the SFT texts + random weights.
 
     Reads the --sft files (prompt + completion of every record); writes --out, a folder that
     `AutoModelForCausalLM.from_pretrained` and `navcot finetune --model` load, and prints its size and

@@ -22,7 +22,9 @@ from typing import Any, Callable, Iterable, Iterator
 from .errors import NavcotError, where
 
 
-def _open_text(path: Path, mode: str = "rt"):
+def open_text_file(path: Path, mode: str = "rt"):
+    """Open a file as UTF-8 text, through gzip when its name ends in .gz; gzip bytes under a plain name
+    are one error naming the file (not a decode error later)."""
     if str(path).endswith(".gz"):
         return gzip.open(path, mode, encoding="utf-8")
     if "r" in mode and Path(path).is_file():
@@ -49,7 +51,7 @@ def read_jsonl(path: str | os.PathLike, required: Iterable[str] = ()) -> Iterato
     path = Path(path)
     _check_file(path)
     required = tuple(required)
-    with _open_text(path) as f:
+    with open_text_file(path) as f:
         yield from _checked_lines(path, f, required)
 
 
@@ -73,38 +75,11 @@ def _checked_lines(path: Path, f, required: tuple) -> Iterator[tuple[int, dict]]
         raise NavcotError(f"{where(path, lineno + 1)}: not UTF-8 text ({e.reason})") from None
 
 
-def read_json_or_jsonl(path: str | os.PathLike) -> list[tuple[int, Any]]:
-    """A JSON list (line numbers are item indices + 1) or JSON lines."""
-    path = Path(path)
-    _check_file(path)
-    try:
-        with _open_text(path) as f:
-            text = f.read()
-    except UnicodeDecodeError as e:
-        raise _not_text(path, e) from None
-    stripped = text.lstrip()
-    if stripped.startswith("["):
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None
-        return list(enumerate(data, 1))
-    out = []
-    for lineno, line in enumerate(text.splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            out.append((lineno, json.loads(line)))
-        except json.JSONDecodeError as e:
-            raise NavcotError(f"{where(path, lineno)}: not valid JSON ({e.msg})") from None
-    return out
-
-
 def load_json(path: str | os.PathLike) -> Any:
     path = Path(path)
     _check_file(path)
     try:
-        with _open_text(path) as f:
+        with open_text_file(path) as f:
             return json.load(f)
     except json.JSONDecodeError as e:
         raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None

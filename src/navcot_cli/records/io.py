@@ -7,7 +7,6 @@ resumes (`jsonl.ResumableWriter`), except on standard output, where there is not
 
 from __future__ import annotations
 
-import gzip
 import io
 import json
 import os
@@ -18,6 +17,7 @@ from typing import Callable, Generic, Iterable, Iterator, TypeVar
 
 
 from ..errors import NavcotError, where
+from ..jsonl import open_text_file
 from .base import Bad, Record
 
 R = TypeVar("R", bound=Record)
@@ -41,12 +41,7 @@ def open_text(path) -> Iterator[io.TextIOBase]:
     path = Path(path)
     if not path.is_file():
         raise NavcotError(f"{path}: file not found" if not path.exists() else f"{path}: not a file")
-    gz = path.name.endswith(".gz")
-    if not gz:
-        with open(path, "rb") as raw:
-            if raw.read(2) == b"\x1f\x8b":  # gzip bytes under a plain name: say so, not a decode error
-                raise NavcotError(f"{path}: holds gzip bytes but its name does not end in .gz (rename it or gunzip it)")
-    with (gzip.open if gz else open)(path, "rt", encoding="utf-8") as f:
+    with open_text_file(path) as f:
         try:
             yield f
         except UnicodeDecodeError as e:  # raised while the caller reads: name the file

@@ -1318,9 +1318,10 @@ def test_bad_input_is_one_line_and_touches_nothing(navcot, inputs, tmp_path, mon
 def test_at_least_fifty_kinds_over_every_subcommand():
     import typer.main
 
-    from navcot_cli.cli import app
+    from navcot_cli.cli import app, load_commands
 
     assert len(CASES) >= 50
+    load_commands()  # typer builds the group from the commands registered so far
     root = typer.main.get_command(app)
     commands = {n for n, c in root.commands.items() if not hasattr(c, "commands")} - {"label-imagination"}
     commands |= {f"data {n}" for n in root.commands["data"].commands}

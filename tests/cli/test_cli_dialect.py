@@ -7,7 +7,7 @@ import json
 import pytest
 import typer.main
 
-from navcot_cli.cli import PIPELINE, app
+from navcot_cli.cli import PIPELINE, app, load_commands, options_models
 from navcot_cli.cli import options as o
 
 
@@ -19,6 +19,7 @@ def _leaves(group, prefix=()):
             yield " ".join(prefix + (name,)), cmd
 
 
+load_commands()  # typer builds the group from the commands registered so far
 ROOT = typer.main.get_command(app)
 COMMANDS = dict(_leaves(ROOT))
 
@@ -61,7 +62,7 @@ def test_server_choices_are_the_flavour_registry():
     """--server offers auto and every entry of models.flavours, and its help names them: one entry adds a server."""
     from navcot_cli.models.flavours import FLAVOURS
 
-    assert [m.value for m in o.ServerFlavour] == ["auto", *FLAVOURS]
+    assert [m.value for m in options_models.ServerFlavour] == ["auto", *FLAVOURS]
     for name in ("rollout", "extract-landmarks"):
         server = _opts(COMMANDS[name])["--server"]
         assert _choices(server) == {"auto", *FLAVOURS}, name

@@ -5,7 +5,7 @@ import sys
 
 import typer.main
 
-from navcot_cli.cli import app
+from navcot_cli.cli import app, load_commands
 
 
 def _leaf_commands(group, prefix=()):
@@ -17,6 +17,7 @@ def _leaf_commands(group, prefix=()):
 
 
 def test_every_command_has_help_with_an_example():
+    load_commands()  # typer builds the group from the commands registered so far
     root = typer.main.get_command(app)
     leaves = list(_leaf_commands(root))
     names = {" ".join(p) for p, _ in leaves}
@@ -42,7 +43,7 @@ def test_every_command_has_help_with_an_example():
 
 def test_help_does_not_import_torch():
     code = (
-        "import sys; from navcot_cli.cli import app; "
+        "import sys; from navcot_cli.cli import load_commands; load_commands(); "
         "bad = [m for m in ('torch', 'transformers', 'peft', 'open_clip') if m in sys.modules]; "
         "print(','.join(bad))"
     )

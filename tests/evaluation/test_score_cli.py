@@ -104,6 +104,26 @@ def test_table_output_and_other_trajectory_forms(synthetic_world, synthetic_orac
     assert r.returncode == 0 and "SPL" in r.stdout and "nDTW" in r.stdout and "100.00" in r.stdout
 
 
+def test_score_from_the_shell_loads_no_model_library_and_no_other_command(synthetic_world, synthetic_oracle):
+    """`navcot score` imports what scoring needs: not torch/transformers/scipy, not another command's module."""
+    code = (
+        "import sys\n"
+        "from navcot_cli.cli import COMMAND_MODULES, main\n"
+        "try:\n"
+        "    main(sys.argv[1:])\n"
+        "except SystemExit as e:\n"
+        "    assert e.code in (0, None), e.code\n"
+        "heavy = {'torch', 'transformers', 'peft', 'scipy'} & {m.split('.')[0] for m in sys.modules}\n"
+        "others = {f'navcot_cli.cli.{m}' for m in COMMAND_MODULES.values()} - {'navcot_cli.cli.score'}\n"
+        "print(sorted(heavy), sorted(others & set(sys.modules)), file=sys.stderr)\n"
+    )
+    args = ["score", synthetic_oracle, "--split", "val_unseen", "--data-dir", synthetic_world, "--json"]
+    r = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["sr"] == 100.0
+    assert r.stderr.strip() == "[] []"
+
+
 # --- bad input: a tiny two-path split beside the synthetic world's graphs -----------------
 @pytest.fixture()
 def tiny(synthetic_world, tmp_path):

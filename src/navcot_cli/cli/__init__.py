@@ -10,38 +10,66 @@ set NAVCOT_DEBUG=1 to see the traceback instead.
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
+from collections.abc import Iterable
 
 import typer
+import typer.main
 from typer.core import TyperGroup
 
 from ..errors import NavcotError
 
-# `navcot --help` lists the commands in the order a run goes through them.
-PIPELINE = (
-    "data",
-    "schema",
-    "caption",
-    "extract-landmarks",
-    "label-imagination",
-    "label",
-    "build-sft",
-    "init-model",
-    "finetune",
-    "export",
-    "rollout",
-    "merge-rollouts",
-    "score",
-    "report",
-)
+# The module under navcot_cli.cli that registers each command, in the order a run goes through them
+# (`navcot --help` lists them so). A module is imported when its command is looked up: `navcot score`
+# imports cli/score.py and its options only; `navcot --help` and an unknown name import them all.
+COMMAND_MODULES = {
+    "data": "data",
+    "schema": "schema",
+    "caption": "caption",
+    "extract-landmarks": "extract_landmarks",
+    "label-imagination": "label_imagination",
+    "label": "label_imagination",
+    "build-sft": "build_sft",
+    "init-model": "init_model",
+    "finetune": "finetune",
+    "export": "export",
+    "rollout": "rollout",
+    "merge-rollouts": "rollout",
+    "score": "score",
+    "report": "report",
+}
+PIPELINE = tuple(COMMAND_MODULES)
+
+
+def load_commands(names: Iterable[str] = PIPELINE) -> bool:
+    """Import the modules that register these commands on `app`; True if one was not imported before."""
+    modules = dict.fromkeys(f"{__name__}.{COMMAND_MODULES[name]}" for name in names)
+    new = [m for m in modules if m not in sys.modules]
+    for module in new:
+        importlib.import_module(module)
+    return bool(new)
 
 
 class PipelineOrder(TyperGroup):
+    """The `navcot` group: commands listed in pipeline order, each one's module imported on first lookup."""
+
+    def get_command(self, ctx, cmd_name: str):
+        if load_commands([cmd_name] if cmd_name in COMMAND_MODULES else PIPELINE):  # unknown: all, for "Did you mean"
+            self._add_registered()
+        return super().get_command(ctx, cmd_name)
+
     def list_commands(self, ctx) -> list[str]:
+        if load_commands():
+            self._add_registered()
         names = list(self.commands)
         rank = {n: i for i, n in enumerate(PIPELINE)}
         return sorted(names, key=lambda n: (rank.get(n, len(PIPELINE)), names.index(n)))
+
+    def _add_registered(self) -> None:
+        # typer builds a group once, from the commands registered then: build the ones imported since
+        self.commands.update(typer.main.get_command(app).commands)
 
 
 app = typer.Typer(
@@ -58,29 +86,12 @@ app = typer.Typer(
     rich_markup_mode="rich",
 )
 
+# Registered here, not in cli/data.py, so `navcot` is a group before any command module is imported.
 data_app = typer.Typer(
     help="Data helpers: check a data folder, make a synthetic one, generate R4R, import captions, baselines.",
     no_args_is_help=True,
 )
 app.add_typer(data_app, name="data")
-
-# Command modules register themselves on import, one per command (data: the `navcot data` group).
-_COMMAND_MODULES = (
-    "data",
-    "schema",
-    "caption",
-    "extract_landmarks",
-    "label_imagination",
-    "build_sft",
-    "finetune",
-    "init_model",
-    "rollout",
-    "score",
-    "report",
-    "export",
-)
-for _name in _COMMAND_MODULES:
-    __import__(f"{__name__}.{_name}")
 
 
 def _one_line(text: str) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 from . import app
-from .options import ApiKind, DataDir, Dataset, DatasetName, LandmarkBackend, Limit, ServerFlavour, Split
+from .options import ApiKind, DataDir, Dataset, DatasetName, LandmarkBackend, Limit, Split
 from .options_data import ReverieVersion
 from .options_models import (
     Api,
@@ -19,6 +19,7 @@ from .options_models import (
     RequestCache,
     ServedModel,
     Server,
+    ServerFlavour,
     ServerTimeout,
     SystemPrompt,
 )

@@ -29,7 +29,6 @@ from typing import Annotated
 
 import typer
 
-from ..models.flavours import FLAVOURS
 from ..records.formats import SFT_TASKS
 
 
@@ -130,11 +129,6 @@ class CaptionFormat(_Choice):
     navcot = "navcot"
     navgpt = "navgpt"
     jsonl = "jsonl"
-
-
-# Which OpenAI-compatible server: auto (asks /v1/models) or an entry of the flavour registry, which decides the
-# greedy fields and how the letter is constrained.
-ServerFlavour = _Choice("ServerFlavour", [("auto", "auto")] + [(name, name) for name in FLAVOURS])
 
 
 class ApiKind(_Choice):

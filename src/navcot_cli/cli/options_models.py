@@ -19,11 +19,16 @@ from .options import (
     LMBackend,
     Mode,
     SelectMethod,
-    ServerFlavour,
+    _Choice,
     check_device,
     check_finite_positive,
     positive_float,
 )
+
+# Which OpenAI-compatible server: auto (asks /v1/models) or an entry of the flavour registry, which decides the
+# greedy fields and how the letter is constrained. Here, not in options.py: importing the registry imports
+# navcot_cli.models, which commands without a model (score) need not load.
+ServerFlavour = _Choice("ServerFlavour", [("auto", "auto")] + [(name, name) for name in FLAVOURS])
 
 # generate, then select (rollout): K sampled chains per decision, one action by vote or by DV-VLN's verifiers
 Samples = Annotated[

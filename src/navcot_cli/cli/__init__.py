@@ -2,7 +2,9 @@
 
 Each command module under `navcot_cli.cli` only parses options and calls one
 plain function from a stage module; heavy imports happen inside those calls so
-`navcot --help` stays fast. A `NavcotError` becomes `Error: ...` on stderr and
+`navcot --help` stays fast, and a command's module is imported only when that
+command is looked up (`COMMAND_MODULES`), so `navcot score` starts without the
+other commands and their options. A `NavcotError` becomes `Error: ...` on stderr and
 exit code 1, and so do usage errors (exit 2) and the operating system's refusals
 (a directory where a file is expected, an unwritable --out, bytes that are not text);
 set NAVCOT_DEBUG=1 to see the traceback instead.

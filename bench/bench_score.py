@@ -128,7 +128,7 @@ def main() -> None:
     agree = all(math.isclose(a[k], b[k], rel_tol=1e-9, abs_tol=1e-9) for k in b)
 
     imp = subprocess.run(
-        [sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli, navcot_cli.evaluation.scorer"],
+        [sys.executable, "-X", "importtime", "-c", "import navcot_cli.cli.score, navcot_cli.evaluation.scorer"],
         capture_output=True,
         text=True,
         env=ENV,

@@ -127,8 +127,12 @@ def _compile_union(args: tuple, meta: dict):
 
         return check_optional, {"anyOf": [p[1] for p in parts]}, " or ".join(words)
 
+    kinds = [_JSON_KINDS.get(p[1].get("type"), object) for p in parts]
+
     def check_union(v):
-        for c in checks:
+        for c, kind in zip(checks, kinds):
+            if not isinstance(v, kind):  # that member's check would fail: skip its exception (a hot path)
+                continue
             try:
                 return c(v)
             except Bad:
@@ -141,6 +145,18 @@ def _compile_union(args: tuple, meta: dict):
         raise Bad(f"must be {' or '.join(words)}, got {_short(v)}")
 
     return check_union, {"anyOf": [p[1] for p in parts]}, " or ".join(words)
+
+
+# The Python values a member of each JSON Schema type can accept (a superset: its check decides).
+_JSON_KINDS = {
+    "string": str,
+    "array": (list, tuple),
+    "object": dict,
+    "boolean": bool,
+    "integer": int,
+    "number": (int, float),
+    "null": type(None),
+}
 
 
 def _compile_fixed_tuple(args: tuple):

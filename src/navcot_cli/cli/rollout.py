@@ -87,10 +87,11 @@ ROLLOUT_HELP = (
     "one JSON line per step. Decoding is greedy; the action is always one of the offered options\n"
     "(parse failures are resolved by constraining or scoring the letters, and counted).\n"
     "\n"
-    "Generate, then select (hf backend): --temperature T --samples K draws K chains per decision (seeded by\n"
+    "Generate, then select: --temperature T --samples K draws K chains per decision (seeded by\n"
     "--seed: the same seed, the same rollout), and --select vote|verify picks the action (DV-VLN's TFV and MEV\n"
     "verifiers ask the same model; train them with build-sft --tasks cot,tfv,mev). Each step line keeps the\n"
-    "samples and the selection.\n"
+    "samples and the selection. A server (--backend openai) samples with its own sampler: temperature, top_p\n"
+    "and a seed per sample, K samples in one request where it takes n (README: which servers repeat a seed).\n"
     "\n"
     "Servers (--backend openai): greedy with every sampling knob of the --server flavour, the\n"
     'letter after "Action:" constrained by the server itself (each flavour\'s own field: vLLM\n'
@@ -190,13 +191,13 @@ def run_rollout_command(o: SimpleNamespace) -> None:
 
     from ..datadir import resolve_data_dir
     from ..io_guard import check_inputs, check_threads
+    from ..models.flavours import flavour_named
+    from ..models.server_sampling import check_verifier
     from ..models.spec import build_backend
     from ..navigation.launch import run_rollout_launched
 
     cfg = rollout_config(o)
-    cfg.resolved()  # check options before loading a model
-    if cfg.sampled and o.backend.value != "hf":
-        raise NavcotError("sampling (--temperature > 0) runs on the hf backend; a server rollout decodes greedily")
+    verify = cfg.resolved().select == "verify"  # check options before loading a model
     if o.landmarks is not None:  # read whole now: a bad line is one error before anything loads
         from ..records import Landmarks, read_records
 
@@ -205,8 +206,12 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model])
     check_threads(o.threads)
     spec = rollout_backend_spec(o)  # checked, and the model folder and device resolved, once
+    if verify and spec.kind == "openai" and spec.flavour != "auto":  # TFV's logprobs: before connecting
+        check_verifier(flavour_named(spec.flavour), spec.api)
     check_rollout_files(o, spec, cfg, data_dir)
     backend = build_backend(spec)
+    if verify and spec.kind == "openai" and spec.flavour == "auto":  # known once /v1/models said who serves
+        check_verifier(backend.load().flavour, spec.api)
     torch.manual_seed(o.seed)  # greedy decoding needs no seed; this pins anything a backend might sample
     result = run_rollout_launched(data_dir, o.out, cfg, backend, reasoning=o.reasoning)
     if result is None:  # a non-zero rank of `accelerate launch`: rank 0 reports the merged rollout

@@ -3,7 +3,8 @@
 Standard library only (urllib). What differs from one server to the next is its entry in
 `models.flavours` (`--server`); four things every request gets right:
 
-- greedy on every server: `temperature 0` and every other sampling knob the flavour knows;
+- greedy on every server: `temperature 0` and every other sampling knob the flavour knows (`rollout
+  --samples`: temperature, top_p and a seed per sample instead, and TFV's logprobs: `server_sampling`);
 - the letter is constrained by the server itself: a NavCoT step is two requests, the chain of
   thought with `stop: ["Action:"]`, then "...Action:" continued under the flavour's own
   constraint (vLLM `structured_outputs.choice`, SGLang `regex`, llama.cpp a GBNF `grammar`, TGI a
@@ -42,6 +43,7 @@ from ..fingerprint import backend_settings
 from .base import LETTER_TOKEN, Generation, cut_at_stop, finish_text
 from .flavours import FLAVOURS, Flavour, flavour_named, flavour_of
 from .http_guards import Deadline, error_body, error_reason, says_invalid, scrub
+from .server_sampling import answer_logprobs, next_token_top, sampled_generate
 
 
 class ServerUnavailable(NavcotError):
@@ -232,7 +234,7 @@ class OpenAIBackend:
         return found
 
     # ------------------------------------------------------------------ requests
-    def _map(self, fn, items):
+    def map_requests(self, fn, items):
         from concurrent.futures import ThreadPoolExecutor
 
         if self.concurrency <= 1 or len(items) <= 1:
@@ -261,52 +263,68 @@ class OpenAIBackend:
         body.update(extra or {})
         return route, body
 
-    def _text(self, route: str, body: dict) -> tuple[str, str | None, dict]:
+    def answer_choices(self, route: str, body: dict, n: int = 1) -> list[tuple[str, str | None, dict]]:
+        """(text, finish_reason, choice) of each of the answer's `n` choices, in their `index` order."""
         resp = post_json(self.base_url + route, body, self.key, self.timeout, self.deadline)
         try:
-            choice = resp["choices"][0]
-            text = choice["text"] if route == "/completions" else choice["message"]["content"]
-            return text or "", choice.get("finish_reason"), choice
-        except (KeyError, IndexError, TypeError):
+            choices = sorted(resp["choices"], key=lambda c: c.get("index", 0)) if n > 1 else resp["choices"][:1]
+            if len(choices) != n:
+                raise IndexError(n)
+            texts = [c["text"] if route == "/completions" else c["message"]["content"] for c in choices]
+            return [(t or "", c.get("finish_reason"), c) for t, c in zip(texts, choices)]
+        except (KeyError, IndexError, TypeError, AttributeError):
             raise NavcotError(f"{self.base_url}{route}: unexpected response {str(resp)[:200]}") from None
 
-    def _letter(self, prompt: str, prefill: str, letters: Sequence[str]) -> tuple[str | None, str]:
-        """(letter, its text) the server itself constrains after `prompt + prefill` (ending in "Action:")."""
-        route, body = self.request_body(
-            prompt, 2, extra=self.flavour.letter(letters, self._letter_ids), prefill=prefill
-        )
-        text, _, _ = self._text(route, body)
+    def answer_text(self, route: str, body: dict) -> tuple[str, str | None, dict]:
+        return self.answer_choices(route, body)[0]
+
+    def _letter(
+        self, prompt: str, prefill: str, letters: Sequence[str], sampled: dict | None = None
+    ) -> tuple[str | None, str]:
+        """(letter, its text) the server itself constrains after `prompt + prefill` (ending in "Action:");
+        `sampled`: drawn with these sampling fields instead of greedily."""
+        extra = self.flavour.letter(letters, self._letter_ids)
+        route, body = self.request_body(prompt, 2, extra={**extra, **sampled} if sampled else extra, prefill=prefill)
+        text, _, _ = self.answer_text(route, body)
         m = LETTER_TOKEN.match(text)
         return (m.group(1), text[: m.end()]) if m and m.group(1) in letters else (None, text)
 
+    def finish_step(self, prompt, letters, cot, finish, stop, sampled: dict | None = None) -> Generation:
+        """A NavCoT step whose chain of thought came back as `cot` (asked to stop at "Action:"): the letter
+        after it, asked under the server's constraint (`sampled`: drawn, not greedy)."""
+        cot = cut_at_stop(cot, ["Action:"])  # servers drop the stop string; some keep it
+        if finish not in self.flavour.stop_reasons or (stop and any(s in cot for s in stop)):
+            return Generation(finish_text(cot, stop, letters))  # the budget ran out first: scored by the caller
+        if cot and not cot[-1].isspace():  # ended (eos) before "Action:": add it as the caller's scoring does
+            cot += " "
+        L, text = self._letter(prompt, cot + "Action:", letters, sampled)
+        return Generation(cot + "Action:" + text, constrained=True) if L else Generation(cot)
+
     # ------------------------------------------------------------------ the protocol
-    def generate(self, prompts, max_new_tokens, stop=None, letters=None) -> list[Generation]:
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None, sampling=None, seeds=None) -> list[Generation]:
+        """Greedy continuations; with `sampling` and one seed per prompt, sampled ones (`server_sampling`)."""
         prompts = list(prompts)
+        if sampling is not None:
+            return sampled_generate(self, prompts, max_new_tokens, stop, letters, sampling, seeds)
         if letters is None or not self.constrains:
 
             def plain(p):
                 route, body = self.request_body(p, max_new_tokens, stop)
-                return Generation(finish_text(self._text(route, body)[0], stop, letters))
+                return Generation(finish_text(self.answer_text(route, body)[0], stop, letters))
 
-            return self._map(plain, prompts)
+            return self.map_requests(plain, prompts)
 
         def step(args):  # a NavCoT step: the chain of thought up to "Action:", then the letter
             p, ls = args
             route, body = self.request_body(p, max_new_tokens, ["Action:"] + list(stop or []))
-            cot, finish, _ = self._text(route, body)
-            cot = cut_at_stop(cot, ["Action:"])  # servers drop the stop string; some keep it
-            if finish not in self.flavour.stop_reasons or (stop and any(s in cot for s in stop)):
-                return Generation(finish_text(cot, stop, ls))  # the budget ran out first: scored by the caller
-            if cot and not cot[-1].isspace():  # ended (eos) before "Action:": add it as the caller's scoring does
-                cot += " "
-            L, text = self._letter(p, cot + "Action:", ls)
-            return Generation(cot + "Action:" + text, constrained=True) if L else Generation(cot)
+            cot, finish, _ = self.answer_text(route, body)
+            return self.finish_step(p, ls, cot, finish, stop)
 
-        return self._map(step, list(zip(prompts, letters)))
+        return self.map_requests(step, list(zip(prompts, letters)))
 
     def pick_letter(self, prefixes, letters) -> list[str | None]:
         if self.constrains:
-            return self._map(lambda a: self._letter(a[0], "", a[1])[0], list(zip(prefixes, letters)))
+            return self.map_requests(lambda a: self._letter(a[0], "", a[1])[0], list(zip(prefixes, letters)))
 
         def top(args):  # no constraint: the best offered letter among one token's top logprobs
             prefix, ls = args
@@ -317,21 +335,16 @@ class OpenAIBackend:
                 if self.api == "completions"
                 else {"logprobs": True, "top_logprobs": self.top_logprobs},
             )
-            _, _, choice = self._text(route, body)
-            try:
-                lp = choice["logprobs"]
-                tops = (
-                    lp["top_logprobs"][0]
-                    if "top_logprobs" in lp
-                    else {t["token"]: t["logprob"] for t in lp["content"][0]["top_logprobs"]}
-                )
-            except (KeyError, IndexError, TypeError):
-                tops = {}
+            _, _, choice = self.answer_text(route, body)
             best, best_lp = None, float("-inf")
-            for tok, v in (tops or {}).items():
+            for tok, v in next_token_top(choice):
                 m = LETTER_TOKEN.match(tok)
                 if m and m.group(1) in ls and v > best_lp:
                     best, best_lp = m.group(1), v
             return best  # None: no offered letter among the top logprobs
 
-        return self._map(top, list(zip(prefixes, letters)))
+        return self.map_requests(top, list(zip(prefixes, letters)))
+
+    def answer_logprobs(self, prefixes, answers) -> list[list[float]]:
+        """TFV: log P(each answer's first word | prefix) from the server's top logprobs (`server_sampling`)."""
+        return answer_logprobs(self, list(prefixes), list(answers))

@@ -2,7 +2,7 @@
 
 API (used by the hf backend's decoding loop and by rollout's --samples)::
 
-    Sampling(temperature, top_p)                 validated when made
+    Sampling(temperature, top_p, draws=1)        validated when made; draws: a decision's rows per prompt
     sample_token(logits, sampling, generator, allowed=None) -> int
     row_seed(seed, *parts) -> int                a prompt's own seed, from the run's seed and what names the row
     check_sampling_decodes(how)                  refuses a model that decodes with transformers' generate
@@ -25,12 +25,17 @@ from ..errors import NavcotError
 class Sampling:
     temperature: float = 1.0
     top_p: float = 1.0
+    # the rows come in runs of `draws` copies of one prompt (one decision's samples): a server that takes `n`
+    # draws a run in one request (`models.server_sampling`); the local sampler draws every row alike
+    draws: int = 1
 
     def __post_init__(self):
         if not self.temperature > 0 or self.temperature != self.temperature:
             raise NavcotError(f"--temperature must be > 0 for sampling, got {self.temperature}")
         if not 0 < self.top_p <= 1:
             raise NavcotError(f"--top-p must be in (0, 1], got {self.top_p}")
+        if self.draws < 1:
+            raise NavcotError(f"--samples must be >= 1, got {self.draws}")
 
 
 def row_seed(seed: int, *parts) -> int:

@@ -47,7 +47,7 @@ def decide_sampled(backend, prompts, options, names, cfg, contexts=None, landmar
     wide_opts = [o for o in options for _ in range(k)]
     seeds = [row_seed(cfg.seed, *names[i], s) for i in range(len(prompts)) for s in range(k)]
     letters = [[o.letter for o in opts] for opts in wide_opts]
-    sampling = Sampling(cfg.temperature, cfg.top_p)
+    sampling = Sampling(cfg.temperature, cfg.top_p, draws=k)
     gens = backend.generate(wide, cfg.max_new_tokens, letters=letters, sampling=sampling, seeds=seeds)
     each = decide(backend, wide, wide_opts, cfg.mode, cfg.max_new_tokens, gens=gens)
     out = []
@@ -83,9 +83,12 @@ def _chosen(samples: Sequence[Decision], choice: Choice, checks: dict, method: s
 
 
 def _true_share(logp_true: float, logp_false: float) -> float:
-    """P(True) / (P(True) + P(False)) from the two log-probabilities, without overflow for any gap."""
+    """P(True) / (P(True) + P(False)) from the two log-probabilities, without overflow for any gap. A server
+    gives only its top tokens: an answer outside them is -inf, and with both outside they count as equal."""
     import math
 
+    if logp_true == logp_false == float("-inf"):
+        return 0.5
     gap = logp_false - logp_true
     if gap > 0:
         e = math.exp(-gap)

@@ -77,7 +77,8 @@ class Deadline:
 _INVALID = re.compile(
     r"invalid|must be|not supported|unsupported|unrecogni[sz]ed|unknown (?:field|parameter|argument|key"
     r"|option)|not permitted|not allowed|out of range|bad request|validation|cannot be|failed to parse"
-    r"|parse error|json\.exception|type must be|expected (?:a|an|one)\b",
+    r"|parse error|json\.exception|type must be|expected (?:a|an|one)\b"
+    r"|illegal param|only one completion choice",  # llama.cpp's answer to `n` != 1
     re.IGNORECASE,
 )
 

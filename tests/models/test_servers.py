@@ -402,3 +402,30 @@ def test_server_killed_mid_rollout_then_resumed(trained, server, tmp_path):
     cli(*args)  # the restarted server; the rerun resumes from the work file
     assert json.loads(out.read_text()) == json.loads(unbroken.read_text())
     assert work.read_text().count("\n") == EPISODES  # nothing lost, nothing twice
+
+
+def test_sampled_server_rollout_repeats_its_seed(trained, server):
+    """--samples 4 --seed S on llama-cpp-python: one seeded request per sample (it ignores `n`), the same file
+    twice whatever the request order, another seed other samples; --select verify reads TFV from its logprobs
+    (this model learnt cot only: True and False are not among its top 20 tokens, so P(True) is 0.5 throughout)."""
+    d, world = trained
+    sampled = ["--backend", "openai", "--server", "llamacpp", "--base-url", server.url]
+    sampled += ["--samples", 4, "--temperature", 0.8, "--top-p", 0.95]
+    runs = {}
+    for name, extra in [
+        ("a", ["--seed", 5, "--concurrency", 4]),
+        ("b", ["--seed", 5, "--concurrency", 1]),
+        ("c", ["--seed", 6]),
+        ("v", ["--seed", 5, "--select", "verify"]),
+    ]:
+        out = d / f"sampled_{name}.json"
+        cli(*rollout_args(world, out, *sampled, *extra))
+        runs[name] = (out.read_text(), steps_of(out))
+    assert runs["a"] == runs["b"]  # predictions and every sampled chain
+    assert [s.get("samples") for s in runs["c"][1]] != [s.get("samples") for s in runs["a"][1]]
+    asked = [s for s in runs["a"][1] if s["resolution"] != "forced_stop"]
+    chains = [x for s in asked for x in s["samples"]]
+    assert asked and len(chains) == 4 * len(asked) and all(x["resolution"] != "fallback_stop" for x in chains)
+    assert any(x["resolution"] == "constrained" for x in chains)  # letters from the grammar request
+    checks = [c for s in runs["v"][1] if "selection" in s for c in s["selection"]["checks"].values()]
+    assert checks and all(0 <= c["tfv_p_true"] <= 1 for c in checks)

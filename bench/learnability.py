@@ -71,7 +71,11 @@ def other_instruction(prompt: str, instruction: str) -> str:
 
 # ------------------------------------------------------------------ measures
 def label_accuracy(run: Path) -> dict:
-    """Imagination labels (val_unseen, moves only) that the ground-truth next view's caption names."""
+    """Imagination labels (val_unseen, moves only) that the ground-truth next view's caption names, and of
+    those, how many name its object (a synthetic caption reads "a <room> with a <object>"): a label that is
+    the room on some moves and the object on others, by the sentence model's quirks, cannot be learnt."""
+    import re
+
     from navcot_cli.datasets import load_episodes
     from navcot_cli.env import NavGraphs
     from navcot_cli.labelling.label import expert_steps
@@ -81,14 +85,17 @@ def label_accuracy(run: Path) -> dict:
     data = run / "data"
     graphs, captions = NavGraphs.from_data_dir(data), CaptionStore.open("langnav", data_dir=data)
     eps = {e.instr_id: e for e in load_episodes(data, "r2r", "val_unseen")}
-    hit = n = 0
+    hit = n = objects = 0
     for _, r in read_records(run / "labels_val_unseen.jsonl", ImaginationLabel):
         if r.view is None:
             continue
         vp = expert_steps(graphs[eps[r.instr_id].scan], eps[r.instr_id])[r.step][0]
         n += 1
-        hit += r.label is not None and r.label.lower() in captions.caption(eps[r.instr_id].scan, vp, r.view).lower()
-    return {"labels": n, "names_next_view": hit / max(1, n)}
+        caption = captions.caption(eps[r.instr_id].scan, vp, r.view).lower()
+        hit += r.label is not None and r.label.lower() in caption
+        obj = re.search(r" with an? (.+)$", caption)
+        objects += r.label is not None and obj is not None and r.label.lower() == obj.group(1)
+    return {"labels": n, "names_next_view": hit / max(1, n), "names_next_object": objects / max(1, n)}
 
 
 def decided_accuracy(run: Path, adapter: Path, sft: Path, mode: str) -> dict:
@@ -205,7 +212,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"\nablations on {run}")
     print(
         f"imagination labels naming the ground-truth next view: {100 * ab['labels']['names_next_view']:.1f}% "
-        f"of {ab['labels']['labels']}"
+        f"of {ab['labels']['labels']}, its object: {100 * ab['labels']['names_next_object']:.1f}%"
     )
     print(
         f"{'agent':6}{'chance':>8}{'teacher-forced':>16}{'rollout (on path)':>19}{'shuffled options':>18}"

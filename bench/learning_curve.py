@@ -10,6 +10,12 @@ learning-curve table ("The synthetic world: does the chain teach?") came from ru
     python bench/learning_curve.py --model runs/x/model --train runs/x/sft_dap_train.jsonl \
         --eval runs/x/sft_dap_val_unseen.jsonl --task dap --steps 1250 --batch 16
 
+`--recall-only` (cot) cuts each record to its options and gold imagination: the word-to-letter recall
+alone, which a model from scratch learns abruptly (the README's "does the chain teach?"):
+
+    python bench/learning_curve.py --model runs/x/model --train runs/x/sft_train.jsonl \
+        --eval runs/x/sft_val_unseen.jsonl --task cot --recall-only --steps 2500 --batch 64 --every 250
+
 Prints chance (the mean of 1 / options) and one line per probe: step, seconds, last loss, accuracy.
 """
 
@@ -32,6 +38,11 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--prompt-loss-weight", type=float, default=0.0)
+    ap.add_argument(
+        "--recall-only",
+        action="store_true",
+        help="cot: keep only the options and the gold imagination (the word-to-letter recall, ~55 tokens)",
+    )
     a = ap.parse_args()
 
     import torch
@@ -45,8 +56,10 @@ def main() -> None:
     torch.manual_seed(0)
     tok = AutoTokenizer.from_pretrained(a.model)
     model = AutoModelForCausalLM.from_pretrained(a.model, dtype=torch.float32)
-    train = [(ids, lab) for ids, lab, _ in encode_all(tok, load_examples(a.train, tasks=(a.task,)), 400)]
-    held = load_examples(a.eval, tasks=(a.task,))
+    shape = recall_only if a.recall_only else (lambda e: e)
+    train_rows = [shape(e) for e in load_examples(a.train, tasks=(a.task,))]
+    train = [(ids, lab) for ids, lab, _ in encode_all(tok, train_rows, 400)]
+    held = [shape(e) for e in load_examples(a.eval, tasks=(a.task,))]
     random.Random(0).shuffle(held)
     held = held[:400]
 
@@ -103,6 +116,16 @@ def main() -> None:
                 f"step {step + 1}  {time.time() - t0:.0f} s  loss {loss.item():.3f}  letter accuracy {accuracy():.3f}",
                 flush=True,
             )
+
+
+def recall_only(e):
+    """A cot record cut to its recall: `Observation: [...]. Imagination: X.` -> ` Filtered observation: ...`."""
+    import dataclasses
+
+    query = e.prompt[e.prompt.rindex("Input: Instruction: ") :]
+    observation = "Observation: [" + query.split("Observation: [", 1)[1].split("]. History:", 1)[0] + "]."
+    imagination, rest = e.completion.split(" Filtered observation:", 1)
+    return dataclasses.replace(e, prompt=f"{observation} {imagination}", completion=" Filtered observation:" + rest)
 
 
 if __name__ == "__main__":

@@ -33,11 +33,27 @@ MAX_MOVES = 15  # R2R's step limit: an episode with this many moves was stopped 
 # The measured defaults: the best cell of `python bench/demo_budget.py` (README) that keeps the demo
 # under 8 minutes on 2 cores; its val_unseen slice is the sweep's, so the CoT row is the sweep's cell.
 # --quick is the CI smoke run on the synthetic world.
-DEFAULTS = dict(train_paths=3000, val_paths=100, steps=1000, dap_steps=300, batch=8, lr=3e-3, size="small")
+DEFAULTS = dict(
+    train_paths=3000,
+    val_paths=100,
+    steps=1000,
+    dap_steps=300,
+    batch=8,
+    lr=3e-3,
+    size="small",
+    scans=72,
+    unseen_scans=11,
+)
 # --synthetic (or no data found): the synthetic world, a budget that keeps the whole demo under 10 minutes
 # on 2 cores (README, "The synthetic world: does the chain teach?").
-SYNTHETIC = dict(train_paths=1000, val_paths=50, steps=400, dap_steps=200, batch=8, lr=3e-3, size="small")
-QUICK = dict(train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny")
+# Its world has R2R's 61 train + 11 unseen scans: on 4 train scans of 16 rooms a backbone can learn each room's
+# doors by heart (its train loss falls, its val_unseen accuracy does not), which no unseen scan rewards.
+SYNTHETIC = dict(
+    train_paths=1000, val_paths=50, steps=400, dap_steps=200, batch=8, lr=3e-3, size="small", scans=72, unseen_scans=11
+)
+QUICK = dict(
+    train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny", scans=6, unseen_scans=2
+)
 
 
 def find_data() -> Path | None:
@@ -62,7 +78,9 @@ def slice_real(src: Path, dst: Path, train_paths: int, val_paths: int) -> str:
     )
 
 
-def make_data_folder(navcot: Pipeline, data: Path, synthetic: bool, train_paths: int, val_paths: int) -> str:
+def make_data_folder(
+    navcot: Pipeline, data: Path, synthetic: bool, train_paths: int, val_paths: int, scans: tuple[int, int] = (6, 2)
+) -> str:
     """The demo's data folder: a slice of the real R2R when it is found, else the synthetic world (said so)."""
     src = None if synthetic else find_data()
     if src is not None:
@@ -72,8 +90,14 @@ def make_data_folder(navcot: Pipeline, data: Path, synthetic: bool, train_paths:
         "using a small SYNTHETIC world that navcot generates instead",
         flush=True,
     )
-    navcot("data", "synthetic", "--out", data, "--scans", 6, "--train-paths", train_paths, "--val-paths", val_paths)
-    return f"synthetic world (navcot data synthetic): {train_paths} train paths, {val_paths} val_unseen paths"
+    navcot(
+        "data", "synthetic", "--out", data, "--scans", scans[0], "--unseen-scans", scans[1],
+        "--train-paths", train_paths, "--val-paths", val_paths,
+    )  # fmt: skip
+    return (
+        f"synthetic world (navcot data synthetic): {scans[0] - scans[1]} train scans, {scans[1]} unseen, "
+        f"{train_paths} train paths, {val_paths} val_unseen paths"
+    )
 
 
 def _children_cpu() -> float:
@@ -332,6 +356,8 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument(
         "--size", help=f"init-model size: tiny or small (default {DEFAULTS['size']}, --synthetic {SYNTHETIC['size']})"
     )
+    ap.add_argument("--scans", type=int, help=f"synthetic world's scans (--synthetic {SYNTHETIC['scans']})")
+    ap.add_argument("--unseen-scans", type=int, help=f"of them, val_unseen's (--synthetic {SYNTHETIC['unseen_scans']})")
     ap.add_argument("--seed", type=int, default=0, help="seed of the backbone's weights and of finetuning (default 0)")
     a = ap.parse_args(argv)
     synthetic = a.synthetic or find_data() is None
@@ -344,7 +370,7 @@ def main(argv: list[str] | None = None) -> Path:
     data = run / "data"
     run.mkdir(parents=True)
     navcot = Pipeline()
-    what = make_data_folder(navcot, data, a.synthetic, a.train_paths, a.val_paths)
+    what = make_data_folder(navcot, data, a.synthetic, a.train_paths, a.val_paths, (a.scans, a.unseen_scans))
     print(f"demo: {what}\ndemo: run folder {run}", flush=True)
 
     # 1. Data: landmarks, imagination labels, and the SFT files of both tasks.
@@ -385,7 +411,19 @@ def main(argv: list[str] | None = None) -> Path:
 
     seconds = round(time.perf_counter() - t_start, 1)
     settings = {
-        k: getattr(a, k) for k in ("train_paths", "val_paths", "steps", "dap_steps", "batch", "lr", "size", "seed")
+        k: getattr(a, k)
+        for k in (
+            "train_paths",
+            "val_paths",
+            "steps",
+            "dap_steps",
+            "batch",
+            "lr",
+            "size",
+            "seed",
+            "scans",
+            "unseen_scans",
+        )
     }
     (run / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")
     cpu = round(sum(s["cpu_seconds"] for s in navcot.log), 1)

@@ -1,8 +1,11 @@
 """The synthetic world can be learnt from navcot's prompts: a reader that sees only the prompt text
-(the instruction, the options, the history) follows it, both on build-sft's records and in a rollout.
+(the instruction, the options, the history) follows it, both on build-sft's records and in a rollout;
+and the imagination labels the method derives from it are the landmark of the next place, every time.
 
 The first synthetic world named 3 of a path's up to 6 rooms: a perfect reader got about three moves
-in four right and the trained agent stayed below the random walk. These tests fail on such a world.
+in four right and the trained agent stayed below the random walk. The second named each place by room
+and object: the label was the room for 58% of the moves and the object for 42%, as the sentence model's
+similarities fell, a coin flip no agent can learn. These tests fail on such worlds.
 """
 
 from __future__ import annotations
@@ -11,7 +14,9 @@ import re
 
 import pytest
 
-from navcot_cli.datasets.synthetic import OBJECTS, ROOMS
+from navcot_cli.datasets.synthetic import OBJECTS
+from navcot_cli.labelling.label import LabelConfig, label_imagination
+from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
 from navcot_cli.models.fake import FakeBackend
 from navcot_cli.navigation.loop import run_rollout
 from navcot_cli.navigation.rollout import RolloutConfig
@@ -20,7 +25,7 @@ from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
 
 pytestmark = pytest.mark.synthetic_world
 
-_NAME = re.compile(r"\b(" + "|".join(sorted(map(re.escape, ROOMS + OBJECTS), key=len, reverse=True)) + r")\b")
+_NAME = re.compile(r"\b(" + "|".join(sorted(map(re.escape, OBJECTS), key=len, reverse=True)) + r")\b")
 _OPTION = re.compile(r"([A-Z])\. [a-z ]+ to <a (.+?) with a (.+?)>")
 
 
@@ -34,16 +39,16 @@ def _query(prompt: str) -> tuple[str, str, str]:
 
 def read_answer(prompt: str) -> str:
     """The letter a reader of the prompt picks: the place the instruction names after the moves made so far
-    (History: "Step t." = t moves made), found among the options by its caption; stop when all are reached."""
+    (History: "Step t." = t moves made), found among the options by its caption's object; stop when all are
+    reached."""
     instruction, observation, history = _query(prompt)
-    instruction = re.sub(r"^Leave the [a-z ]+? towards", "towards", instruction)  # the start room is no target
-    names = _NAME.findall(instruction)
-    places = [frozenset(names[i : i + 2]) for i in range(0, len(names) - 1, 2)]  # (room, object) in path order
+    instruction = re.sub(r"^Starting at the [a-z ]+?, ", "", instruction)  # the start is no target
+    places = _NAME.findall(instruction)  # one object per place, in path order
     moves = int(m.group(1)) if (m := re.match(r"Step (\d+)\.", history)) else 0
     if moves >= len(places):
         return "A"
-    for letter, room, obj in _OPTION.findall(observation):
-        if frozenset((room, obj)) == places[moves]:
+    for letter, _room, obj in _OPTION.findall(observation):
+        if obj == places[moves]:
             return letter
     return "A"
 
@@ -85,3 +90,21 @@ def test_rollout_reports_the_imagination_distribution_and_flags_a_collapse(synth
     )
     assert stuck.imaginations["collapsed"] and stuck.imaginations["top"][0][0] == "balcony"
     assert stuck.as_dict()["imaginations"]["top_share"] == 1.0  # in --json too
+
+
+def test_every_imagination_label_is_the_next_places_landmark(synthetic_world, tmp_path):
+    """The method's labels (landmarks, then the one most similar to the next view) name the expert's next
+    place on every move: the imagination the agent is trained to write can be read off the instruction."""
+    lm, labels = tmp_path / "lm.jsonl", tmp_path / "labels.jsonl"
+    extract_landmarks(synthetic_world, lm, LandmarkConfig(split="train", quiet=True))
+    label_imagination(synthetic_world, lm, labels, LabelConfig(split="train", quiet=True))
+    out = tmp_path / "sft.jsonl"
+    build_sft(synthetic_world, out, BuildSFTConfig(split="train", tasks=("cot",), labels=labels, quiet=True))
+    moves = [r for _, r in read_records(out, SFTSample) if r.action != "A"]
+    named = 0
+    for r in moves:
+        _, observation, _ = _query(r.prompt)
+        obj = {L: o for L, _, o in _OPTION.findall(observation)}[r.action]
+        named += r.completion.startswith(f"Imagination: {obj}.")
+    assert len(moves) > 100
+    assert named == len(moves), f"{named}/{len(moves)} labels name the next place's object"

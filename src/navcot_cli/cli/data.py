@@ -30,6 +30,7 @@ from .options_data import (
     SourceScans,
     TrainPaths,
     Turns,
+    UnseenScans,
     ValPaths,
     WalkSteps,
     WorldOut,
@@ -84,6 +85,7 @@ def check(
 def synthetic(
     out: WorldOut,
     scans: WorldScans = 6,
+    unseen_scans: UnseenScans = 2,
     train_paths: TrainPaths = 40,
     val_paths: ValPaths = 10,
     seed: Seed = 0,
@@ -98,12 +100,17 @@ def synthetic(
     Example: navcot data synthetic --out /tmp/synth && navcot data check --data-dir /tmp/synth
     """
     from ..datasets.synthetic import make_synthetic_world
+    from ..errors import NavcotError
     from ..io_guard import check_outputs
     from ..jsonl import atomic_dir
 
+    if unseen_scans >= scans:
+        raise NavcotError(f"--unseen-scans {unseen_scans}: must be fewer than --scans {scans} (train needs a scan)")
     check_outputs(folders=[out], overwrite=overwrite)
     with atomic_dir(out, overwrite=overwrite) as tmp:  # built beside, swapped in whole: a kill leaves no half world
-        stats = make_synthetic_world(tmp, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed)
+        stats = make_synthetic_world(
+            tmp, scans=scans, unseen_scans=unseen_scans, train_paths=train_paths, val_paths=val_paths, seed=seed
+        )
     typer.echo(json.dumps(stats))
 
 

@@ -146,6 +146,7 @@ class GgufType(_Choice):
 class ModelSize(_Choice):
     tiny = "tiny"
     small = "small"
+    mini = "mini"
 
 
 class SelectMethod(_Choice):

@@ -181,7 +181,15 @@ Deep = Annotated[bool, typer.Option("--deep", help="Read every caption file to c
 WorldOut = Annotated[Path, typer.Option("--out", "-o", help="Folder to write the synthetic data folder into.")]
 WorldScans = Annotated[
     int,
-    typer.Option("--scans", min=3, max=1000, help="Number of scans, 3-1000 (the last two are val_unseen/test)."),
+    typer.Option(
+        "--scans", min=3, max=1000, help="Number of scans, 3-1000 (the last --unseen-scans are val_unseen/test)."
+    ),
+]
+UnseenScans = Annotated[
+    int,
+    typer.Option(
+        "--unseen-scans", min=1, max=999, help="Scans kept for val_unseen/test (R2R: 11 of 72), fewer than --scans."
+    ),
 ]
 TrainPaths = Annotated[
     int,

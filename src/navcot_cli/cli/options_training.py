@@ -97,7 +97,12 @@ Tokenizer = Annotated[
 # init-model
 SftFiles = Annotated[list[Path], typer.Option("--sft", help="build-sft JSONL(s) whose texts train the tokenizer.")]
 BackboneSize = Annotated[
-    ModelSize, typer.Option("--size", help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments).")
+    ModelSize,
+    typer.Option(
+        "--size",
+        help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments) | mini (tiny's body, whole-word "
+        "pieces: learns to read options on a CPU).",
+    ),
 ]
 BenchSteps = Annotated[int, typer.Option("--bench-steps", min=0, help="Timed training steps for tokens/s (0: skip).")]
 

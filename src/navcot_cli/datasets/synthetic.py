@@ -21,8 +21,8 @@ few extra doors, so every viewpoint is reachable). Every viewpoint is a room typ
 object (objects differ within a scan while there are enough of them; no two viewpoints alike
 in both). The caption of the view that looks at a neighbour names the neighbour's room and
 object; other views show the walls, floor or ceiling of the room itself. Paths are shortest
-paths of 3-6 moves; instructions name every room the path enters, in order, with its object,
-so an agent that reads captions can follow them move by move (tests/navigation/
+paths of 3-6 moves; instructions name every place the path enters, in order, by its object (one
+landmark per move), so an agent that reads captions can follow them move by move (tests/navigation/
 test_learnability.py: a reader of the prompt text alone gets every step right). Train and
 val_seen use the first scans, val_unseen the rest.
 RxR paths are drawn from their own random stream, so the R2R files do not depend on them.
@@ -140,33 +140,31 @@ def _caption_views(scan: str, ids, pos, nbrs, rooms, objs):
 
 
 def _instruction(rng: random.Random, g, path, rooms, objs, variant: int) -> str:
-    """Name every room the path enters, in order (room and object, as its caption reads), so each
-    move can be read off the instruction and the options. An instruction that skips rooms (the
-    first version named 3 of up to 6) leaves the skipped moves to chance: no agent can learn them."""
+    """Name every place the path enters, in order, by its object alone (objects differ within a scan),
+    so each move can be read off the instruction and the options, and each move has one landmark.
+
+    Two landmarks per move (the first version of this world named "the bedroom with the table") left the
+    imagination label to a coin flip: the landmark most similar to the next view was the room 58% of the
+    time and the object 42%, by quirks of the sentence model, and the trained agent wrote a prior instead.
+    An instruction that skips places (the version before named 3 of up to 6) leaves the skipped moves to
+    chance: no agent can learn them. The captions still name room and object.
+    """
     idx = [g.ix(v) for v in path]
     *via, last = idx[1:]
     verbs = ["walk", "go", "head"]
     verb = verbs[rng.randrange(3)]
     if variant == 0:
-        steps = [f"{verb} into the {rooms[via[0]]} with the {objs[via[0]]}"] if via else []
-        steps += [f"go through the {rooms[i]} with the {objs[i]}" for i in via[1:]]
-        text = ", ".join(steps + [f"stop in the {rooms[last]} next to the {objs[last]}."])
+        steps = [f"{verb} to the {objs[via[0]]}"] if via else []
+        steps += [f"go past the {objs[i]}" for i in via[1:]]
+        text = ", ".join(steps + [f"stop next to the {objs[last]}."])
         return text[0].upper() + text[1:]
     if variant == 1:
         steps = [
-            f"Leave the {rooms[idx[0]]} towards the {objs[i]} in the {rooms[i]}"
-            if k == 0
-            else f"pass the {objs[i]} in the {rooms[i]}"
-            for k, i in enumerate(via)
+            f"{'Starting at the ' + objs[idx[0]] + ', ' if k == 0 else ''}pass the {objs[i]}" for k, i in enumerate(via)
         ]
-        return ", ".join(steps + [f"and wait by the {objs[last]} in the {rooms[last]}."])
-    steps = [
-        f"{verb.capitalize()} to the {rooms[i]} with the {objs[i]}."
-        if k == 0
-        else f"Then the {rooms[i]} with the {objs[i]}."
-        for k, i in enumerate(via)
-    ]
-    return " ".join(steps + [f"Stop in the {rooms[last]} with the {objs[last]}."])
+        return ", ".join(steps + [f"and wait by the {objs[last]}."])
+    steps = [f"{verb.capitalize()} to the {objs[i]}." if k == 0 else f"Then the {objs[i]}." for k, i in enumerate(via)]
+    return " ".join(steps + [f"Stop at the {objs[last]}."])
 
 
 # Not real translations: enough that a language filter has something to drop.

@@ -308,19 +308,55 @@ def check_model_files(folder: Path, what: str, weights: bool = False, tokenizer:
             "a config-only folder; give the folder the weights were saved to"
         )
     if tokenizer and is_model:
-        if not any(is_vocab_file(n) for n in names):
+        check_tokenizer_files(folder, names, what)
+
+
+def check_new_tokens(folder: Path, max_new_tokens: int | None, flag: str = "--max-new-tokens") -> None:
+    """A token budget the model's context can hold beside a prompt, judged from its config.json (10000000
+    was a reshape traceback once decoding began)."""
+    import json
+
+    try:
+        config = json.loads((folder / "config.json").read_bytes())
+    except (OSError, ValueError):
+        return  # a folder of another kind (an adapter): the loader's checks speak for it
+    text = config.get("text_config") if isinstance(config.get("text_config"), dict) else config
+    context = text.get("max_position_embeddings") or text.get("n_positions")
+    if isinstance(context, int) and max_new_tokens is not None and max_new_tokens >= context:
+        raise NavcotError(
+            f"{flag} {max_new_tokens}: the model's context holds {context} tokens ({folder / 'config.json'}), "
+            f"prompt and answer together; give fewer than {context}"
+        )
+
+
+def check_tokenizer_files(folder: Path, names: set[str], what: str) -> None:
+    """A tokenizer's folder holds a vocabulary, and its tokenizer.json (when there is one) parses."""
+    import json
+
+    if not any(is_vocab_file(n) for n in names):
+        raise NavcotError(
+            f"{what}: holds no tokenizer (no tokenizer.json, tokenizer.model or vocab file): "
+            "copy the tokenizer files of the model it came from into it"
+        )
+    if "tokenizer.json" in names:
+        try:
+            json.loads((folder / "tokenizer.json").read_bytes())
+        except (ValueError, UnicodeDecodeError) as e:
             raise NavcotError(
-                f"{what}: holds no tokenizer (no tokenizer.json, tokenizer.model or vocab file): "
-                "copy the tokenizer files of the model it came from into it"
-            )
-        if "tokenizer.json" in names:
-            try:
-                json.loads((folder / "tokenizer.json").read_bytes())
-            except (ValueError, UnicodeDecodeError) as e:
-                raise NavcotError(
-                    f"{what}: tokenizer.json is not valid JSON (cut short or overwritten?): "
-                    f"{str(e).splitlines()[0][:120]}"
-                ) from None
+                f"{what}: tokenizer.json is not valid JSON (cut short or overwritten?): {str(e).splitlines()[0][:120]}"
+            ) from None
+
+
+def check_tokenizer(folder: PathLike | None, flag: str = "--tokenizer") -> None:
+    """A local tokenizer folder (build-sft --tokenizer): there, a folder, and holding a tokenizer."""
+    if folder is None:
+        return
+    p = Path(folder)
+    if not p.is_dir():
+        raise NavcotError(
+            f"{flag} {p}: {'is a file, expected' if p.exists() else 'not found; give'} a tokenizer folder"
+        )
+    check_tokenizer_files(p, {e.name for e in p.iterdir()}, f"{flag} {p}")
 
 
 def check_threads(threads: int | None, flag: str = "--threads") -> None:

@@ -257,7 +257,58 @@ def inputs(tmp_path_factory):
     shutil.copytree(w, p.w_dir_split)
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").unlink()
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").mkdir()
+    _sweep_inputs(p, eps, lines)
     return p
+
+
+def _sweep_inputs(p, eps, landmark_lines):
+    """Issue 20's second sweep: files that each hold one mistake that used to end 0 or in a traceback."""
+    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.navigation.loop import run_rollout
+    from navcot_cli.navigation.rollout import RolloutConfig
+
+    root = p.root
+    p.empty_list = root / "empty_list.json"
+    p.empty_list.write_text("[]\n")
+    p.landmarks_dup = root / "landmarks_dup.jsonl"  # the first instruction's landmarks twice, the second other ones
+    p.landmarks_dup.write_text(
+        "\n".join([*landmark_lines, json.dumps({**json.loads(landmark_lines[0]), "landmarks": ["sofa"]})]) + "\n"
+    )
+    p.landmarks_unknown = root / "landmarks_unknown.jsonl"  # one more line, of an instruction not in the split
+    p.landmarks_unknown.write_text(
+        "\n".join([*landmark_lines, json.dumps({**json.loads(landmark_lines[0]), "instr_id": "9999_0"})]) + "\n"
+    )
+    label_lines = p.labels.read_text().splitlines()
+    p.labels_conflict = root / "labels_conflict.jsonl"  # a step labelled twice, differently
+    p.labels_conflict.write_text(
+        "\n".join([*label_lines, json.dumps({**json.loads(label_lines[0]), "label": "zebra"})]) + "\n"
+    )
+    p.labels_past_end = root / "labels_past_end.jsonl"  # a label for a step beyond the path's end
+    last = json.loads(label_lines[0])
+    p.labels_past_end.write_text("\n".join([*label_lines, json.dumps({**last, "step": len(eps[0].path) + 3})]) + "\n")
+    first = json.loads(p.captions.read_text().splitlines()[0])
+    p.captions_unknown_scan = root / "captions_unknown_scan.jsonl"
+    p.captions_unknown_scan.write_text(json.dumps({**first, "scan": "noSuchScan"}) + "\n")
+    p.captions_unknown_vp = root / "captions_unknown_vp.jsonl"
+    p.captions_unknown_vp.write_text(json.dumps({**first, "viewpoint": "f" * 32}) + "\n")
+    # two rollouts of the same episodes that move differently: predictions of one, reasoning of the other
+    for name, pick in (("first", lambda _, ls: ls[1] if len(ls) > 1 else ls[0]), ("last", lambda _, ls: ls[-1])):
+        run_rollout(
+            p.world,
+            root / f"preds_{name}.json",
+            RolloutConfig(split="val_unseen", limit=2, quiet=True, max_moves=3),
+            FakeBackend(respond=lambda _: "no answer", pick=pick),
+            reasoning=root / f"steps_{name}.jsonl",
+        )
+    p.preds_first, p.steps_last = root / "preds_first.json", root / "steps_last.jsonl"
+    p.torn_run = root / "torn_run"  # a run whose newest checkpoint was cut short
+    shutil.copytree(p.tiny_run, p.torn_run)
+    (p.torn_run / "checkpoints" / "step-1").mkdir(parents=True)
+    import torch
+
+    whole = root / "whole_state.pt"
+    torch.save({"step": 1, "trainable": {}, "optimizer": {}, "rng": torch.get_rng_state()}, whole)
+    (p.torn_run / "checkpoints" / "step-1" / "state.pt").write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
 
 
 def D(w):
@@ -1277,6 +1328,204 @@ CASES = [
         "loop_a: a symbolic link loop (it leads back to itself); give another path",
     ),
     ("score-unknown-split", lambda p, o: ("score", p.preds, *D(p.world), "--split", "val_nope"), "val_nope"),
+    # issue 20, the second sweep: these ended 0 with a wrong result, or in a traceback
+    (
+        "score-partial-empty-list",
+        lambda p, o: ("score", p.empty_list, *D(p.world), "--split", "val_unseen", "--partial"),
+        "empty_list.json: holds no predictions",
+    ),
+    (
+        "label-landmarks-duplicate",
+        lambda p, o: (
+            "label-imagination",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--landmarks",
+            p.landmarks_dup,
+            "--captions",
+            "langnav",
+            "--out",
+            o / "l.jsonl",
+        ),
+        "field 'instr_id': duplicate instr_id",
+    ),
+    (
+        "label-landmarks-unknown-id",
+        lambda p, o: (
+            "label-imagination",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--landmarks",
+            p.landmarks_unknown,
+            "--captions",
+            "langnav",
+            "--out",
+            o / "l.jsonl",
+        ),
+        "field 'instr_id': '9999_0' is not an instruction of r2r val_unseen",
+    ),
+    (
+        "build-sft-labels-conflict",
+        lambda p, o: (
+            "build-sft",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--labels",
+            p.labels_conflict,
+            "--out",
+            o / "s.jsonl",
+        ),
+        "step 0 (first at line 1)",
+    ),
+    (
+        "build-sft-label-past-end",
+        lambda p, o: (
+            "build-sft",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--labels",
+            p.labels_past_end,
+            "--out",
+            o / "s.jsonl",
+        ),
+        "whose path has steps 0 to",
+    ),
+    (
+        "build-sft-tokenizer-not-one",
+        lambda p, o: ("build-sft", *D(p.world), "--tasks", "dap", "--tokenizer", p.a_dir, "--out", o / "s.jsonl"),
+        "--tokenizer",
+    ),
+    (
+        "build-sft-tokenizer-missing",
+        lambda p, o: (
+            "build-sft",
+            *D(p.world),
+            "--tasks",
+            "dap",
+            "--tokenizer",
+            p.root / "no_tok",
+            "--out",
+            o / "s.jsonl",
+        ),
+        "no_tok: not found",
+    ),
+    (
+        "finetune-micro-above-global",
+        lambda p, o: (
+            "finetune",
+            "--model",
+            p.model,
+            "--train",
+            p.sft,
+            "--out",
+            o / "r",
+            "--global-batch",
+            "2",
+            "--micro-batch",
+            "4",
+        ),
+        "--micro-batch 4 is larger than --global-batch 2",
+    ),
+    (
+        "finetune-dry-run-micro-above-global",
+        lambda p, o: ("finetune", "--model", p.model, "--dry-run", "--global-batch", "2", "--micro-batch", "4"),
+        "--micro-batch 4 is larger than --global-batch 2",
+    ),
+    (
+        "finetune-resume-torn-checkpoint",
+        lambda p, o: (
+            "finetune",
+            "--model",
+            p.tiny_base,
+            "--train",
+            p.sft,
+            "--out",
+            p.torn_run,
+            "--resume",
+            "--max-steps",
+            "2",
+            "--global-batch",
+            "2",
+            "--micro-batch",
+            "2",
+        ),
+        "step-1/state.pt: not a whole checkpoint",
+    ),
+    (
+        "caption-empty-images",
+        lambda p, o: ("caption", "--images", p.a_dir, "--model", p.model, "--out", o / "c.jsonl"),
+        "a_dir: no views to caption (no scan folders in it",
+    ),
+    (
+        "import-captions-unknown-scan",
+        lambda p, o: (
+            "data",
+            "import-captions",
+            "--format",
+            "jsonl",
+            "--source",
+            p.captions_unknown_scan,
+            *D(p.world),
+            "--out",
+            o / "c.jsonl",
+        ),
+        "scans have no connectivity file",
+    ),
+    (
+        "import-captions-unknown-viewpoint",
+        lambda p, o: (
+            "data",
+            "import-captions",
+            "--format",
+            "jsonl",
+            "--source",
+            p.captions_unknown_vp,
+            *D(p.world),
+            "--out",
+            o / "c.jsonl",
+        ),
+        "is not in scan",
+    ),
+    (
+        "import-captions-empty-source",
+        lambda p, o: ("data", "import-captions", "--format", "jsonl", "--source", p.empty, "--out", o / "c.jsonl"),
+        "no captions in it",
+    ),
+    (
+        "report-reasoning-of-another-rollout",
+        lambda p, o: (
+            "report",
+            p.preds_first,
+            "--reasoning",
+            p.steps_last,
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--out",
+            o / "r",
+        ),
+        "predictions and reasoning of two rollouts?",
+    ),
+    (
+        "rollout-max-new-tokens-huge",
+        lambda p, o: (
+            "rollout",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--model",
+            p.tiny_base,
+            "--max-new-tokens",
+            "10000000",
+            "--out",
+            o / "p.json",
+        ),
+        "--max-new-tokens 10000000: the model's context holds",
+    ),
     # report
     (
         "report-no-reasoning",

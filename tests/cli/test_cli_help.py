@@ -54,3 +54,22 @@ def test_unknown_command_is_a_usage_error_not_a_traceback():
     out = subprocess.run([sys.executable, "-m", "navcot_cli.cli", "no-such-command"], capture_output=True, text=True)
     assert out.returncode != 0
     assert "Traceback" not in out.stderr
+
+
+def test_help_cuts_nothing_at_80_columns(navcot, monkeypatch):
+    """Issue 20: at 80 columns rich's option panels cut option names ("--only-candidate-vi…"), the dry-run key
+    list ("parameters_tota…") and the --base-url example ("http://127.0.0.1:800…"); below
+    RICH_HELP_MIN_WIDTH a command's help is click's plain layout, which wraps every word whole."""
+    from navcot_cli.cli import RICH_HELP_MIN_WIDTH
+
+    root = typer.main.get_command(app)
+    for width in (80, RICH_HELP_MIN_WIDTH):
+        monkeypatch.setenv("COLUMNS", str(width))
+        monkeypatch.delenv("TERMINAL_WIDTH", raising=False)
+        for path, _ in _leaf_commands(root):
+            r = navcot(*path, "--help")
+            assert r.code == 0 and "…" not in r.out, f"navcot {' '.join(path)} --help at {width} columns:\n{r.out}"
+    monkeypatch.setenv("COLUMNS", "80")
+    assert "parameters_total," in navcot("finetune", "--help").out
+    assert "http://127.0.0.1:8000/v1" in navcot("rollout", "--help").out
+    assert "--only-candidate-views" in navcot("caption", "--help").out

@@ -522,3 +522,38 @@ def test_launched_summary_counts_the_merged_rollout(world, tmp_path, monkeypatch
     res = got[0]
     assert got[1] is None and res.episodes == 8 and res.ran == 8
     assert res.decisions == sum(n for k, n in res.resolutions.items() if k != "forced_stop"), res
+
+
+def test_the_parse_warning_counts_every_sampled_chain(tmp_path):
+    """Issue 20: with --samples K the warning counted the chosen chain of each step only, so a step whose
+    chosen chain parsed hid the K-1 that did not; every chain is a model answer."""
+    from navcot_cli.navigation.loop import parse_warning, write_outputs
+    from navcot_cli.records import ParsedAnswer, RolloutEpisode, RolloutStep, SampledChain, Selection, StepOption
+
+    ok = ParsedAnswer("kitchen", "B", "B", "ok")
+    bad = ParsedAnswer(None, None, None, "missing_action")
+    chains = (SampledChain("Action: B.", ok, "B", "parsed"),) + (SampledChain("?", bad, "B", "scored"),) * 2
+    steps = tuple(
+        RolloutStep(
+            "1_0",
+            k,
+            f"v{k}",
+            (StepOption("A", f"v{k}", "stop"), StepOption("B", f"v{k + 1}", "go")),
+            "prompt",
+            "Action: B.",
+            ok,
+            "B",
+            f"v{k + 1}",
+            "parsed",
+            samples=chains,
+            selection=Selection("vote", {"B": 3}, "B", False),
+        )
+        for k in range(4)
+    )
+    episode = RolloutEpisode("1_0", 0, tuple((f"v{k}", 0.0, 0.0) for k in range(5)), steps)
+    stats = write_outputs([episode], tmp_path / "p.json", None)
+    assert stats["parse_status"] == {"ok": 4}  # the chosen chains: all parsed
+    assert stats["selection"]["chain_parse_status"] == {"ok": 4, "missing_action": 8}
+    assert parse_warning(stats["parse_status"]) is None
+    note = parse_warning(stats["selection"]["chain_parse_status"])
+    assert note is not None and note.startswith("8 of 12 model answers (67%) did not parse (missing_action 8)")

@@ -43,6 +43,12 @@ class PipelineOrder(TyperGroup):
         rank = {n: i for i, n in enumerate(PIPELINE)}
         return sorted(names, key=lambda n: (rank.get(n, len(PIPELINE)), names.index(n)))
 
+    def format_help(self, ctx, formatter) -> None:
+        """A group's commands in rich's panel at any width: it wraps them (click's plain list cuts them)."""
+        from typer import rich_utils
+
+        rich_utils.rich_format_help(obj=self, ctx=ctx, markup_mode="rich")
+
 
 app = typer.Typer(
     cls=PipelineOrder,
@@ -59,6 +65,7 @@ app = typer.Typer(
 )
 
 data_app = typer.Typer(
+    cls=PipelineOrder,
     help="Data helpers: check a data folder, make a synthetic one, generate R4R, import captions, baselines.",
     no_args_is_help=True,
 )
@@ -106,8 +113,23 @@ def _os_error(e: OSError) -> str:
     return f"{where}: {reason}" if where else reason
 
 
+# Narrower than this, rich's option panels cut long option names, the dry-run key list and URLs with "…"
+# (tests/cli/test_cli_help.py checks every command at this width and at 80).
+RICH_HELP_MIN_WIDTH = 140
+
+
+def _choose_help_layout() -> None:
+    """Help in rich's panels on a wide terminal, else in click's plain layout, which wraps every word."""
+    from rich.console import Console
+
+    forced = os.environ.get("TERMINAL_WIDTH", "")  # what typer's own console honours
+    width = Console(width=int(forced) if forced.isdigit() else None).width
+    app.rich_markup_mode = "rich" if width >= RICH_HELP_MIN_WIDTH else None
+
+
 def main(argv: list[str] | None = None) -> None:
     """Run the CLI; every error the user can cause ends as one `Error: ...` line on stderr."""
+    _choose_help_layout()
     try:  # typer >= 0.2x vendors its own click
         from typer._click import exceptions as cx
     except ImportError:  # pragma: no cover

@@ -108,10 +108,10 @@ def build_sft_config(o: SimpleNamespace):
 
 def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
     """The tokenizer folder is there, and the outputs are free and overwrite no input."""
-    from ..io_guard import check_inputs, check_outputs
+    from ..io_guard import check_outputs, check_tokenizer
     from ..training.build_sft import sft_card_path
 
-    check_inputs(folders=[o.tokenizer])
+    check_tokenizer(o.tokenizer)
     check_outputs(
         files=[o.out, sft_card_path(o.out)],
         folders=[o.hf_dataset],

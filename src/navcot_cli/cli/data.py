@@ -160,7 +160,7 @@ def import_captions_cmd(
     from .options import split_list
 
     dd = None
-    if source is None and fmt.value in ("langnav", "navgpt"):
+    if data_dir is not None or (source is None and fmt.value in ("langnav", "navgpt")):  # scans checked against it
         from ..datadir import resolve_data_dir
 
         dd = resolve_data_dir(data_dir)

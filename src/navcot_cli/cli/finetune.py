@@ -50,6 +50,7 @@ from .tables import print_fields, print_plan
 
 @app.command("finetune")
 def finetune_cmd(
+    ctx: typer.Context,
     model: BaseModel,
     out: RunOut = None,
     train: Train = None,
@@ -130,14 +131,16 @@ def method_config(o: SimpleNamespace):
 def print_finetune_plan(o: SimpleNamespace) -> None:
     """--dry-run: the memory plan from the model's config alone, and whether it fits."""
     from ..models.plan import finetune_plan
+    from ..training.finetune import check_batches
 
+    check_batches(o.global_batch, micro_batch(o))
     plan = finetune_plan(
         str(o.model),
         method_config(o),
         o.device,
         o.precision.value,
         o.global_batch,
-        o.micro_batch,
+        micro_batch(o),
         o.max_length,
         o.grad_ckpt,
         memory_gb=o.memory_gb,
@@ -169,6 +172,10 @@ def check_finetune_files(o: SimpleNamespace) -> None:
         raise NavcotError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
     check_model(o.model)
     check_inputs(files=[o.train, o.eval_file], folders=[o.init_from])
+    if o.resume:
+        from ..training.checkpoints import check_latest_checkpoint
+
+        check_latest_checkpoint(o.out)
     check_outputs(
         files=[o.out / "run_card.json", o.out / "loss_curve.png"],
         folders=[o.out],
@@ -198,7 +205,7 @@ def finetune_config(o: SimpleNamespace):
         grad_clip=o.grad_clip,
         max_length=o.max_length,
         global_batch=o.global_batch,
-        micro_batch=o.micro_batch,
+        micro_batch=micro_batch(o),
         epochs=o.epochs,
         max_steps=o.max_steps,
         max_episodes=o.max_episodes,
@@ -215,6 +222,13 @@ def finetune_config(o: SimpleNamespace):
         quiet=o.quiet,
         command=" ".join(["navcot"] + sys.argv[1:]),
     )
+
+
+def micro_batch(o: SimpleNamespace) -> int:
+    """--micro-batch as given (larger than --global-batch is refused); its default is at most --global-batch,
+    so `--global-batch 2` alone trains in one micro-batch of 2, as the run card then says."""
+    given = o.ctx.get_parameter_source("micro_batch").name != "DEFAULT"
+    return o.micro_batch if given else min(o.micro_batch, o.global_batch)
 
 
 def print_finetune_summary(o: SimpleNamespace, card: dict) -> None:

@@ -218,7 +218,10 @@ FollowReference = Annotated[
 Turns = Annotated[bool, typer.Option("--turns", help="Log a turn in place before each move, like simulator logs.")]
 WalkSteps = Annotated[int, typer.Option("--steps", min=1, max=1000, help="Random moves before stopping, 1-1000.")]
 FileToCheck = Annotated[Path, typer.Argument(help="The file to check ('-': standard input).")]
-RecordFormatOption = Annotated[RecordFormat, typer.Option("--format", help="Its format (see `navcot schema`).")]
+RecordFormatOption = Annotated[
+    RecordFormat,
+    typer.Option("--format", metavar="<format>", help="Its format: " + ", ".join(FORMATS) + " (see `navcot schema`)."),
+]
 
 # merge-rollouts, schema
 RolloutParts = Annotated[

@@ -58,9 +58,8 @@ def report(
     Writes: OUT/report.html (no network needed: CSS, script and images inline),
     OUT/summary.json, OUT/plots/*.png and OUT/plots/episodes/<instr_id>.png.
 
-    Example:
-      navcot report runs/val_unseen.json --reasoning runs/val_unseen.steps.jsonl \\
-        --split val_unseen --out runs/report --sample 50 --seed 0
+    Example: navcot report runs/val_unseen.json --reasoning runs/val_unseen.steps.jsonl --split val_unseen
+    --out runs/report --sample 50 --seed 0
     """
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir

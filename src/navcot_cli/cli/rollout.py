@@ -274,7 +274,7 @@ def rollout_backend_spec(o: SimpleNamespace):
 
 def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path) -> None:
     """The outputs are free, the model folder is whole, and the model was trained on these prompts."""
-    from ..io_guard import check_model, check_model_files, check_outputs
+    from ..io_guard import check_model, check_model_files, check_new_tokens, check_outputs
     from ..models.peft_methods import check_trained_runs
     from ..navigation.loop import work_path
     from ..navigation.rollout import check_prompts_match_training
@@ -293,6 +293,7 @@ def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path) -> None:
             weights=True,
             tokenizer=not (adapter and Path(adapter).is_dir() and any(Path(adapter).glob("tokenizer*"))),
         )
+        check_new_tokens(folder, o.max_new_tokens)
     for note in check_trained_runs(o.model if o.backend.value == "hf" else None, o.adapter):
         typer.echo(f"Warning: {note}", err=True)
     check_prompts_match_training(cfg, model_path=o.model, adapter=o.adapter)
@@ -303,7 +304,7 @@ def print_rollout_result(o: SimpleNamespace, result, backend) -> None:
     from ..navigation.loop import parse_warning
 
     err = str(o.out) == "-"  # the predictions went to stdout
-    note = parse_warning(result.parse_status, o.adapter)
+    note = parse_warning(result.selection["chain_parse_status"] if result.selection else result.parse_status, o.adapter)
     if o.json_out:
         if note:
             typer.echo(f"Warning: {note}", err=True)

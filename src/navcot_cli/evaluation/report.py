@@ -240,6 +240,11 @@ def _read_inputs(predictions: Path, reasoning: Path, data_dir: Path, cfg: Report
     landmarks = (
         {r.instr_id: list(r.landmarks) for _, r in read_records(cfg.landmarks, Landmarks)} if cfg.landmarks else {}
     )
+    if other and not lined_steps:
+        raise NavcotError(
+            f"{display(reasoning)}: none of its {other} lines is of an episode of {display(predictions)} shown "
+            "here: the reasoning of another rollout?"
+        )
     for iid in chosen:  # a step recorded on a viewpoint outside the scan means the files do not belong together
         for line, rec in lined_steps.get(iid, []):
             if rec.viewpoint not in graphs[episodes[iid].scan]:
@@ -247,8 +252,27 @@ def _read_inputs(predictions: Path, reasoning: Path, data_dir: Path, cfg: Report
                     f"{where(display(reasoning), line, 'viewpoint')}: {rec.viewpoint!r} ({iid!r} step "
                     f"{rec.step}) is not in scan {episodes[iid].scan}"
                 )
+        _check_steps_follow(lined_steps.get(iid, []), preds[iid], iid, reasoning, predictions)
     steps = {iid: [rec for _, rec in got] for iid, got in lined_steps.items()}
     return _Inputs(episodes, graphs, preds, chosen, steps, other, landmarks)
+
+
+def _check_steps_follow(lined: list, pred: tuple[int, list[str]], iid: str, reasoning, predictions) -> None:
+    """Step k stands where the trajectory is after k moves and leads where it goes next: steps of another
+    rollout of the same episodes (same scan, other moves) otherwise mix into the report."""
+    pred_line, logged = pred
+    at = [v for i, v in enumerate(logged) if i == 0 or v != logged[i - 1]]  # a turn in place repeats one
+    for line, rec in lined:
+        here = at[rec.step] if rec.step < len(at) else None
+        ahead = at[rec.step + 1] if rec.step + 1 < len(at) else None
+        moved = rec.action_viewpoint is not None and rec.action_viewpoint != rec.viewpoint
+        if here != rec.viewpoint or (moved and ahead != rec.action_viewpoint):
+            where_pred = f"{where(display(predictions), pred_line)}"
+            raise NavcotError(
+                f"{where(display(reasoning), line, 'viewpoint')}: {iid!r} step {rec.step} goes "
+                f"{rec.viewpoint} -> {rec.action_viewpoint}, but its trajectory ({where_pred}) goes {here} -> "
+                f"{ahead}: predictions and reasoning of two rollouts?"
+            )
 
 
 def _episode_maps(rows: list[dict], graphs, cfg: ReportConfig) -> list[bytes]:

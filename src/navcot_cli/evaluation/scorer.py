@@ -28,7 +28,7 @@ from ..datasets.episodes import Episode
 from ..env.graph import NavGraphs
 from ..errors import NavcotError, where
 from ..records import Prediction as PredictionRecord
-from ..records import ScoreRow, display, read_record_list, write_records
+from ..records import ScoreRow, display, read_record_list, unique_records, write_records
 from .metrics import METRIC_KEYS, SPL_CONVENTIONS, score_batch, summarize
 
 
@@ -63,14 +63,8 @@ def collapse_turns(viewpoints: list[str]) -> list[str]:
 
 def load_predictions(path, records: list[tuple[int, PredictionRecord]] | None = None) -> list[Prediction]:
     """Read (or take) the prediction records (`records.Prediction` checks their shape); duplicates are an error."""
-    preds: list[Prediction] = []
-    first_line: dict[str, int] = {}
-    for lineno, rec in records if records is not None else read_record_list(path, PredictionRecord):
-        if rec.instr_id in first_line:  # the rule `data validate` applies (Record.UNIQUE)
-            raise NavcotError(rec.duplicate_message(display(path), lineno, first_line[rec.instr_id]))
-        first_line[rec.instr_id] = lineno
-        preds.append(Prediction(lineno, rec.instr_id, rec.logged))
-    return preds
+    lined = records if records is not None else read_record_list(path, PredictionRecord)
+    return [Prediction(lineno, rec.instr_id, rec.logged) for lineno, rec in unique_records(lined, display(path))]
 
 
 def check_prediction(
@@ -128,6 +122,8 @@ def score_predictions(predictions, data_dir: Path, config: ScoreConfig = ScoreCo
         preds, predictions = load_predictions("<predictions>", predictions), "<predictions>"
     else:
         preds, predictions = load_predictions(predictions), display(predictions)
+        if not preds:  # --partial would print a table of zeros for nothing
+            raise NavcotError(f"{predictions}: holds no predictions (an empty list)")
     graphs = NavGraphs.from_data_dir(data_dir)
     episodes, label = load_reference(data_dir, config)
     if episodes and not any(e.has_ground_truth for e in episodes.values()):

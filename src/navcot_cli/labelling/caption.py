@@ -122,6 +122,17 @@ class ViewImages:
         return Image.fromarray(render_view(self._skybox_faces(scan, vp), pose, view, *self.size))
 
 
+def _found(images: ViewImages, scans: list[str], cfg: CaptionConfig) -> str:
+    """What the image folder holds, for the line that says it holds nothing to caption."""
+    layout = {"views": "{scan}/{viewpoint}/{view}.jpg", "skybox": "{scan}/matterport_skybox_images/"}[images.layout]
+    folders = images.scans()
+    if not folders:
+        return f"no scan folders in it; --layout {images.layout} reads {layout}"
+    if not scans:
+        return f"none of its {len(folders)} scan folders is a scan of --scans or of the --split episodes"
+    return f"{len(scans)} scan folders, none with viewpoints as --layout {images.layout} reads them ({layout})"
+
+
 def candidate_views(data_dir: Path, scans: list[str]) -> set[tuple[str, str, int]]:
     """(scan, viewpoint, view) of every navigable candidate's view, for every viewpoint of `scans`.
 
@@ -213,6 +224,8 @@ def caption_views(
         items = sorted(candidate_views(data_dir, scans))
     else:
         items = [(s, vp, v) for s in scans for vp in images.viewpoints(s) for v in range(36)]
+    if not items:  # an empty or mistyped --images folder wrote an empty file and ended 0
+        raise NavcotError(f"{images_root}: no views to caption ({_found(images, scans, cfg)})")
     writer = RecordWriter(
         out_path,
         Caption,

@@ -162,6 +162,13 @@ def label_imagination(data_dir: Path, landmarks_path: Path, out_path: Path, cfg:
     records = {r.instr_id: (line, r) for line, r in read_records(landmarks_path, Landmarks)}
     lm_of = {k: list(r.landmarks) for k, (_, r) in records.items()}
     all_episodes = load_episodes(data_dir, cfg.dataset, cfg.split, version=cfg.version)
+    known = {e.instr_id for e in all_episodes}
+    for iid, (line, _) in records.items():  # landmarks of another split (or version) label nothing here
+        if iid not in known:
+            raise NavcotError(
+                f"{where(display(landmarks_path), line, 'instr_id')}: {iid!r} is not an instruction of "
+                f"{cfg.dataset} {cfg.split} (landmarks of another split?)"
+            )
     episodes = [e for e in all_episodes if e.has_ground_truth]
     if cfg.limit is not None:
         episodes = episodes[: cfg.limit]

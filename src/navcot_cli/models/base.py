@@ -31,6 +31,8 @@ from typing import Protocol, runtime_checkable
 from ..errors import NavcotError
 from ..text.parser import ACTION  # a CoT ends at its action, as the parser reads it
 
+# Case-sensitive on purpose: servers stop at "Action:" exactly (`openai_compat`) and the scoring prefix looks for
+# it (`decision`); matching "action:" too would constrain answers the other backends leave free (issue 20).
 ACTION_OPEN = re.compile(r"Action:\s*$")
 LETTER_TOKEN = re.compile(r"^\s*([A-Z])(?![A-Za-z0-9])")
 

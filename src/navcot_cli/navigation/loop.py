@@ -259,12 +259,18 @@ def write_outputs(records: list[RolloutEpisode], out: Path, reasoning: Path | No
 
     asked = [s for r in records for s in r.steps if s.resolution != "forced_stop"]  # the model's own decisions
     sampled = [s for s in asked if s.selection is not None]
+    # every sampled chain is a model answer: the chosen one's parse alone hides chains that did not parse
+    chains = Counter(c.parsed.status for s in sampled for c in s.samples or ())
     return {
         "resolutions": dict(res),
         "parse_status": dict(status),
         "failures": dict(fail),
         "imaginations": imagination_distribution(s.parsed.imagination for s in asked),
-        "selection": {"sampled": len(sampled), "overruled": sum(s.selection.overruled for s in sampled)}
+        "selection": {
+            "sampled": len(sampled),
+            "overruled": sum(s.selection.overruled for s in sampled),
+            "chain_parse_status": dict(chains),
+        }
         if sampled
         else None,
     }
@@ -276,7 +282,8 @@ PARSE_WARN_FRACTION = 0.5  # more than this share of the model's answers unparse
 def parse_warning(parse_status: dict, adapter=None) -> str | None:
     """One line when most of the model's answers did not parse (a base model without its --adapter, a
     --mode or --template it was not trained on): the run still ends 0, its actions came from scoring
-    the letters after "Action:", not from the model's reasoning."""
+    the letters after "Action:", not from the model's reasoning. `parse_status` counts every answer: a
+    step's, or with --samples every sampled chain's (`selection.chain_parse_status`)."""
     asked = sum(n for st, n in parse_status.items() if st != "not_asked")
     failed = {st: n for st, n in parse_status.items() if is_parse_failure(st)}
     if not asked or sum(failed.values()) <= PARSE_WARN_FRACTION * asked:

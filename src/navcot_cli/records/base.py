@@ -105,7 +105,8 @@ class Record:
     """Base of every file format's frozen dataclass (see the module docstring)."""
 
     FORMAT: ClassVar[str] = ""  # the name `navcot schema` and `navcot data validate --format` know it by
-    UNIQUE: ClassVar[str | None] = None  # a field no two records of one file may share (its readers refuse that)
+    # fields whose values no two records of one file may share (its readers refuse that): one name or a tuple
+    UNIQUE: ClassVar[str | tuple[str, ...] | None] = None
     _fields: ClassVar[list]  # (name, check, required, default factory, omit_none), compiled lazily
     _keep_extras: ClassVar[bool]
 
@@ -161,10 +162,18 @@ class Record:
     def check(self) -> None:
         """Rules across fields; raise `Bad(msg, field)`. Subclasses override."""
 
+    def unique_key(self) -> tuple:
+        """The values of the UNIQUE fields (() when the format has none)."""
+        fields = (self.UNIQUE,) if isinstance(self.UNIQUE, str) else self.UNIQUE or ()
+        return tuple(getattr(self, f) for f in fields)
+
     def duplicate_message(self, path, line, first_line) -> str:
-        """The one message for a record whose UNIQUE field an earlier line of the file already had."""
-        f = self.UNIQUE
-        return f"{where(path, line, f)}: duplicate {f} {getattr(self, f)!r} (first at line {first_line})"
+        """The one message for a record whose UNIQUE fields an earlier line of the file already had."""
+        if isinstance(self.UNIQUE, str):
+            f = self.UNIQUE
+            return f"{where(path, line, f)}: duplicate {f} {getattr(self, f)!r} (first at line {first_line})"
+        named = " ".join(f"{f} {getattr(self, f)!r}" for f in self.UNIQUE)
+        return f"{where(path, line)}: duplicate {named} (first at line {first_line})"
 
     @classmethod
     def from_json(cls, obj, path="<input>", line: int | None = None):

@@ -90,6 +90,7 @@ class Landmarks(Record):
     """The landmarks one instruction mentions, in order (extract-landmarks output)."""
 
     FORMAT = "landmarks"
+    UNIQUE = "instr_id"
     instr_id: str = spec("instruction id")
     instruction: str | None = spec("the instruction text", default=None, omit_none=True, kw_only=True)
     landmarks: tuple[str, ...] = spec("objects and places, in the order the instruction mentions them")
@@ -100,6 +101,7 @@ class ImaginationLabel(Record):
     """The imagination label of one expert step (label-imagination output)."""
 
     FORMAT = "labels"
+    UNIQUE = ("instr_id", "step")
     instr_id: str = spec("instruction id")
     step: int = spec("expert step, 0 = the start", min=0)
     label: str | None = spec(

@@ -96,11 +96,25 @@ def _json_lines(f, name: str, on_error: Callable[[str], None] | None = None) -> 
 
 
 def read_records(path, cls: type[R]) -> Iterator[tuple[int, R]]:
-    """(line number, record) for each line of a JSONL file (or '-'); the first bad line raises."""
+    """(line number, record) for each line of a JSONL file (or '-'); the first bad line raises, and so does
+    a line repeating an earlier one's UNIQUE fields."""
     name = display(path)
     with open_text(path) as f:
-        for line, value in _json_lines(f, name):
-            yield line, cls.from_json(value, name, line)
+        yield from unique_records(
+            ((line, cls.from_json(value, name, line)) for line, value in _json_lines(f, name)), name
+        )
+
+
+def unique_records(records: Iterable[tuple[int, R]], name: str) -> Iterator[tuple[int, R]]:
+    """The (line, record) pairs as they come; the first whose UNIQUE fields an earlier one had raises."""
+    first: dict = {}  # unique key -> its first line
+    for line, rec in records:
+        key = rec.unique_key()
+        if key:
+            if key in first:
+                raise NavcotError(rec.duplicate_message(name, line, first[key]))
+            first[key] = line
+        yield line, rec
 
 
 def read_json_document(path):
@@ -278,8 +292,8 @@ def validate_file(path, cls: type[Record], document: str = "lines") -> tuple[int
         except NavcotError as e:
             errors.append(str(e))
             continue
-        if cls.UNIQUE is not None:
-            key = getattr(rec, cls.UNIQUE)
+        key = rec.unique_key()
+        if key:
             if key in first:
                 errors.append(rec.duplicate_message(name, line, first[key]))
             else:

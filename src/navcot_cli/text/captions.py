@@ -233,6 +233,7 @@ def import_captions(
     """Convert captions in `fmt` (langnav | navgpt | navcot | jsonl) at `source` to a canonical JSONL.
 
     `source` is the format's folder (or, for langnav/navgpt, empty to use `data_dir`'s copy).
+    With `data_dir`, every scan and viewpoint must be one of its navigation graphs.
     Returns {"out", "scans", "viewpoints", "views", "incomplete_viewpoints"}.
     """
     if fmt not in FORMATS:
@@ -240,10 +241,19 @@ def import_captions(
     spec = str(source) if fmt == "jsonl" else (f"{fmt}:{source}" if source else fmt)
     store = CaptionStore.open(spec, data_dir=data_dir)
     scan_list = sorted(set(scans)) if scans is not None else store.scans()
+    if not scan_list:  # a wrong folder converted to an empty file and ended 0
+        found = {"navcot": "no scan folders", "jsonl": "no caption lines"}.get(fmt, "no scan files")
+        raise NavcotError(f"{spec}: no captions in it ({found})")
+    graphs = _known_scans(scan_list, spec, data_dir) if data_dir is not None else None
     vps, incomplete = set(), set()
 
     def counted():
         for rec in store.records(scan_list):
+            if graphs is not None and rec.viewpoint not in graphs[rec.scan]:
+                raise NavcotError(
+                    f"{spec}: viewpoint {rec.viewpoint!r} (view {rec.view}) is not in scan {rec.scan} of "
+                    f"{data_dir}: captions of another version of the scans?"
+                )
             vps.add((rec.scan, rec.viewpoint))
             yield rec
 
@@ -259,6 +269,22 @@ def import_captions(
         "views": n_views,
         "incomplete_viewpoints": len(incomplete),
     }
+
+
+def _known_scans(scans: list[str], spec: str, data_dir):
+    """The data folder's graphs, once every scan of the captions is one of them."""
+    from ..env.graph import NavGraphs
+
+    graphs = NavGraphs.from_data_dir(data_dir)
+    known = set(graphs.scans())
+    unknown = [s for s in scans if s not in known]
+    if unknown:
+        raise NavcotError(
+            f"{spec}: {len(unknown)} of {len(scans)} scans have no connectivity file in "
+            f"{Path(data_dir) / 'connectivity'} (first: {unknown[0]!r}): captions of another dataset, or --data-dir "
+            "of another one?"
+        )
+    return graphs
 
 
 def caption_source_path(source: str | os.PathLike, data_dir: str | os.PathLike | None = None) -> Path:

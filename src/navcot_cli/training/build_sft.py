@@ -31,16 +31,16 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..datasets import Episode, load_episodes
 from ..env.expert import walk_expert_path
 from ..env.geometry import AgentState, Candidate, candidates
-from ..errors import NavcotError
+from ..errors import NavcotError, where
 from ..jsonl import atomic_dir, write_json
-from ..records import SFT_TASKS, ImaginationLabel, SFTSample, is_stdio, open_output, read_records
+from ..records import SFT_TASKS, ImaginationLabel, SFTSample, display, is_stdio, open_output, read_records
 from ..text.captions import CaptionStore
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
@@ -187,9 +187,20 @@ def verifier_samples(ep: Episode, st: ExpertStep, task: str, label: str | None) 
         yield SFTSample(sid, ep.instr_id, st.step, task, prompt, mev_target(label), letters, letter)
 
 
-def load_labels(path) -> dict[tuple[str, int], str]:
-    """(instr_id, step) -> label, for the labelled steps (a null label counts as missing)."""
-    return {(r.instr_id, r.step): r.label for _, r in read_records(path, ImaginationLabel) if r.label is not None}
+def load_labels(path, episodes: Iterable[Episode] = ()) -> dict[tuple[str, int], str]:
+    """(instr_id, step) -> label of the labelled steps (null: missing); a step past its episode's path is refused."""
+    steps = {e.instr_id: len(e.path) for e in episodes}
+    labels = {}
+    for line, r in read_records(path, ImaginationLabel):
+        if r.instr_id in steps and r.step >= steps[r.instr_id]:  # labels of another version of the split
+            n = steps[r.instr_id]
+            raise NavcotError(
+                f"{where(display(path), line, 'step')}: step {r.step} of {r.instr_id!r}, whose path "
+                f"has steps 0 to {n - 1}: labels of another version of the split?"
+            )
+        if r.label is not None:
+            labels[(r.instr_id, r.step)] = r.label
+    return labels
 
 
 def load_all_episodes(data_dir: Path, cfg: BuildSFTConfig) -> list[Episode]:
@@ -253,10 +264,11 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
         raise NavcotError("--hf-dataset needs --out to be a file, not '-' (standard output)")
     data_dir = Path(data_dir)
     eps = load_all_episodes(data_dir, cfg)
-    labels = load_labels(cfg.labels) if LABEL_TASKS & set(cfg.tasks) else {}
+    labels = load_labels(cfg.labels, eps) if LABEL_TASKS & set(cfg.tasks) else {}
     captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
     graphs = NavGraphs.from_data_dir(data_dir)
     builder = TeacherForcing(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug)
+    tokenizer = load_tokenizer(cfg.tokenizer) if cfg.tokenizer is not None else None
     t_load = time.perf_counter() - t0
 
     counts = {t: 0 for t in cfg.tasks}
@@ -312,8 +324,8 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
         from ..text.imagination import imagination_distribution
 
         stats["imagination_labels"] = imagination_distribution(step_labels)
-    if cfg.tokenizer is not None:
-        stats["prompt_tokens"] = _length_stats(count_tokens(cfg.tokenizer, prompts_for_tokens))
+    if tokenizer is not None:
+        stats["prompt_tokens"] = _length_stats(count_tokens(tokenizer, prompts_for_tokens))
     if not is_stdio(out):  # the prompt settings finetune records; standard output has no beside
         write_json(sft_card_path(out), sft_card(cfg, stats), indent=1)
     if hf_dataset is not None:
@@ -359,14 +371,20 @@ def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
     }
 
 
-def count_tokens(tokenizer_dir: str | Path, texts: list[str]) -> list[int]:
+def load_tokenizer(tokenizer_dir: str | Path):
+    """The --tokenizer folder's tokenizer, loaded before anything is written (it was a traceback after)."""
     from transformers import AutoTokenizer
 
-    tok = AutoTokenizer.from_pretrained(str(tokenizer_dir))
-    out = []
-    for i in range(0, len(texts), 2048):
-        out.extend(len(ids) for ids in tok(texts[i : i + 2048], add_special_tokens=False)["input_ids"])
-    return out
+    try:
+        return AutoTokenizer.from_pretrained(str(tokenizer_dir), local_files_only=True)
+    except (OSError, ValueError, TypeError, KeyError) as e:
+        reason = (str(e).strip().splitlines() or [type(e).__name__])[0][:160]
+        raise NavcotError(f"--tokenizer {tokenizer_dir}: not loadable as a tokenizer ({reason})") from None
+
+
+def count_tokens(tok, texts: list[str]) -> list[int]:
+    chunks = (texts[i : i + 2048] for i in range(0, len(texts), 2048))
+    return [len(ids) for chunk in chunks for ids in tok(chunk, add_special_tokens=False)["input_ids"]]
 
 
 def save_hf_dataset(jsonl: str | Path, out_dir: str | Path, quiet: bool = False) -> None:

@@ -96,13 +96,51 @@ def save_checkpoint(
         shutil.rmtree(old, ignore_errors=True)
 
 
+def check_latest_checkpoint(out: Path) -> None:
+    """--resume, before the model loads: the checkpoint it would continue from is a whole torch archive (a zip
+    whose directory, at its end, a file cut short lacks)."""
+    import zipfile
+
+    ck = latest_checkpoint(Path(out))
+    if ck is None:
+        return
+    try:
+        with zipfile.ZipFile(ck) as z:
+            bad = z.testzip() if ck.stat().st_size < 64 * 2**20 else None  # CRCs of small ones; big ones load
+    except (zipfile.BadZipFile, OSError) as e:
+        bad = str(e) or type(e).__name__
+    if bad:
+        raise NavcotError(
+            f"{ck}: not a whole checkpoint (cut short or overwritten: {bad}); delete its folder "
+            f"{ck.parent.name} to resume from the one before, or use another --out to train anew"
+        )
+
+
+def _load_state(ck: Path) -> dict:
+    """A checkpoint's saved state; one line for a file cut short or overwritten (torch's own error was a
+    traceback, or a bare "Invalid argument")."""
+    import torch
+
+    try:
+        state = torch.load(ck, map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - torch raises RuntimeError, OSError, pickle and EOF errors alike
+        reason = (str(e).splitlines() or [type(e).__name__])[0][:120]
+        raise NavcotError(
+            f"{ck}: not a whole checkpoint (cut short or overwritten: {reason}); delete its folder "
+            f"{ck.parent.name} to resume from the one before, or use another --out to train anew"
+        ) from None
+    if not isinstance(state, dict) or not {"step", "trainable", "optimizer", "rng"} <= state.keys():
+        raise NavcotError(f"{ck}: not a navcot checkpoint (no step, trainable, optimizer and rng state in it)")
+    return state
+
+
 def resume(cfg, out: Path, model, optimizer, key: dict, main: bool) -> tuple[int, list]:
     """(first step, loss history so far): with --resume, the newest checkpoint in `out` loaded into the
     model, the optimizer and the torch RNG (refused when its key differs from `key`); else (0, [])."""
     import torch
 
     if cfg.resume and (ck := latest_checkpoint(out)) is not None:
-        state = torch.load(ck, map_location="cpu", weights_only=False)
+        state = _load_state(ck)
         diff = first_difference(state.get("key") or {}, normalise(key))
         if diff:
             raise NavcotError(

@@ -110,6 +110,7 @@ class FinetuneConfig:
         ):
             if v < 1:
                 raise NavcotError(f"{flag} must be >= 1, got {v}")
+        check_batches(self.global_batch, self.micro_batch)
         for flag, v in (
             ("--max-steps", self.max_steps),
             ("--max-episodes", self.max_episodes),
@@ -123,6 +124,15 @@ class FinetuneConfig:
             raise NavcotError(f"--precision {self.precision!r}: expected auto, no, bf16 or fp16")
         if self.resume and self.overwrite:
             raise NavcotError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
+
+
+def check_batches(global_batch: int, micro_batch: int) -> None:
+    """A step takes --global-batch rows, so a micro-batch holds at most that many (the card would say more)."""
+    if micro_batch > global_batch:
+        raise NavcotError(
+            f"--micro-batch {micro_batch} is larger than --global-batch {global_batch} (the rows of one "
+            "optimizer step): give a --micro-batch of at most that many"
+        )
 
 
 def _select_episodes(examples, n, seed):

@@ -168,3 +168,23 @@ def test_a_family_without_bias_switches_is_refused():
     add_biases(m)
     with pytest.raises(NavcotError, match="qwen2: no config switch attention_bias / mlp_bias"):
         _switch_biases_on(m)
+
+
+def test_gguf_finds_the_converter_make_installed(tmp_path, monkeypatch):
+    """Issue 20: `make llama-cpp` extracts convert_hf_to_gguf.py into .venv/llama.cpp/, yet `export --gguf`
+    needed --converter or $NAVCOT_GGUF_CONVERTER to find it; the venv navcot runs from is looked in too."""
+    import sys
+
+    from navcot_cli.training.export import find_converter
+
+    monkeypatch.delenv("NAVCOT_GGUF_CONVERTER", raising=False)
+    monkeypatch.setattr(sys, "prefix", str(tmp_path))
+    with pytest.raises(NavcotError, match=rf"extracts it to {tmp_path}/llama.cpp/, where it is found"):
+        find_converter(None)
+    made = tmp_path / "llama.cpp" / "convert_hf_to_gguf.py"
+    made.parent.mkdir()
+    made.write_text("# llama.cpp's converter\n")
+    assert find_converter(None) == made
+    other = tmp_path / "other.py"
+    other.write_text("")
+    assert find_converter(str(other)) == other  # --converter still wins

@@ -557,3 +557,14 @@ def test_the_parse_warning_counts_every_sampled_chain(tmp_path):
     assert parse_warning(stats["parse_status"]) is None
     note = parse_warning(stats["selection"]["chain_parse_status"])
     assert note is not None and note.startswith("8 of 12 model answers (67%) did not parse (missing_action 8)")
+
+
+def test_the_parse_warning_names_api_chat():
+    """Issue 20: a base (or navcot-finetuned) model served through --api chat answers inside a chat template it
+    never saw; the warning says so rather than asking for an --adapter."""
+    from navcot_cli.navigation.loop import parse_warning
+
+    note = parse_warning({"missing_action": 3, "ok": 1}, api="chat")
+    assert note.startswith("3 of 4 model answers (75%) did not parse") and "serve it with --api completions" in note
+    assert "navcot export" in parse_warning({"missing_action": 3, "ok": 1}, api="completions")
+    assert "--adapter" in parse_warning({"missing_action": 3, "ok": 1})

@@ -304,7 +304,8 @@ def print_rollout_result(o: SimpleNamespace, result, backend) -> None:
     from ..navigation.loop import parse_warning
 
     err = str(o.out) == "-"  # the predictions went to stdout
-    note = parse_warning(result.selection["chain_parse_status"] if result.selection else result.parse_status, o.adapter)
+    answers = result.selection["chain_parse_status"] if result.selection else result.parse_status
+    note = parse_warning(answers, o.adapter, api=o.api.value if o.backend.value == "openai" else None)
     if o.json_out:
         if note:
             typer.echo(f"Warning: {note}", err=True)

@@ -279,22 +279,27 @@ def write_outputs(records: list[RolloutEpisode], out: Path, reasoning: Path | No
 PARSE_WARN_FRACTION = 0.5  # more than this share of the model's answers unparsed: say so
 
 
-def parse_warning(parse_status: dict, adapter=None) -> str | None:
+def parse_warning(parse_status: dict, adapter=None, api: str | None = None) -> str | None:
     """One line when most of the model's answers did not parse (a base model without its --adapter, a
     --mode or --template it was not trained on): the run still ends 0, its actions came from scoring
     the letters after "Action:", not from the model's reasoning. `parse_status` counts every answer: a
-    step's, or with --samples every sampled chain's (`selection.chain_parse_status`)."""
+    step's, or with --samples every sampled chain's (`selection.chain_parse_status`). `api`: a server's
+    (None: a local model); "chat" put the prompts in a chat template a base or navcot-finetuned model never saw."""
     asked = sum(n for st, n in parse_status.items() if st != "not_asked")
     failed = {st: n for st, n in parse_status.items() if is_parse_failure(st)}
     if not asked or sum(failed.values()) <= PARSE_WARN_FRACTION * asked:
         return None
     n = sum(failed.values())
     kinds = ", ".join(f"{st} {k}" for st, k in sorted(failed.items(), key=lambda kv: -kv[1]))
-    hint = (
-        "is --model a base model that needs its --adapter?"
-        if adapter is None
-        else "were --mode, --template and the prompt flags those it was trained with?"
-    )
+    if api == "chat":
+        hint = "--api chat wraps each prompt in the server's chat template: a base or navcot-finetuned model "
+        hint += "continues text, so serve it with --api completions (chat is for instruction-tuned models)"
+    elif api is not None:
+        hint = "does the server serve the finetuned model (navcot export), not its base?"
+    elif adapter is None:
+        hint = "is --model a base model that needs its --adapter?"
+    else:
+        hint = "were --mode, --template and the prompt flags those it was trained with?"
     return (
         f"{n} of {asked} model answers ({100 * n / asked:.0f}%) did not parse ({kinds}): their actions come "
         f"from scoring the offered letters, not from the model's reasoning; {hint}"

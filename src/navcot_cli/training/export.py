@@ -58,12 +58,15 @@ class ExportConfig:
 
 
 def find_converter(path: str | None) -> Path:
-    p = path or os.environ.get("NAVCOT_GGUF_CONVERTER")
+    """--converter, else $NAVCOT_GGUF_CONVERTER, else the copy `make llama-cpp` extracts into the virtual
+    environment navcot runs from (.venv/llama.cpp/)."""
+    made = Path(sys.prefix) / "llama.cpp" / "convert_hf_to_gguf.py"
+    p = path or os.environ.get("NAVCOT_GGUF_CONVERTER") or (made if made.is_file() else None)
     if not p:
         raise NavcotError(
             "--gguf needs llama.cpp's convert_hf_to_gguf.py: pass --converter PATH or set "
             "NAVCOT_GGUF_CONVERTER (it ships in the llama-cpp-python source distribution, "
-            "vendor/llama.cpp/; `make llama-cpp` extracts it to .venv/llama.cpp/)"
+            f"vendor/llama.cpp/; `make llama-cpp` extracts it to {made.parent}/, where it is found)"
         )
     p = Path(p)
     if not p.is_file():

@@ -1857,3 +1857,36 @@ def test_a_full_disk_under_finetune_is_one_line(inputs, tmp_path, method, limit)
     assert lines[0].startswith(f"Error: {out}/") and "the disk is full or a size limit was reached" in lines[0], lines
     assert not (out / "run_card.json").exists()
     assert _snapshot(inputs.tiny_base) == before
+
+
+@pytest.mark.parametrize("command", ["init-model", "export"])
+def test_a_full_disk_under_init_model_and_export_is_one_error_line(inputs, tmp_path, command):
+    """Issue 20: a full disk while init-model or export saved the weights was safetensors' traceback; the
+    file-size limit of the finetune case above stands in for it. (transformers' own save bars may precede it.)"""
+    import resource
+    import signal
+    import subprocess
+
+    def limited():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+    out = tmp_path / "out"
+    argv = {
+        "init-model": ["init-model", "--sft", str(inputs.sft), "--out", str(out), "--size", "tiny"],
+        "export": ["export", str(inputs.tiny_run), "--out", str(out)],
+    }[command]
+    before = _snapshot(inputs.root)
+    r = subprocess.run(
+        [sys.executable, "-m", "navcot_cli", *argv],
+        preexec_fn=limited,
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src")},
+    )
+    errors = [x for x in r.stderr.splitlines() if x.startswith("Error: ")]
+    assert r.returncode == 1 and "Traceback" not in r.stderr and len(errors) == 1, r.stderr[-3000:]
+    assert errors[0].startswith(f"Error: {out}") and "the disk is full or a size limit was reached" in errors[0]
+    assert not out.exists() and _snapshot(inputs.root) == before

@@ -31,6 +31,7 @@ from pathlib import Path
 from ..errors import NavcotError
 from ..jsonl import atomic_dir
 from ..navcot_folders import folder_problem
+from ..save_errors import writing
 
 GGUF_TYPES = ("f32", "f16", "bf16", "q8_0")
 PROBE = "Instruction: walk past the kitchen and stop at the door.\nAction:"
@@ -248,8 +249,9 @@ def export_run(cfg: ExportConfig) -> dict:
     }[method]
 
     with atomic_dir(out, overwrite=cfg.overwrite) as tmp:  # swapped in only once it is checked
-        model.save_pretrained(tmp)
-        tokenizer.save_pretrained(tmp)
+        with writing(out):  # a full disk: one line naming the folder
+            model.save_pretrained(tmp)
+            tokenizer.save_pretrained(tmp)
         _copy_spm([run / "tokenizer", base, saved.get("base_model"), tdir], tmp)
         _reload_check(tmp, reference, tokenizer, dtype)
         info = {

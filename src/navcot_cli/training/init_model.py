@@ -15,6 +15,7 @@ from pathlib import Path
 from ..errors import NavcotError
 from ..models.tiny import SIZES, count_parameters, make_tiny_llama
 from ..navcot_folders import folder_problem
+from ..save_errors import writing
 
 
 @dataclass(frozen=True)
@@ -76,7 +77,8 @@ def init_model(cfg: InitModelConfig) -> dict:
         raise NavcotError(why)
     texts = _texts(cfg.sft, cfg.max_texts, cfg.seed)
     t = time.perf_counter()
-    out = make_tiny_llama(cfg.out, texts, seed=cfg.seed, overwrite=cfg.overwrite, **SIZES[cfg.size])
+    with writing(cfg.out):  # a full disk: one line naming the folder, not safetensors' traceback
+        out = make_tiny_llama(cfg.out, texts, seed=cfg.seed, overwrite=cfg.overwrite, **SIZES[cfg.size])
     build_s = time.perf_counter() - t
     model = AutoModelForCausalLM.from_pretrained(out)
     _, total = count_parameters(model)

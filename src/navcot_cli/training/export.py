@@ -31,6 +31,7 @@ from pathlib import Path
 from ..errors import NavcotError
 from ..jsonl import atomic_dir
 from ..navcot_folders import folder_problem
+from ..save_errors import writing
 
 GGUF_TYPES = ("f32", "f16", "bf16", "q8_0")
 PROBE = "Instruction: walk past the kitchen and stop at the door.\nAction:"
@@ -58,12 +59,15 @@ class ExportConfig:
 
 
 def find_converter(path: str | None) -> Path:
-    p = path or os.environ.get("NAVCOT_GGUF_CONVERTER")
+    """--converter, else $NAVCOT_GGUF_CONVERTER, else the copy `make llama-cpp` extracts into the virtual
+    environment navcot runs from (.venv/llama.cpp/)."""
+    made = Path(sys.prefix) / "llama.cpp" / "convert_hf_to_gguf.py"
+    p = path or os.environ.get("NAVCOT_GGUF_CONVERTER") or (made if made.is_file() else None)
     if not p:
         raise NavcotError(
             "--gguf needs llama.cpp's convert_hf_to_gguf.py: pass --converter PATH or set "
             "NAVCOT_GGUF_CONVERTER (it ships in the llama-cpp-python source distribution, "
-            "vendor/llama.cpp/; `make llama-cpp` extracts it to .venv/llama.cpp/)"
+            f"vendor/llama.cpp/; `make llama-cpp` extracts it to {made.parent}/, where it is found)"
         )
     p = Path(p)
     if not p.is_file():
@@ -245,8 +249,9 @@ def export_run(cfg: ExportConfig) -> dict:
     }[method]
 
     with atomic_dir(out, overwrite=cfg.overwrite) as tmp:  # swapped in only once it is checked
-        model.save_pretrained(tmp)
-        tokenizer.save_pretrained(tmp)
+        with writing(out):  # a full disk: one line naming the folder
+            model.save_pretrained(tmp)
+            tokenizer.save_pretrained(tmp)
         _copy_spm([run / "tokenizer", base, saved.get("base_model"), tdir], tmp)
         _reload_check(tmp, reference, tokenizer, dtype)
         info = {

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from navcot_cli.datasets import load_episodes
-from navcot_cli.datasets.synthetic import make_synthetic_world
+from navcot_cli.datasets.synthetic import OBJECTS, make_synthetic_world
 from navcot_cli.env import NavGraphs, candidates, start_state
 from navcot_cli.text.captions import CaptionStore
 
@@ -94,3 +94,44 @@ def test_candidate_views_name_the_neighbour(world):
     assert obj in ep.instruction
     # views that look at no neighbour describe the room itself
     assert store.caption(ep.scan, ep.path[0], 0).startswith("the floor of")
+
+
+def test_views_draw_each_neighbour_and_leave_the_other_files_alone(world, tmp_path, navcot):
+    """`--views` adds views/{scan}/{vp}/{view}.png (the room's colour, the object's shape) of every
+    candidate view, and every file the world had stays byte-identical."""
+    import numpy as np
+    from PIL import Image
+
+    from navcot_cli.datasets.synthetic_views import ROOM_COLOURS, object_look
+    from navcot_cli.env.views import view_path
+
+    r = navcot("data", "synthetic", "--out", tmp_path / "w", "--seed", "3", "--views")
+    assert r.code == 0, r.err
+    views = tmp_path / "w" / "views"
+    assert _digest(world) == _digest_without(tmp_path / "w", ("views", ".navcot"))  # .navcot: the CLI's manifest
+    graphs = NavGraphs.from_data_dir(world)
+    store = CaptionStore.open("langnav", data_dir=world)
+    looks = {}
+    n = 0
+    for scan in graphs.scans():
+        g = graphs[scan]
+        for vp in g.ids:
+            for c in candidates(g, start_state(scan, vp, 0.0)):
+                px = np.asarray(Image.open(view_path(views, scan, vp, c.view_index)))
+                assert px.shape == (48, 64, 3)
+                looks.setdefault(store.caption(scan, vp, c.view_index), set()).add(px.tobytes())
+                n += 1
+    assert json.loads(r.out)["view_images"] == n == sum(1 for _ in views.rglob("*.png"))
+    # one image per caption, and different captions never the same image
+    assert all(len(v) == 1 for v in looks.values())
+    assert len({next(iter(v)) for v in looks.values()}) == len(looks)
+    assert len(set(map(tuple, ROOM_COLOURS))) == 12 and len({object_look(o) for o in OBJECTS}) == 16
+
+
+def _digest_without(folder: Path, skip: tuple[str, ...]) -> str:
+    h = hashlib.sha1()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and p.relative_to(folder).parts[0] not in skip:
+            h.update(p.relative_to(folder).as_posix().encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()

@@ -34,6 +34,7 @@ from .options_data import (
     WalkSteps,
     WorldOut,
     WorldScans,
+    WorldViews,
 )
 from .options_outputs import Json, OutPredictions, OverwriteFolder
 
@@ -87,13 +88,15 @@ def synthetic(
     train_paths: TrainPaths = 40,
     val_paths: ValPaths = 10,
     seed: Seed = 0,
+    views: WorldViews = False,
     overwrite: OverwriteFolder = False,
 ) -> None:
     """Generate a small synthetic world in the official data layout (no real data needed).
 
     Writes OUT/connectivity/, OUT/R2R/R2R_{train,val_seen,val_unseen,test}.json and
     OUT/captions/langnav/ (captions naming each neighbour's room and object), so every navcot
-    stage runs on it with --data-dir OUT.
+    stage runs on it with --data-dir OUT; with --views also OUT/views/ (the images those captions
+    describe, in the layout --views of build-sft and rollout reads).
 
     Example: navcot data synthetic --out /tmp/synth && navcot data check --data-dir /tmp/synth
     """
@@ -103,7 +106,9 @@ def synthetic(
 
     check_outputs(folders=[out], overwrite=overwrite)
     with atomic_dir(out, overwrite=overwrite) as tmp:  # built beside, swapped in whole: a kill leaves no half world
-        stats = make_synthetic_world(tmp, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed)
+        stats = make_synthetic_world(
+            tmp, scans=scans, train_paths=train_paths, val_paths=val_paths, seed=seed, views=views
+        )
     typer.echo(json.dumps(stats))
 
 

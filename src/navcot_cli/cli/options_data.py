@@ -183,6 +183,14 @@ WorldScans = Annotated[
     int,
     typer.Option("--scans", min=3, max=1000, help="Number of scans, 3-1000 (the last two are val_unseen/test)."),
 ]
+WorldViews = Annotated[
+    bool,
+    typer.Option(
+        "--views/--no-views",
+        help="Also draw OUT/views/{scan}/{viewpoint}/{view}.png: the image of every view that looks at a "
+        "neighbour (its room's colour, its object's shape), for --observations images.",
+    ),
+]
 TrainPaths = Annotated[
     int,
     typer.Option("--train-paths", min=1, max=100_000, help="R2R train paths, at most 100,000 (3 instructions each)."),

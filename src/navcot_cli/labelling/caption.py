@@ -2,7 +2,8 @@
 
 Images come from one of two layouts under IMAGES:
 
-* `views`:  IMAGES/{scan}/{viewpoint}/{view}.jpg, already rendered (any simulator dump);
+* `views`:  IMAGES/{scan}/{viewpoint}/{view}.jpg (or .png), already rendered (any simulator dump;
+  `navcot data synthetic --views`);
 * `skybox`: IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg, the
   Matterport3D download; navcot renders the views itself (`env.skybox`, the
   simulator's camera: 60 deg vertical FOV, 640x480), with each viewpoint's pose
@@ -107,11 +108,10 @@ class ViewImages:
     def load(self, scan: str, vp: str, view: int):
         from PIL import Image
 
-        if self.layout == "views":
-            path = self.root / scan / vp / f"{view}.jpg"
-            if not path.exists():
-                raise NavcotError(f"{path}: view image missing (scan {scan}, viewpoint {vp}, view {view})")
-            return Image.open(path).convert("RGB")
+        if self.layout == "views":  # {view}.jpg or .png (env.views: the folder-of-views layout)
+            from ..env.views import load_view
+
+            return load_view(self.root, scan, vp, view)
         from ..env.skybox import render_view
 
         if scan not in self._poses:

@@ -1,0 +1,60 @@
+"""A folder of pre-rendered views: where the image of one discretized view (scan, viewpoint, view) lives.
+
+    VIEWS/{scan}/{viewpoint}/{view}.png     (or .jpg: a simulator dump, `navcot caption`'s `views` layout)
+
+`view` is the simulator's view index 0..35 (12 * row + column: row 0/1/2 looks 30 deg down / level / up,
+column k has heading 30k deg). A viewpoint folder needs only the views an agent is ever shown: those that
+look at a navigable neighbour (`navcot data synthetic --views` writes just these). `navcot build-sft` and
+`navcot rollout --observations images` read from here; `check_views` finds a missing image before
+anything is written or loaded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+from ..errors import NavcotError
+
+SUFFIXES = (".png", ".jpg")
+
+
+def view_path(root: str | Path, scan: str, viewpoint: str, view: int) -> Path | None:
+    """The image file of this view, or None when the folder has none."""
+    base = Path(root) / scan / viewpoint
+    for suffix in SUFFIXES:
+        p = base / f"{view}{suffix}"
+        if p.is_file():
+            return p
+    return None
+
+
+def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
+    """Every view of `refs` has its image under `root`; otherwise one line naming the first missing one."""
+    root = Path(root)
+    if not root.is_dir():
+        raise NavcotError(f"{root}: views folder not found (expected {root}/SCAN/VIEWPOINT/VIEW.png)")
+    for scan, vp, view in refs:
+        if view_path(root, scan, vp, view) is None:
+            raise missing_view(root, scan, vp, view)
+
+
+def missing_view(root: str | Path, scan: str, vp: str, view: int) -> NavcotError:
+    return NavcotError(
+        f"{Path(root) / scan / vp / f'{view}.png'} or {view}.jpg: view image missing "
+        f"(scan {scan}, viewpoint {vp}, view {view})"
+    )
+
+
+def load_view(root: str | Path, scan: str, viewpoint: str, view: int, size: int | None = None):
+    """The view as an RGB PIL image, its longer side resized to `size` pixels (None: as stored)."""
+    from PIL import Image
+
+    path = view_path(root, scan, viewpoint, view)
+    if path is None:
+        raise missing_view(root, scan, viewpoint, view)
+    img = Image.open(path).convert("RGB")
+    if size is not None and max(img.size) != size:
+        scale = size / max(img.size)
+        img = img.resize((max(1, round(img.width * scale)), max(1, round(img.height * scale))), Image.BICUBIC)
+    return img

@@ -42,7 +42,7 @@ def main() -> None:
 
     from navcot_cli.env import NavGraphs
     from navcot_cli.models.hf_generate import generate_with_transformers
-    from navcot_cli.models.hf_local import TransformersBackend, _Control
+    from navcot_cli.models.hf_local import RowControl, TransformersBackend
     from navcot_cli.models.tiny import train_tokenizer
     from navcot_cli.navigation.agent import AgentSteps
     from navcot_cli.navigation.loop import select_episodes
@@ -93,7 +93,7 @@ def main() -> None:
                     _Lookup(be.model),
                     [p],
                     n,
-                    _one(_Control(tok, [prompts[i]], [letters[i]], None, be._letter_ids)),
+                    _one(RowControl(tok, [prompts[i]], [letters[i]], None, be._letter_ids)),
                     tok.eos_token_id,
                     tok.pad_token_id,
                 )

@@ -14,13 +14,16 @@ from .options_data import (
     DirectionStyle,
     ExtraEpisodes,
     History,
+    ImageSize,
     Labels,
     NPaths,
     NScans,
+    Observations,
     ReleasedStartBug,
     ReverieVersion,
     Tasks,
     Template,
+    Views,
     caption_file,
 )
 from .options_outputs import HfDatasetOut, Json, OverwriteFolder, Quiet, SftOut
@@ -41,6 +44,9 @@ def build_sft_cmd(
     style: DirectionStyle = Style.navcot,
     history: History = HistoryMode.last,
     released_start_bug: ReleasedStartBug = False,
+    observations: Observations = "captions",
+    image_size: ImageSize = 224,
+    views: Views = None,
     extra_episodes: ExtraEpisodes = None,
     n_paths: NPaths = None,
     n_scans: NScans = None,
@@ -63,7 +69,10 @@ def build_sft_cmd(
     Writes --out, one JSON line per step and task:
     {id, instr_id, step, task, prompt, completion}, and OUT.run.json with
     the settings (the prompt flags finetune carries into its run card, so
-    rollout can refuse other prompts); with --hf-dataset also a `datasets`
+    rollout can refuse other prompts). With --observations images|both each
+    option's view is a <|view:SCAN/VIEWPOINT/VIEW|> marker in the prompt and
+    the record's `images` lists them (never pixels); every image must be in
+    --views before anything is written. With --hf-dataset also a `datasets`
     folder. Prints counts, prompt lengths and how varied the imagination labels are
     (distinct, entropy, top-5 share; a table, or one JSON object
     with --json).
@@ -103,6 +112,9 @@ def build_sft_config(o: SimpleNamespace):
         seed=o.seed,
         tokenizer=o.tokenizer,
         quiet=o.quiet or o.json_out,
+        observations=o.observations,
+        image_size=o.image_size,
+        views=o.views,
     )
 
 
@@ -111,7 +123,7 @@ def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
     from ..io_guard import check_inputs, check_outputs
     from ..training.build_sft import sft_card_path
 
-    check_inputs(folders=[o.tokenizer])
+    check_inputs(folders=[o.tokenizer] + ([o.views] if o.observations != "captions" else []))
     check_outputs(
         files=[o.out, sft_card_path(o.out)],
         folders=[o.hf_dataset],

@@ -57,6 +57,27 @@ Captions = Annotated[
     str,
     typer.Option("--captions", help="Caption source: a canonical captions JSONL, 'langnav', 'navgpt' or 'navcot:DIR'."),
 ]
+# What an option shows (text.observations): a prompt setting too, on build-sft and rollout.
+Observations = Annotated[
+    Literal["captions", "images", "both"],
+    typer.Option(
+        "--observations",
+        help="What each option shows the model: its view's caption (NavCoT), the view's image (a vision "
+        "model), or both. Images come from --views.",
+    ),
+]
+ImageSize = Annotated[
+    int,
+    typer.Option("--image-size", min=8, max=4096, help="--observations images|both: a view's longer side in pixels."),
+]
+Views = Annotated[
+    Path | None,
+    typer.Option(
+        "--views",
+        help="--observations images|both: the folder of views, VIEWS/{scan}/{viewpoint}/{view}.png or .jpg "
+        "(default DATA/views, as `navcot data synthetic --views` writes it).",
+    ),
+]
 
 
 def caption_file(captions: str) -> Path | None:

@@ -7,6 +7,7 @@ config and backend, and print what the rollout did.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -34,11 +35,14 @@ from .options_data import (
     Captions,
     DirectionStyle,
     History,
+    ImageSize,
+    Observations,
     ReleasedStartBug,
     ReverieVersion,
     RolloutParts,
     Subset,
     Template,
+    Views,
     caption_file,
 )
 from .options_models import (
@@ -121,6 +125,9 @@ def rollout(
     style: DirectionStyle = Style.navcot,
     history: History = HistoryMode.last,
     released_start_bug: ReleasedStartBug = False,
+    observations: Observations = "captions",
+    image_size: ImageSize = 224,
+    views: Views = None,
     batch_size: RolloutBatchSize = None,
     max_new_tokens: StepTokens = None,
     max_moves: MaxMoves = None,
@@ -202,9 +209,11 @@ def run_rollout_command(o: SimpleNamespace) -> None:
 
         list(read_records(o.landmarks, Landmarks))
     data_dir = resolve_data_dir(o.data_dir)
+    if cfg.observations != "captions":  # the folder of views: --views, else DATA/views
+        cfg = replace(cfg, views=Path(o.views or data_dir / "views").resolve())
     check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model])
     check_threads(o.threads)
-    spec = rollout_backend_spec(o)  # checked, and the model folder and device resolved, once
+    spec = rollout_backend_spec(o, cfg)  # checked, and the model folder and device resolved, once
     check_rollout_files(o, spec, cfg, data_dir)
     backend = build_backend(spec)
     torch.manual_seed(o.seed)  # greedy decoding needs no seed; this pins anything a backend might sample
@@ -243,6 +252,9 @@ def rollout_config(o: SimpleNamespace):
         select=value(o.select),
         seed=o.seed,
         landmarks=o.landmarks,
+        observations=o.observations,
+        image_size=o.image_size,
+        views=o.views,
     )
 
 
@@ -255,8 +267,8 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def rollout_backend_spec(o: SimpleNamespace):
-    """The checked `BackendSpec` of --backend and its model and server options."""
+def rollout_backend_spec(o: SimpleNamespace, cfg):
+    """The checked `BackendSpec` of --backend and its model and server options (and the config's views)."""
     from .backend import backend_spec, server_options
 
     return backend_spec(
@@ -269,6 +281,7 @@ def rollout_backend_spec(o: SimpleNamespace):
         prefix_cache_mb=o.prefix_cache_mb,
         lookahead=o.lookahead,
         **server_options(o),
+        **({"views": cfg.views, "image_size": cfg.image_size} if cfg.views is not None else {}),
     )
 
 

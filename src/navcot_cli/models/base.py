@@ -63,6 +63,7 @@ class Backend(Protocol):
 # name -> "module:Class", imported on first use
 BACKENDS: dict[str, str] = {
     "hf": "navcot_cli.models.hf_local:TransformersBackend",
+    "hf-vision": "navcot_cli.models.hf_vision:VisionBackend",  # --backend hf on a vision-language model
     "openai": "navcot_cli.models.openai_compat:OpenAIBackend",
     "fake": "navcot_cli.models.fake:FakeBackend",
 }

@@ -6,6 +6,7 @@ rejects -- the local backend decodes with `model.generate` instead: greedy, the 
 the same `DecodeControl` deciding per row which tokens may come next (a logits processor that masks
 all but the offered letters after "Action:") and when the row is done (a per-row stopping criterion).
 Same answers as the loop, without the prefix cache or the drafts; the backend says so once.
+A vision backend (`hf_vision`) decodes here always, from its processor's tensors (`generate_from_inputs`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,29 @@ def generate_with_transformers(
 ) -> GreedyResult:
     """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt."""
     import torch
+
+    n, W = len(prompts), max(len(p) for p in prompts)
+    ids = torch.full((n, W), pad_id, dtype=torch.long)
+    mask = torch.zeros((n, W), dtype=torch.long)
+    for i, p in enumerate(prompts):  # left padding: generate appends on the right
+        ids[i, W - len(p) :] = torch.tensor(list(p), dtype=torch.long)
+        mask[i, W - len(p) :] = 1
+    return generate_from_inputs(
+        model, {"input_ids": ids, "attention_mask": mask}, max_new_tokens, control, eos_id, pad_id
+    )
+
+
+def generate_from_inputs(
+    model,
+    inputs: dict,
+    max_new_tokens: int,
+    control: DecodeControl | None = None,
+    eos_id: int | None = None,
+    pad_id: int = 0,
+) -> GreedyResult:
+    """`generate_with_transformers` from model inputs already made: left-padded `input_ids` (n, W) and
+    `attention_mask`, and whatever else the model takes (a processor's `pixel_values`, ...)."""
+    import torch
     from transformers import (
         GenerationConfig,
         LogitsProcessor,
@@ -33,13 +57,9 @@ def generate_with_transformers(
         StoppingCriteriaList,
     )
 
-    n, W = len(prompts), max(len(p) for p in prompts)
-    ids = torch.full((n, W), pad_id, dtype=torch.long)
-    mask = torch.zeros((n, W), dtype=torch.long)
-    for i, p in enumerate(prompts):  # left padding: generate appends on the right
-        ids[i, W - len(p) :] = torch.tensor(list(p), dtype=torch.long)
-        mask[i, W - len(p) :] = 1
+    n, W = inputs["input_ids"].shape
     dev = model.device
+    inputs = {k: v.to(dev) if hasattr(v, "to") else v for k, v in inputs.items()}
     # a fresh config: the checkpoint's generation_config (sampling, penalties) must not change greedy decoding
     gcfg = GenerationConfig(
         max_new_tokens=max(1, max_new_tokens), do_sample=False, num_beams=1, eos_token_id=eos_id, pad_token_id=pad_id
@@ -47,8 +67,7 @@ def generate_with_transformers(
     if max_new_tokens == 0:
         with torch.inference_mode():
             out = model.generate(
-                input_ids=ids.to(dev),
-                attention_mask=mask.to(dev),
+                **inputs,
                 generation_config=gcfg,
                 output_logits=True,
                 return_dict_in_generate=True,
@@ -85,7 +104,7 @@ def generate_with_transformers(
             logits_processor=LogitsProcessorList([Letters()]), stopping_criteria=StoppingCriteriaList([RowDone()])
         )
     with torch.inference_mode():
-        out = model.generate(input_ids=ids.to(dev), attention_mask=mask.to(dev), generation_config=gcfg, **extra)
+        out = model.generate(**inputs, generation_config=gcfg, **extra)
     tokens = []
     for i in range(n):
         gen = done[i] if done[i] is not None else out[i, W:].tolist()

@@ -137,7 +137,7 @@ class TransformersBackend:
         self.truncated = 0  # prompts cut from the left to fit the context
         self.store = BlockStore(block, prefix_cache_mb) if prefix_cache_mb > 0 else None
         self.pool = NgramPool()  # earlier answers, for draft tokens
-        self._letter_ids = _letter_token_table(self.tok)
+        self._letter_ids = letter_token_table(self.tok)
         self._cfg = cfg
 
     # ------------------------------------------------------------ how each call decodes
@@ -194,7 +194,7 @@ class TransformersBackend:
         tokens, forced, logits, i = [], set(), [], 0
         while i < len(ids):
             rows = list(range(i, min(i + step, len(ids))))
-            sub = _SubControl(control, rows[0]) if control is not None else None
+            sub = SubControl(control, rows[0]) if control is not None else None
             try:
                 if how == "loop":
                     res = generate_greedy(
@@ -240,7 +240,7 @@ class TransformersBackend:
 
     def generate(self, prompts, max_new_tokens, stop=None, letters=None, sampling=None, seeds=None) -> list[Generation]:
         """Greedy continuations; with `sampling` (and one seed per prompt) sampled ones (`models.sampling`)."""
-        control = _Control(self.tok, prompts, letters, stop, self._letter_ids)
+        control = RowControl(self.tok, prompts, letters, stop, self._letter_ids)
         ids = self._encode(prompts, max_new_tokens)
         if sampling is not None:
             if seeds is None or len(seeds) != len(prompts):
@@ -274,10 +274,10 @@ class TransformersBackend:
 
     def pick_letter(self, prefixes, letters) -> list[str | None]:
         res = self._decode_rows(self._encode(prefixes, 1), 0, None)
-        return [_best_letter(res.last_logits[i], ls, self._letter_ids) for i, ls in enumerate(letters)]
+        return [best_letter(res.last_logits[i], ls, self._letter_ids) for i, ls in enumerate(letters)]
 
 
-class _SubControl:
+class SubControl:
     """A control's view of rows offset.. (the decoding functions number their rows from 0)."""
 
     def __init__(self, control, offset: int):
@@ -322,7 +322,7 @@ def load_causal_lm(model_dir: Path, adapter_dir: Path | None, dtype, device: str
     return model, tok
 
 
-def _letter_token_table(tok) -> dict[str, list[int]]:
+def letter_token_table(tok) -> dict[str, list[int]]:
     table: dict[str, list[int]] = {}
     for tid in range(len(tok)):
         m = LETTER_TOKEN.match(tok.decode([tid]))
@@ -331,7 +331,7 @@ def _letter_token_table(tok) -> dict[str, list[int]]:
     return table
 
 
-def _best_letter(row, letters, table) -> str | None:
+def best_letter(row, letters, table) -> str | None:
     """The offered letter whose best token has the highest logit (ties: the earlier letter)."""
     best, best_score = None, float("-inf")
     for L in letters:
@@ -344,7 +344,7 @@ def _best_letter(row, letters, table) -> str | None:
     return best
 
 
-class _Control:
+class RowControl:
     """Per row: which tokens may come next, and when the continuation is complete."""
 
     def __init__(self, tok, prompts, letters, stop, table):

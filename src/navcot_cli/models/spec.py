@@ -43,6 +43,8 @@ class BackendSpec:
     batch_size: int | None = None  # rows per decoding call at most (None: what the memory budget allows)
     prefix_cache_mb: float = 1024
     lookahead: int = 8
+    views: str | Path | None = None  # --observations images|both: the folder of views (a vision model only)
+    image_size: int = 224  # with views: a view's longer side in pixels
     # openai
     base_url: str | None = None
     served_model: str | None = None  # None: the one model the server serves
@@ -86,8 +88,22 @@ class BackendSpec:
         )
         for name, v in resolved.items():
             object.__setattr__(self, name, v)
+        if self.views is not None and (self.model / "config.json").is_file() and not self.vision:
+            raise NavcotError(
+                f"--observations images needs a vision-language model: {self.model} is text-only "
+                "(its config.json has no vision_config)"
+            )
+
+    @property
+    def vision(self) -> bool:
+        """A local vision-language model (built as `hf_vision.VisionBackend`)."""
+        from .hf_vision import is_vision_model
+
+        return self.kind == "hf" and is_vision_model(self.model)
 
     def _check_server(self) -> None:
+        if self.views is not None:
+            raise NavcotError("--observations images needs --backend hf (the openai backend sends no images yet)")
         if not self.base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
         if self.model or self.adapter:
@@ -122,7 +138,18 @@ class BackendSpec:
 
 
 def backend_arguments(spec: BackendSpec) -> dict:
-    """The registry constructor's arguments for `spec` (`get_backend(spec.kind, **them)`)."""
+    """The registry constructor's arguments for `spec` (`get_backend(registry_name(spec), **them)`)."""
+    if spec.vision:
+        return dict(
+            model_path=spec.model,
+            adapter=spec.adapter,
+            dtype=spec.dtype,
+            device=spec.device,
+            threads=spec.threads,
+            batch_size=spec.batch_size,
+            views=spec.views,
+            image_size=spec.image_size,
+        )
     if spec.kind == "hf":
         return dict(
             model_path=spec.model,
@@ -146,6 +173,11 @@ def backend_arguments(spec: BackendSpec) -> dict:
     )
 
 
+def registry_name(spec: BackendSpec) -> str:
+    """The `models.BACKENDS` name that serves `spec`: hf-vision for a local vision-language model."""
+    return "hf-vision" if spec.vision else spec.kind
+
+
 def build_backend(spec: BackendSpec) -> LazyBackend:
     """The backend `spec` asks for; it loads (or connects) when first used."""
     return LazyBackend(spec)
@@ -164,7 +196,7 @@ class LazyBackend:
         self.name = f"{spec.kind}(not loaded)"
         self._settings = None
         if spec.kind == "hf":  # from the arguments: known without loading anything
-            cls = _backend_class(spec.kind)
+            cls = _backend_class(registry_name(spec))
             self._settings = backend_settings(spec.kind, _with_defaults(cls, self._args), cls.NOT_DECIDING)
 
     @property
@@ -182,7 +214,7 @@ class LazyBackend:
         if self._inner is None:
             from . import get_backend  # looked up now: a test may stand a fake backend in for the registry's
 
-            self._inner = get_backend(self.spec.kind, **self._args)
+            self._inner = get_backend(registry_name(self.spec), **self._args)
             self.name = self._inner.name
         return self._inner
 

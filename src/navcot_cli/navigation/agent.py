@@ -43,7 +43,8 @@ class AgentSteps:
         from ..text.options import build_options, reference_view_for_step
 
         ref = reference_view_for_step(r.state, len(r.steps), self.cfg.released_start_bug)
-        return build_options(self.graphs[r.ep.scan], r.state, self.captions, style=self.cfg.style, reference_view=ref)
+        graph, obs = self.graphs[r.ep.scan], self.cfg.observations
+        return build_options(graph, r.state, self.captions, style=self.cfg.style, reference_view=ref, observations=obs)
 
     def prompt(self, r: EpisodeInFlight, options) -> str:
         from ..text.options import history_text

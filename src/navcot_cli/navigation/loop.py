@@ -140,6 +140,8 @@ def run_rollout(
             graphs[e.scan].ix(e.start)
         except NavcotError as err:
             raise NavcotError(f"{cfg.dataset} {cfg.split}: instr_id {e.instr_id}: {err}") from None
+    if cfg.observations != "captions":  # every view an agent could be shown, before anything loads or is written
+        check_shown_views(graphs, selected, cfg.views or data_dir / "views")
     settings = cfg.settings(backend, split, data_dir)
     fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 
@@ -151,7 +153,7 @@ def run_rollout(
             wpath, RolloutEpisode, key=lambda rec: rec.instr_id, settings=settings, overwrite=cfg.overwrite
         )
     with writer:
-        captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
+        captions = CaptionStore.open(cfg.captions, data_dir=data_dir) if cfg.observations != "images" else None
         builder = AgentSteps(graphs, captions, cfg)
         similarity = TextSimilarity(cfg.sim_model) if cfg.mode == "llm-clip" else None
         pending = deque((k, e) for k, e in selected if e.instr_id not in writer.done)
@@ -192,6 +194,20 @@ def run_rollout(
         work_file=None if is_stdio(out) else str(wpath),
         truncated_prompts=getattr(backend, "truncated", 0),
     )
+
+
+def check_shown_views(graphs, selected, views) -> None:
+    """Every option view of every viewpoint of the selected episodes' scans is in the folder of views."""
+    from ..env.geometry import AgentState, candidates
+    from ..env.views import check_views
+
+    def shown():
+        for scan in sorted({e.scan for _, e in selected}):
+            g = graphs[scan]
+            for vp in g.ids:  # a candidate's view does not depend on where the agent faces
+                yield from ((scan, vp, c.view_index) for c in candidates(g, AgentState(scan, vp, 12)))
+
+    check_views(views, shown())
 
 
 def _suggested_batch(backend, cfg: RolloutConfig) -> int:

@@ -46,6 +46,9 @@ class RolloutConfig:
     select: str | None = None  # greedy | vote | verify (default: greedy at temperature 0, else vote)
     seed: int = 0
     landmarks: Path | None = None  # verify: extract-landmarks JSONL, the entities MEV masks
+    observations: str = "captions"  # what an option shows: captions | images | both (text.observations)
+    image_size: int = 224  # images: a view's longer side in pixels
+    views: Path | None = None  # images: the folder of views (env.views); the CLI defaults it to DATA/views
 
     @property
     def sampled(self) -> bool:
@@ -68,6 +71,11 @@ class RolloutConfig:
         if self.sim_model and self.mode != "llm-clip":
             raise NavcotError("--sim-model needs --mode llm-clip (the only mode that compares texts)")
         select = self._check_sampling()
+        from ..text.observations import check_observations
+
+        check_observations(self.observations, self.image_size)
+        if self.observations != "captions" and (self.sampled or self.mode == "llm-clip"):
+            raise NavcotError(f"--observations {self.observations} decodes greedily in --mode navcot, dap or zero-shot")
         steps = self.max_moves or MAX_MOVES.get(self.dataset.lower(), 15)
         from dataclasses import replace
 
@@ -114,11 +122,14 @@ class RolloutConfig:
         skip = ("subset", "version", "shard", "limit", "quiet", "batch_size", "overwrite", "sim_model")
         if not self.sampled:  # greedy: the sampling settings decide nothing (and older runs lack them)
             skip += ("samples", "temperature", "top_p", "select", "seed", "landmarks")
+        if self.observations == "captions":  # caption runs: the settings they always had
+            skip += ("observations", "image_size", "views")
         s = {"stage": "rollout", **{k: v for k, v in asdict(self).items() if k not in skip}}
         if self.sampled and self.landmarks is not None:
             s["landmarks"] = fp.content_hash(self.landmarks)
         s["episodes"] = fp.records_hash(episodes)
-        s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
+        if self.observations != "images":  # images alone read no caption
+            s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
         if self.mode == "llm-clip":
             from ..models.embedders import default_sentence_model
 

@@ -30,6 +30,7 @@ from .formats import (
     SFTSample,
     StepOption,
     VerifierCheck,
+    ViewRef,
 )
 from .io import (
     RecordWriter,
@@ -71,6 +72,7 @@ __all__ = [
     "VerifierCheck",
     "SFTSample",
     "StepOption",
+    "ViewRef",
     "RecordWriter",
     "display",
     "is_stdio",

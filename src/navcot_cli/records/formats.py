@@ -120,6 +120,15 @@ class ImaginationLabel(Record):
 
 
 @dataclass(frozen=True)
+class ViewRef(Record):
+    """One discretized view, by name: its image is VIEWS/{scan}/{viewpoint}/{view}.png (`env.views`)."""
+
+    scan: str = spec("Matterport3D scan id")
+    viewpoint: str = spec("the viewpoint the view is seen from (the agent's)")
+    view: int = spec("discretized view: 12 headings x 3 elevations, 0..35", min=0, max=N_VIEWS - 1)
+
+
+@dataclass(frozen=True)
 class SFTSample(Record):
     """One instruction-following sample (build-sft output): the prompt, the target, and the options asked."""
 
@@ -135,10 +144,21 @@ class SFTSample(Record):
     completion: str = spec("the target text", nonempty=True)
     letters: tuple[str, ...] = spec("letters of the options the prompt offers, 'A' (stop) first", nonempty=True)
     action: str = spec("letter of the expert's option (the target action)")
+    images: tuple[ViewRef, ...] | None = spec(
+        "build-sft --observations images|both: the views the prompt's <|view:...|> markers show, in order "
+        "(never pixels: a folder of views holds them)",
+        default=None,
+        omit_none=True,
+    )
 
     def check(self) -> None:
         if self.action not in self.letters:
             raise Bad(f"is {self.action!r}, not one of the offered letters {', '.join(self.letters)}", "action")
+        if self.images is not None:
+            from ..text.observations import prompt_views
+
+            if [(v.scan, v.viewpoint, v.view) for v in self.images] != prompt_views(self.prompt):
+                raise Bad("are not the views the prompt's <|view:...|> markers name, in order", "images")
 
 
 @dataclass(frozen=True)

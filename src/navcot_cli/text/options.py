@@ -26,9 +26,9 @@ The released code starts from heading 0 instead of the start heading (its `previ
 is initialised to 0 and only updated after the first move); `released_start_bug=True`
 reproduces that.
 
-Option text: f"{phrase} to <{caption}>". Candidates are listed in ascending view index
-(then heading), a deterministic order close to HAMT's (which lists neighbours in the order
-the 36 views first see them).
+Option text: f"{phrase} to <{caption}>" (`--observations images|both`: `text.observations`).
+Candidates are listed in ascending view index (then heading), a deterministic order close to
+HAMT's (which lists neighbours in the order the 36 views first see them).
 """
 
 from __future__ import annotations
@@ -79,13 +79,20 @@ class Option:
     view_index: int | None = None  # the candidate's view (pointId); None for stop
     direction: str | None = None  # the phrase alone, e.g. "turn left"
     caption: str | None = None
+    image: tuple[str, str, int] | None = None  # --observations images|both: the view shown (scan, viewpoint, view)
 
     @property
     def is_stop(self) -> bool:
         return self.viewpoint is None
 
     def line(self) -> str:
-        return f"{self.letter}. {self.text}"
+        """The option in the Observation list; `text` (what the History repeats) less the image's marker."""
+        if self.image is None:
+            return f"{self.letter}. {self.text}"
+        from .observations import view_marker
+
+        # images: "B. turn left to <|view:...|>"; both: "B. turn left to <caption> <|view:...|>"
+        return f"{self.letter}. {self.text}{' ' if self.caption is not None else ' to '}{view_marker(*self.image)}"
 
 
 def letter(i: int) -> str:
@@ -137,25 +144,27 @@ def options_from_candidates(
     viewpoint: str,
     reference_view: int,
     style: str = "navcot",
+    observations: str = "captions",
 ) -> list[Option]:
     """`A. stop` then one option per candidate (already in display order).
 
-    A candidate's caption is that of the view *from the agent's viewpoint* that
-    looks at it (released code: key "{scan}_{current_vp}_{ix}"), not a view of
-    the candidate's own panorama.
+    A candidate's caption (and with `observations` images|both its image) is that of the view *from the
+    agent's viewpoint* that looks at it (released code: key "{scan}_{current_vp}_{ix}"), not a view of
+    the candidate's own panorama. With images alone no caption is read (`captions` may be None).
     """
     out = [Option(letter="A", text="stop")]
     for i, c in enumerate(cands, 1):
         phrase = direction_phrase(reference_view, c.view_index, style)
-        cap = captions.caption(scan, viewpoint, c.view_index)
+        cap = captions.caption(scan, viewpoint, c.view_index) if observations != "images" else None
         out.append(
             Option(
                 letter=letter(i),
-                text=f"{phrase} to <{cap}>",
+                text=f"{phrase} to <{cap}>" if cap is not None else phrase,
                 viewpoint=c.viewpoint,
                 view_index=c.view_index,
                 direction=phrase,
                 caption=cap,
+                image=(scan, viewpoint, c.view_index) if observations != "captions" else None,
             )
         )
     return out
@@ -167,11 +176,12 @@ def build_options(
     captions,
     style: str = "navcot",
     reference_view: int | None = None,
+    observations: str = "captions",
 ) -> list[Option]:
     """Options an agent standing in `state` reads (captions: a CaptionStore)."""
     ref = state.view_index if reference_view is None else reference_view
     return options_from_candidates(
-        sorted_candidates(candidates(graph, state)), captions, state.scan, state.viewpoint, ref, style
+        sorted_candidates(candidates(graph, state)), captions, state.scan, state.viewpoint, ref, style, observations
     )
 
 

@@ -139,8 +139,12 @@ PROMPT_SETTINGS = ("template", "style", "history", "released_start_bug")
 
 
 def prompt_settings(cfg) -> dict:
-    """{template, style, history, released_start_bug} of a BuildSFTConfig or a resolved RolloutConfig."""
-    return {k: getattr(cfg, k) for k in PROMPT_SETTINGS}
+    """{template, style, history, released_start_bug} of a BuildSFTConfig or a resolved RolloutConfig, and
+    with --observations images|both the observations and the image size (caption runs: as before)."""
+    out = {k: getattr(cfg, k) for k in PROMPT_SETTINGS}
+    if cfg.observations != "captions":
+        out.update(observations=cfg.observations, image_size=cfg.image_size)
+    return out
 
 
 def prompt_mismatch(trained: dict, used: dict, tasks=()) -> str | None:
@@ -158,4 +162,9 @@ def prompt_mismatch(trained: dict, used: dict, tasks=()) -> str | None:
             flag = "--" + key.replace("_", "-")
             show = (lambda v: "on" if v else "off") if isinstance(trained[key], bool) else str
             return f"{flag} {show(trained[key])} in training, {show(used.get(key))} here"
+    seen, shown = trained.get("observations", "captions"), used.get("observations", "captions")
+    if seen != shown:
+        return f"--observations {seen} in training, {shown} here"
+    if seen != "captions" and trained.get("image_size") != used.get("image_size"):
+        return f"--image-size {trained.get('image_size')} in training, {used.get('image_size')} here"
     return None

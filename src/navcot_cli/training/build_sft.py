@@ -42,8 +42,10 @@ from ..errors import NavcotError
 from ..jsonl import atomic_dir, write_json
 from ..records import SFT_TASKS, ImaginationLabel, SFTSample, is_stdio, open_output, read_records
 from ..text.captions import CaptionStore
+from ..text.observations import DEFAULT_IMAGE_SIZE, check_observations
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
+from .sft_views import checked_views, with_views
 
 LABEL_TASKS = {"cot", "fi", "vif", "ap", "mev"}
 
@@ -66,6 +68,9 @@ class BuildSFTConfig:
     seed: int = 0
     tokenizer: Path | None = None  # local tokenizer folder: also report prompt lengths in tokens
     quiet: bool = False
+    observations: str = "captions"  # captions | images | both (text.observations)
+    image_size: int = DEFAULT_IMAGE_SIZE  # images: the view's longer side, as finetune and rollout feed it
+    views: Path | None = None  # images: the folder of views (env.views; default DATA/views)
 
     def __post_init__(self):
         _check_config(self)
@@ -94,13 +99,14 @@ class TeacherForcing:
         style: str = "navcot",
         history: str = "last",
         released_start_bug: bool = False,
+        observations: str = "captions",
     ):
         self.graphs, self.captions = graphs, captions
-        self.style, self.history_mode, self.bug = style, history, released_start_bug
+        self.style, self.history_mode, self.bug, self.observations = style, history, released_start_bug, observations
         self._cands: dict[tuple[str, str], list[Candidate]] = {}
         self._opts: dict[tuple[str, str, int], list[Option]] = {}
 
-    def _candidates(self, scan: str, vp: str) -> list[Candidate]:
+    def candidates_at(self, scan: str, vp: str) -> list[Candidate]:
         key = (scan, vp)
         got = self._cands.get(key)
         if got is None:
@@ -113,15 +119,15 @@ class TeacherForcing:
         key = (state.scan, state.viewpoint, ref)
         got = self._opts.get(key)
         if got is None:
-            cands = self._candidates(state.scan, state.viewpoint)
+            cands = self.candidates_at(state.scan, state.viewpoint)
             got = self._opts[key] = options_from_candidates(
-                cands, self.captions, state.scan, state.viewpoint, ref, self.style
+                cands, self.captions, state.scan, state.viewpoint, ref, self.style, self.observations
             )
         return got
 
     def expert_steps(self, ep: Episode) -> Iterator[ExpertStep]:
         taken: list[str] = []
-        walk = walk_expert_path(self.graphs[ep.scan], ep, lambda st: self._candidates(st.scan, st.viewpoint))
+        walk = walk_expert_path(self.graphs[ep.scan], ep, lambda st: self.candidates_at(st.scan, st.viewpoint))
         for move in walk:
             opts = self.options(move.state, move.step)
             if move.next is None:
@@ -228,6 +234,7 @@ def _check_config(cfg: BuildSFTConfig) -> None:
         raise NavcotError(f"unknown history mode {cfg.history!r} (last or full)")
     if LABEL_TASKS & set(cfg.tasks) and cfg.labels is None:
         raise NavcotError(f"--tasks {','.join(cfg.tasks)} needs imagination labels (--labels FILE)")
+    check_observations(cfg.observations, cfg.image_size)
     if cfg.n_scans is not None and cfg.n_paths is None:
         raise NavcotError("--n-scans needs --n-paths (how many trajectories to draw from those scans)")
     for flag, n in (("--n-paths", cfg.n_paths), ("--n-scans", cfg.n_scans)):
@@ -254,9 +261,10 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     data_dir = Path(data_dir)
     eps = load_all_episodes(data_dir, cfg)
     labels = load_labels(cfg.labels) if LABEL_TASKS & set(cfg.tasks) else {}
-    captions = CaptionStore.open(cfg.captions, data_dir=data_dir)
+    captions = CaptionStore.open(cfg.captions, data_dir=data_dir) if cfg.observations != "images" else None
     graphs = NavGraphs.from_data_dir(data_dir)
-    builder = TeacherForcing(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug)
+    builder = TeacherForcing(graphs, captions, cfg.style, cfg.history, cfg.released_start_bug, cfg.observations)
+    cfg = checked_views(cfg, data_dir, builder, eps)  # images: a missing one fails now, before anything is written
     t_load = time.perf_counter() - t0
 
     counts = {t: 0 for t in cfg.tasks}
@@ -291,6 +299,7 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
                     if st.step != last:
                         step_labels.append(label)
                 for rec in step_samples(ep, st, cfg.tasks, label, cfg.template):
+                    rec = with_views(rec) if cfg.observations != "captions" else rec
                     lines.write(rec.to_json())
                     counts[rec.task] += 1
                     chars[rec.task].append(len(rec.prompt))
@@ -350,6 +359,7 @@ def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
         "n_scans": cfg.n_scans,
         "seed": cfg.seed,
         **prompt_settings(cfg),
+        **({"views": str(cfg.views)} if cfg.observations != "captions" else {}),
     }
     return {
         **make_card(settings),

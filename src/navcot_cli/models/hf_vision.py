@@ -1,0 +1,198 @@
+"""A local vision-language model: transformers' AutoModelForImageTextToText + AutoProcessor, as the `hf` backend.
+
+`--backend hf` builds this class instead of `hf_local.TransformersBackend` when the model's config.json
+has a `vision_config` (`is_vision_model`): Qwen2-VL, Qwen2.5-VL, LLaVA, Idefics3 / SmolVLM, Gemma-3,
+... A prompt shows a view as `<|view:scan/viewpoint/view|>` (`text.observations`); each marker becomes the
+family's image text (`IMAGE_TEXT`, else the processor's `image_token`), which the processor expands to
+as many image tokens as the picture has patches, and the view's image is read from the folder of views
+(`env.views`), its longer side resized to `image_size`. A prompt without markers is plain text (a VLM
+given captions).
+
+Decoding: transformers' `generate`, greedy, a batch of rows left-padded, under the same rules as the
+text backend (`hf_local.RowControl`): after "Action:" only the offered letters' tokens may come (a logits
+processor), and each row stops at its own `Action: X`, stop string or eos (a stopping criterion).
+
+What the prefix cache cannot share here, so it is off: the text backend's cache keys key/value blocks by
+token ids, and every image is the same run of image-token ids whatever the picture shows, so a block after
+an image would hand one view's keys to another view; and Qwen2-VL's M-RoPE gives the tokens after an
+image positions that depend on the image's grid, not on their count. Only the text before a prompt's first
+image (the in-context example and the instruction, text alone) could be shared as it is; blocks after an
+image only with the images' content hashes in their keys. Sampled chains and verification (`--temperature`,
+`--select verify`) are not offered for images yet.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+from ..errors import NavcotError
+from ..fingerprint import backend_settings
+from .base import Generation, finish_text
+
+# model_type -> how a prompt writes one image, "{}" standing for the processor's image token
+IMAGE_TEXT = {
+    "qwen2_vl": "<|vision_start|>{}<|vision_end|>",
+    "qwen2_5_vl": "<|vision_start|>{}<|vision_end|>",
+    "gemma3": "<start_of_image>",  # the processor expands its begin-of-image token
+}
+DEFAULT_ROWS = 8  # rows per generate call without --batch-size (no memory budget for images yet)
+
+
+def image_text(processor, model_type: str) -> str:
+    """How a prompt writes one image for this family, before the processor expands it."""
+    return IMAGE_TEXT.get(model_type, "{}").format(getattr(processor, "image_token", "<image>"))
+
+
+def processor_text(prompt: str, image_text: str) -> tuple[str, list[tuple[str, str, int]]]:
+    """A navcot prompt as the processor reads it (each view marker made `image_text`) and its views, in order."""
+    from ..text.observations import split_at_views
+
+    pieces, refs = split_at_views(prompt)
+    return image_text.join(pieces), refs
+
+
+def is_vision_model(model_dir: str | Path | None) -> bool:
+    """Whether the folder's config.json describes a vision-language model (it has a vision tower)."""
+    cfg = Path(model_dir) / "config.json" if model_dir else None
+    if cfg is None or not cfg.is_file():
+        return False
+    try:
+        return "vision_config" in json.loads(cfg.read_text())
+    except (OSError, ValueError):
+        return False
+
+
+class VisionBackend:
+    # arguments that change no answer (left out of resume fingerprints)
+    NOT_DECIDING = frozenset({"threads", "batch_size"})
+
+    def __init__(
+        self,
+        model_path: str | Path,
+        adapter: str | Path | None = None,
+        dtype: str = "auto",
+        device: str = "auto",
+        threads: int | None = None,
+        batch_size: int | None = None,
+        views: str | Path | None = None,
+        image_size: int = 224,
+    ):
+        import torch
+
+        from .hub import model_label, resolve_model
+        from .placement import pick_device, pick_dtype
+
+        self.device = pick_device(device)
+        self.dtype = pick_dtype(dtype, self.device)
+        model_dir = resolve_model(model_path, "--model")
+        adapter_dir = resolve_model(adapter, "--adapter") if adapter else None
+        self.views, self.image_size = (Path(views) if views else None), image_size
+        args = dict(model_path=model_dir, adapter=adapter_dir, dtype=self.dtype, device=self.device, threads=threads)
+        args.update(batch_size=batch_size, views=self.views, image_size=image_size)
+        self.settings = backend_settings("hf", args, self.NOT_DECIDING)
+        if threads:
+            torch.set_num_threads(threads)
+        self.model, self.processor = load_vision_model(model_dir, adapter_dir, getattr(torch, self.dtype), self.device)
+        self.name = f"hf:{model_label(model_dir)}" + (f"+{model_label(adapter_dir)}" if adapter_dir else "")
+        self._setup(batch_size)
+
+    def _setup(self, batch_size: int | None) -> None:
+        from .hf_local import letter_token_table
+
+        self.tok = self.processor.tokenizer
+        if self.tok.pad_token_id is None:
+            self.tok.pad_token = self.tok.eos_token or self.tok.unk_token
+        self.tok.padding_side = "left"  # generate appends on the right
+        self.batch_size = batch_size
+        self.truncated = 0  # never: an image cut in half is no image (the counter rollout reports)
+        self.image_text = image_text(self.processor, self.model.config.model_type)
+        self._letter_ids = letter_token_table(self.tok)
+
+    def suggested_batch(self, prompt_tokens: int = 1024, max_new_tokens: int = 64) -> int:
+        return self.batch_size or DEFAULT_ROWS
+
+    def inputs(self, prompts: Sequence[str]) -> dict:
+        """The processor's tensors for these prompts: markers made image text, their views loaded."""
+        from ..env.views import load_view
+
+        texts, images = [], []
+        for p in prompts:
+            text, refs = processor_text(p, self.image_text)
+            if refs and self.views is None:
+                raise NavcotError("a prompt shows view images but the backend has no folder of views (--views)")
+            texts.append(text)
+            images += [load_view(self.views, *ref, size=self.image_size) for ref in refs]
+        return dict(self.processor(text=texts, images=images or None, return_tensors="pt", padding=True))
+
+    def _decode(self, prompts: Sequence[str], max_new_tokens: int, control):
+        """All rows, in generate calls of at most suggested_batch() rows."""
+        import torch
+
+        from .hf_generate import generate_from_inputs
+        from .hf_local import SubControl
+        from .prefix_cache import GreedyResult
+
+        step = self.suggested_batch()
+        tokens, forced, logits = [], set(), []
+        for i in range(0, len(prompts), step):
+            sub = SubControl(control, i) if control is not None else None
+            res = generate_from_inputs(
+                self.model,
+                self.inputs(prompts[i : i + step]),
+                max_new_tokens,
+                sub,
+                self.tok.eos_token_id,
+                self.tok.pad_token_id,
+            )
+            tokens += res.tokens
+            forced |= {i + r for r in res.forced}
+            if res.last_logits is not None:
+                logits.append(res.last_logits)
+        return GreedyResult(tokens, torch.cat(logits) if logits else None, forced)
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None, sampling=None, seeds=None) -> list[Generation]:
+        """Greedy continuations (with `letters`: the constrained letter after "Action:", each row ending there)."""
+        from .hf_local import RowControl
+
+        if sampling is not None:
+            raise NavcotError("sampled chains (--temperature > 0) are not offered for a vision model yet")
+        control = RowControl(self.tok, prompts, letters, stop, self._letter_ids)
+        res = self._decode(list(prompts), max_new_tokens, control)
+        out = []
+        for r, ids in enumerate(res.tokens):
+            if self.tok.eos_token_id in ids:
+                ids = ids[: ids.index(self.tok.eos_token_id)]
+            text = self.tok.decode(ids, skip_special_tokens=True)
+            want = letters[r] if letters is not None else None
+            out.append(Generation(finish_text(text, stop, want), constrained=r in res.forced))
+        return out
+
+    def pick_letter(self, prefixes, letters) -> list[str | None]:
+        from .hf_local import best_letter
+
+        res = self._decode(list(prefixes), 0, None)
+        return [best_letter(res.last_logits[i], ls, self._letter_ids) for i, ls in enumerate(letters)]
+
+    def answer_logprobs(self, prefixes, answers) -> list[list[float]]:
+        raise NavcotError("--select verify is not offered for a vision model yet")
+
+
+def load_vision_model(model_dir: Path, adapter_dir: Path | None, dtype, device: str):
+    """(model, processor), the weights straight onto `device` in `dtype`; a peft adapter merged in."""
+    from transformers import AutoModelForImageTextToText, AutoProcessor
+
+    try:
+        processor = AutoProcessor.from_pretrained(model_dir)
+        model = AutoModelForImageTextToText.from_pretrained(model_dir, dtype=dtype, device_map={"": device})
+    except (OSError, ValueError, KeyError, TypeError) as e:  # unknown architecture, no processor files, ...
+        first = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
+        raise NavcotError(f"{model_dir}: transformers cannot load it as a vision-language model ({first})") from None
+    if adapter_dir:
+        if not (adapter_dir / "adapter_config.json").exists():
+            raise NavcotError(f"{adapter_dir}: a vision model takes a peft adapter folder (adapter_config.json)")
+        from peft import PeftModel
+
+        model = PeftModel.from_pretrained(model, adapter_dir).merge_and_unload()
+    return model.eval(), processor

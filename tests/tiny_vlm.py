@@ -30,24 +30,23 @@ def _save(model, processor, out: Path, std: float) -> Path:
     return out
 
 
-def make_tiny_qwen2_vl(out: Path, texts: list[str], seed: int = 0, std: float = 0.2) -> Path:
-    """A Qwen2VLForConditionalGeneration (M-RoPE, 14-px patches merged 2x2) of ~0.1 M parameters."""
+def make_tiny_qwen2_vl(out: Path, texts: list[str], seed: int = 0, std: float = 0.2, qwen25: bool = False) -> Path:
+    """A Qwen2VLForConditionalGeneration (M-RoPE, 14-px patches merged 2x2) of ~0.1 M parameters; with
+    `qwen25` a Qwen2_5_VLForConditionalGeneration (windowed vision attention, a gated MLP merger)."""
     import torch
-    from transformers import (
-        AutoConfig,
-        AutoModelForImageTextToText,
-        Qwen2VLImageProcessor,
-        Qwen2VLProcessor,
-        Qwen2VLVideoProcessor,
-    )
+    import transformers
+    from transformers import AutoConfig, AutoModelForImageTextToText, Qwen2VLImageProcessor, Qwen2VLVideoProcessor
 
     names = ["<|vision_start|>", "<|vision_end|>", "<|image_pad|>", "<|video_pad|>"]
     tok = _tokenizer(texts, names)
     start, end, image, video = tok.convert_tokens_to_ids(names)
+    vision = dict(depth=1, embed_dim=32, hidden_size=32, num_heads=2, mlp_ratio=2, patch_size=14)
+    if qwen25:
+        vision = dict(vision, intermediate_size=64, out_hidden_size=32, fullatt_block_indexes=[0], window_size=56)
     cfg = AutoConfig.for_model(
-        "qwen2_vl",
+        "qwen2_5_vl" if qwen25 else "qwen2_vl",
         text_config=dict(TEXT, vocab_size=len(tok), rope_scaling={"type": "mrope", "mrope_section": [1, 1, 2]}),
-        vision_config=dict(depth=1, embed_dim=32, hidden_size=32, num_heads=2, mlp_ratio=2, patch_size=14),
+        vision_config=vision,
         vision_start_token_id=start,
         vision_end_token_id=end,
         image_token_id=image,
@@ -56,8 +55,13 @@ def make_tiny_qwen2_vl(out: Path, texts: list[str], seed: int = 0, std: float = 
     torch.manual_seed(seed)
     model = AutoModelForImageTextToText.from_config(cfg)
     images = Qwen2VLImageProcessor(min_pixels=28 * 28, max_pixels=56 * 56)  # a view is 1-4 image tokens
-    processor = Qwen2VLProcessor(image_processor=images, tokenizer=tok, video_processor=Qwen2VLVideoProcessor())
+    processor_class = transformers.Qwen2_5_VLProcessor if qwen25 else transformers.Qwen2VLProcessor
+    processor = processor_class(image_processor=images, tokenizer=tok, video_processor=Qwen2VLVideoProcessor())
     return _save(model, processor, Path(out), std)
+
+
+def make_tiny_qwen25_vl(out: Path, texts: list[str], seed: int = 0, std: float = 0.2) -> Path:
+    return make_tiny_qwen2_vl(out, texts, seed, std, qwen25=True)
 
 
 def make_tiny_llava(out: Path, texts: list[str], seed: int = 0, std: float = 0.2) -> Path:
@@ -97,4 +101,83 @@ def make_tiny_llava(out: Path, texts: list[str], seed: int = 0, std: float = 0.2
     return _save(model, processor, Path(out), std)
 
 
-VLM_FAMILIES = {"Qwen2-VL": make_tiny_qwen2_vl, "LLaVA": make_tiny_llava}
+def make_tiny_idefics3(out: Path, texts: list[str], seed: int = 0, std: float = 0.2) -> Path:
+    """An Idefics3ForConditionalGeneration (SmolVLM v1's architecture: a SigLIP tower, pixel shuffle, a Llama
+    language model) on 28x28 inputs without image splitting: one image is one image token."""
+    import torch
+    from transformers import AutoConfig, AutoModelForImageTextToText, Idefics3ImageProcessor, Idefics3Processor
+
+    tok = _tokenizer(texts, ["<fake_token_around_image>", "<image>", "<global-img>", "<end_of_utterance>"])
+    cfg = AutoConfig.for_model(
+        "idefics3",
+        text_config=dict(TEXT, model_type="llama", vocab_size=len(tok)),
+        vision_config=dict(
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=28,
+            patch_size=14,
+        ),
+        image_token_id=tok.convert_tokens_to_ids("<image>"),
+        scale_factor=2,
+    )
+    torch.manual_seed(seed)
+    model = AutoModelForImageTextToText.from_config(cfg)
+    edge = {"longest_edge": 28}
+    images = Idefics3ImageProcessor(do_image_splitting=False, size=edge, max_image_size=edge)
+    return _save(model, Idefics3Processor(image_processor=images, tokenizer=tok, image_seq_len=1), Path(out), std)
+
+
+def make_tiny_gemma3(out: Path, texts: list[str], seed: int = 0, std: float = 0.2) -> Path:
+    """A Gemma3ForConditionalGeneration (a SigLIP tower pooled to one soft token per image, a Gemma-3 language
+    model with sliding-window layers); the tokenizer names its image tokens as Gemma-3's tokenizer_config does."""
+    import json
+    import tempfile
+
+    import torch
+    from transformers import (
+        AutoConfig,
+        AutoModelForImageTextToText,
+        AutoTokenizer,
+        Gemma3ImageProcessor,
+        Gemma3Processor,
+    )
+
+    names = {"boi_token": "<start_of_image>", "eoi_token": "<end_of_image>", "image_token": "<image_soft_token>"}
+    with tempfile.TemporaryDirectory() as tmp:  # named special tokens live in tokenizer_config.json
+        _tokenizer(texts, list(names.values())).save_pretrained(tmp)
+        conf = Path(tmp) / "tokenizer_config.json"
+        conf.write_text(json.dumps({**json.loads(conf.read_text()), "extra_special_tokens": names}))
+        tok = AutoTokenizer.from_pretrained(tmp)
+    ids = {k: tok.convert_tokens_to_ids(v) for k, v in names.items()}
+    cfg = AutoConfig.for_model(
+        "gemma3",
+        text_config=dict(TEXT, model_type="gemma3_text", vocab_size=len(tok), head_dim=8, sliding_window=512),
+        vision_config=dict(
+            model_type="siglip_vision_model",
+            hidden_size=32,
+            intermediate_size=64,
+            num_hidden_layers=1,
+            num_attention_heads=2,
+            image_size=28,
+            patch_size=14,
+        ),
+        mm_tokens_per_image=1,
+        boi_token_index=ids["boi_token"],
+        eoi_token_index=ids["eoi_token"],
+        image_token_index=ids["image_token"],
+    )
+    torch.manual_seed(seed)
+    model = AutoModelForImageTextToText.from_config(cfg)
+    images = Gemma3ImageProcessor(size={"height": 28, "width": 28})
+    return _save(model, Gemma3Processor(image_processor=images, tokenizer=tok, image_seq_length=1), Path(out), std)
+
+
+VLM_FAMILIES = {
+    "Qwen2-VL": make_tiny_qwen2_vl,
+    "Qwen2.5-VL": make_tiny_qwen25_vl,
+    "LLaVA": make_tiny_llava,
+    "Idefics3": make_tiny_idefics3,
+    "Gemma-3": make_tiny_gemma3,
+}

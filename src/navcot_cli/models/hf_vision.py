@@ -123,8 +123,9 @@ class VisionBackend:
             if refs and self.views is None:
                 raise NavcotError("a prompt shows view images but the backend has no folder of views (--views)")
             texts.append(text)
-            images += [load_view(self.views, *ref, size=self.image_size) for ref in refs]
-        return dict(self.processor(text=texts, images=images or None, return_tensors="pt", padding=True))
+            images.append([load_view(self.views, *ref, size=self.image_size) for ref in refs])  # per prompt
+        shown = images if any(images) else None
+        return dict(self.processor(text=texts, images=shown, return_tensors="pt", padding=True))
 
     def _decode(self, prompts: Sequence[str], max_new_tokens: int, control):
         """All rows, in generate calls of at most suggested_batch() rows."""

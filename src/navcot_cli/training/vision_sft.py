@@ -9,7 +9,8 @@ every `<|view:...|>` marker the family's image text) and run through the process
 trained on the image tokens it will be shown. The completion's tokens and eos follow; labels are -100 on the
 prompt (images included) and on the padding. Rows are processed one by one and right-padded: per-token
 tensors (input_ids, attention_mask, a processor's token-type ids) are padded, the image tensors
-(pixel_values, image_grid_thw, ...) concatenated in row order, which is how Qwen2-VL and LLaVA take a batch.
+(pixel_values, image_grid_thw, ...) concatenated in row order, which is how Qwen2-VL and LLaVA take a batch
+(Idefics3 takes (rows, images, ...): a row's missing images are zeros, which the model skips).
 
 `freeze_vision_tower(model)`: the vision encoder takes no gradient (the default of NavCoT-style VLM tuning:
 the language model learns the task, the encoder keeps its features).
@@ -24,6 +25,7 @@ from ..records import SFTSample
 from .sft_data import IGNORE
 
 VISION_TOWERS = ("visual", "vision_tower", "vision_model")  # the encoder's module name in each family
+ROW_IMAGES = ("idefics3", "smolvlm")  # families whose image tensors are (rows, images per row, ...)
 
 
 def collate_vision(processor, model_type: str, records: Sequence[SFTSample], views: Path, image_size: int) -> dict:
@@ -58,7 +60,11 @@ def collate_vision(processor, model_type: str, records: Sequence[SFTSample], vie
         labels[i, n : n + len(c)] = c
     batch["labels"] = labels
     for k in dict.fromkeys(k for im in images for k in im):  # a row without a view adds none
-        batch[k] = torch.cat([im[k] for im in images if k in im])
+        parts = [im[k] for im in images if k in im]
+        if model_type in ROW_IMAGES:  # (1, images, ...) per row: pad the images with zeros (no image) and stack
+            most = max(p.shape[1] for p in parts)
+            parts = [torch.nn.functional.pad(p, (0, 0) * (p.dim() - 2) + (0, most - p.shape[1])) for p in parts]
+        batch[k] = torch.cat(parts)
     return batch
 
 

@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from tiny_vlm import VLM_FAMILIES  # noqa: E402
+from tiny_vlm import END_TO_END, VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.datasets.synthetic import make_synthetic_world  # noqa: E402
 from navcot_cli.errors import NavcotError  # noqa: E402
@@ -127,3 +127,32 @@ def test_a_text_only_model_given_images_is_refused_before_it_loads(tmp_path, wor
         BackendSpec("hf", model=str(llama), device="cpu", views=world_dir / "views")
     with pytest.raises(NavcotError, match="needs --backend hf"):
         BackendSpec("openai", base_url="http://127.0.0.1:9/v1", views=world_dir / "views")
+
+
+def readme_vision_table() -> dict[str, list[str]]:
+    import re
+
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    table = text.split("<!-- vision-family-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
+    rows = {}
+    for line in table.splitlines()[2:]:
+        cells = [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip().strip("|"))]
+        rows[cells[0]] = cells[1:]
+    return rows
+
+
+def test_readme_vision_table_says_what_these_tests_show(families):
+    """Every family of the table is built above and passes each test of this file (a failing one fails the
+    suite); its model_type and image text are the checkpoint's own; end to end: the rollout test's family."""
+    import json
+
+    from transformers import AutoProcessor
+
+    from navcot_cli.models.hf_vision import image_text
+
+    want = {}
+    for name, folder in families.items():
+        kind = json.loads((folder / "config.json").read_text())["model_type"]
+        shown = image_text(AutoProcessor.from_pretrained(folder), kind)
+        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", "yes" if name == END_TO_END else "-"]
+    assert readme_vision_table() == want

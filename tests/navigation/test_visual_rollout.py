@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from tiny_vlm import make_tiny_qwen2_vl  # noqa: E402
+from tiny_vlm import END_TO_END, VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.records import RolloutStep, SFTSample, read_records  # noqa: E402
 
@@ -29,7 +29,7 @@ class _Kill(BaseException):
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """A world with views, its DAP records with images, and a tiny Qwen2-VL trained on them (16 steps)."""
+    """A world with views (its DAP records with images and the END_TO_END family trained on them: `trained`)."""
     from navcot_cli.datasets.synthetic import make_synthetic_world
 
     root = tmp_path_factory.mktemp("visual")
@@ -49,14 +49,16 @@ def trained(run):
     sft = root / "sft.jsonl"
     build_sft(world, sft, BuildSFTConfig(tasks=("dap",), observations="images", image_size=int(SIZE), quiet=True))
     recs = [r for _, r in read_records(sft, SFTSample)]
-    base = make_tiny_qwen2_vl(root / "base", [r.prompt + r.completion for r in recs])
+    base = VLM_FAMILIES[END_TO_END](root / "base", [r.prompt + r.completion for r in recs])
     model = AutoModelForImageTextToText.from_pretrained(base, dtype=torch.float32)
     processor = AutoProcessor.from_pretrained(base)
     freeze_vision_tower(model)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
     losses = []
     for step in range(16):
-        batch = collate_vision(processor, "qwen2_vl", recs[4 * step : 4 * step + 4], world / "views", int(SIZE))
+        batch = collate_vision(
+            processor, model.config.model_type, recs[4 * step : 4 * step + 4], world / "views", int(SIZE)
+        )
         loss = model(**batch).loss
         loss.backward()
         opt.step()

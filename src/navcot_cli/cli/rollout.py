@@ -214,6 +214,8 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model])
     check_threads(o.threads)
     spec = rollout_backend_spec(o, cfg)  # checked, and the model folder and device resolved, once
+    if cfg.sampled and spec.vision:
+        raise NavcotError("sampling (--temperature > 0) is not offered for a vision-language model yet")
     check_rollout_files(o, spec, cfg, data_dir)
     backend = build_backend(spec)
     torch.manual_seed(o.seed)  # greedy decoding needs no seed; this pins anything a backend might sample

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..env.geometry import AgentState, Candidate, candidates
+from .observations import view_marker
 
 # style -> phrases for (up, down, forward, right, left, back)
 STYLES: dict[str, dict[str, str]] = {
@@ -89,8 +90,6 @@ class Option:
         """The option in the Observation list; `text` (what the History repeats) less the image's marker."""
         if self.image is None:
             return f"{self.letter}. {self.text}"
-        from .observations import view_marker
-
         # images: "B. turn left to <|view:...|>"; both: "B. turn left to <caption> <|view:...|>"
         return f"{self.letter}. {self.text}{' ' if self.caption is not None else ' to '}{view_marker(*self.image)}"
 

@@ -57,6 +57,27 @@ Captions = Annotated[
     str,
     typer.Option("--captions", help="Caption source: a canonical captions JSONL, 'langnav', 'navgpt' or 'navcot:DIR'."),
 ]
+# What an option shows (text.observations): a prompt setting too, on build-sft and rollout.
+Observations = Annotated[
+    Literal["captions", "images", "both"],
+    typer.Option(
+        "--observations",
+        help="What each option shows the model: its view's caption (NavCoT), the view's image (a vision "
+        "model), or both. Images come from --views.",
+    ),
+]
+ImageSize = Annotated[
+    int,
+    typer.Option("--image-size", min=8, max=4096, help="--observations images|both: a view's longer side in pixels."),
+]
+Views = Annotated[
+    Path | None,
+    typer.Option(
+        "--views",
+        help="--observations images|both: the folder of views, VIEWS/{scan}/{viewpoint}/{view}.png or .jpg "
+        "(default DATA/views, as `navcot data synthetic --views` writes it).",
+    ),
+]
 
 
 def caption_file(captions: str) -> Path | None:
@@ -189,6 +210,14 @@ UnseenScans = Annotated[
     int,
     typer.Option(
         "--unseen-scans", min=1, max=999, help="Scans kept for val_unseen/test (R2R: 11 of 72), fewer than --scans."
+    ),
+]
+WorldViews = Annotated[
+    bool,
+    typer.Option(
+        "--views/--no-views",
+        help="Also draw OUT/views/{scan}/{viewpoint}/{view}.png: the image of every view that looks at a "
+        "neighbour (its room's colour, its object's shape), for --observations images.",
     ),
 ]
 TrainPaths = Annotated[

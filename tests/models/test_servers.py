@@ -301,9 +301,14 @@ def test_server_rollout_equals_local_backend(trained, server, local_run):
     assert [s["action"] for s in srv_steps] == [s["action"] for s in loc_steps]
     asked = [s for s in srv_steps if s["resolution"] != "forced_stop"]
     assert asked and all(s["resolution"] == "constrained" for s in asked)  # every letter from the grammar request
-    # the chains of thought are the same text (the letter's token may carry a "." locally)
-    same = sum(a["raw_output"].rstrip(".") == b["raw_output"].rstrip(".") for a, b in zip(srv_steps, loc_steps))
-    assert same == len(srv_steps)
+    # the chains of thought are the same text (the letter's token may carry a "." locally), except where the
+    # model ended (eos) before "Action:": a server cannot tell that from its stop string, so it asks the letter
+    # after " Action:" under the grammar and records it; the local backend scores the same letter unrecorded
+    for a, b in zip(srv_steps, loc_steps):
+        if b["resolution"] == "scored" and "Action:" not in b["raw_output"]:
+            assert a["raw_output"] == b["raw_output"] + f" Action: {b['action']}", (a, b)
+        else:
+            assert a["raw_output"].rstrip(".") == b["raw_output"].rstrip("."), (a, b)
 
 
 def test_served_model_is_checked_and_auto_detects_llamacpp(trained, server):

@@ -139,28 +139,18 @@ class BackendSpec:
 
 def backend_arguments(spec: BackendSpec) -> dict:
     """The registry constructor's arguments for `spec` (`get_backend(registry_name(spec), **them)`)."""
-    if spec.vision:
-        return dict(
+    if spec.kind == "hf":  # a local model: text (hf_local) or vision-language (hf_vision)
+        local = dict(
             model_path=spec.model,
             adapter=spec.adapter,
             dtype=spec.dtype,
             device=spec.device,
             threads=spec.threads,
             batch_size=spec.batch_size,
-            views=spec.views,
-            image_size=spec.image_size,
         )
-    if spec.kind == "hf":
-        return dict(
-            model_path=spec.model,
-            adapter=spec.adapter,
-            dtype=spec.dtype,
-            device=spec.device,
-            threads=spec.threads,
-            batch_size=spec.batch_size,
-            prefix_cache_mb=spec.prefix_cache_mb,
-            lookahead=spec.lookahead,
-        )
+        if spec.vision:
+            return {**local, "views": spec.views, "image_size": spec.image_size}
+        return {**local, "prefix_cache_mb": spec.prefix_cache_mb, "lookahead": spec.lookahead}
     return dict(
         base_url=spec.base_url,
         model=spec.served_model,

@@ -123,6 +123,43 @@ def test_train_loss_is_completion_cross_entropy(assets):
     assert card["history"][0]["loss"] == pytest.approx(tot / cnt, rel=1e-4)
 
 
+def test_completion_loss_projects_only_the_labelled_positions(assets):
+    """The output layer sees only the positions that predict a completion token, and the loss is the sum the
+    full (B, T, V) logits give — also through the fallback for a forward without `logits_to_keep`."""
+    from transformers import AutoModelForCausalLM
+
+    from navcot_cli.training.sft_data import collate, completion_loss
+
+    _, base = assets
+    model = AutoModelForCausalLM.from_pretrained(base).eval()
+    batch = [
+        ([1] + list(range(5, 40)), [IGNORE] * 30 + list(range(30, 36))),
+        ([1] + list(range(7, 30)), [IGNORE] * 18 + list(range(20, 25))),
+    ]
+    ids, att, lab = collate(batch, 0)
+    seen = []
+    hook = model.get_output_embeddings().register_forward_hook(lambda m, inp, out: seen.append(inp[0].shape[1]))
+    loss = completion_loss(model, ids, att, lab)
+    hook.remove()
+    logits = model(input_ids=ids, attention_mask=att).logits
+    full = torch.nn.functional.cross_entropy(
+        logits[:, :-1].reshape(-1, logits.size(-1)), lab[:, 1:].reshape(-1), ignore_index=IGNORE, reduction="sum"
+    )
+    labelled = int((lab[:, 1:] != IGNORE).any(0).sum())
+    assert seen == [labelled] and labelled < ids.shape[1] - 1
+    assert loss.item() == pytest.approx(full.item(), rel=1e-5)
+
+    class NoKeep(torch.nn.Module):  # a causal LM whose forward takes no logits_to_keep
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, input_ids, attention_mask):
+            return self.inner(input_ids=input_ids, attention_mask=attention_mask)
+
+    assert completion_loss(NoKeep(model), ids, att, lab).item() == pytest.approx(full.item(), rel=1e-5)
+
+
 # ---------------------------------------------------------------- each method
 
 

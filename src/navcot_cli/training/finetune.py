@@ -46,7 +46,7 @@ from ..navcot_folders import MARKER, all_files, folder_problem, foreign_files, w
 from ..progress import progress
 from .checkpoints import local_model, resume, resume_key, save_checkpoint
 from .finetune_card import write_run
-from .sft_data import collate, encode_all, global_batch_indices, load_examples
+from .sft_data import collate, completion_loss, encode_all, global_batch_indices, load_examples
 
 
 @dataclass(frozen=True)
@@ -370,13 +370,7 @@ def _optimizer_step(cfg: FinetuneConfig, acc, data: TrainSet, model, optimizer, 
         ids, att, lab = (t.to(acc.device) for t in collate([encoded[i] for i in mb], pad))
         ctx = acc.no_sync(model) if j < len(micro) - 1 else contextlib.nullcontext()
         with ctx, acc.autocast():
-            logits = model(input_ids=ids, attention_mask=att).logits.float()  # (B, T, V)
-            tok_loss = torch.nn.functional.cross_entropy(
-                logits[:, :-1].reshape(-1, logits.size(-1)),
-                lab[:, 1:].reshape(-1),
-                ignore_index=-100,
-                reduction="sum",
-            )
+            tok_loss = completion_loss(model, ids, att, lab)
             # DDP averages gradients over processes; scale so the sum is over the global batch
             loss = tok_loss * world / n_tok
             acc.backward(loss)

@@ -160,3 +160,33 @@ def encode_all(tokenizer, examples, max_length: int, chunk: int = 2048):
 def _first_line(e: BaseException, limit: int = 160) -> str:
     text = str(e).strip().splitlines()[0] if str(e).strip() else ""
     return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def completion_loss(model, ids, att, lab):
+    """Summed cross-entropy of the completion tokens of a collated batch.
+
+    The logits are computed only at the positions that predict a completion token of some row: the
+    prompt is most of each row, and the output layer (vocabulary x hidden) is the largest matrix a small
+    model multiplies, so projecting the prompt's positions was most of the step's work (and, for a 7B
+    model, a (B, T, 32k) float tensor held for the backward). The loss is the same sum.
+    """
+    import torch
+
+    targets = lab[:, 1:]
+    keep = (targets != IGNORE).any(dim=0).nonzero().squeeze(1)  # positions t whose token t+1 is labelled
+    if _accepts_logits_to_keep(model):
+        logits = model(input_ids=ids, attention_mask=att, logits_to_keep=keep).logits
+    else:  # a family whose forward has no logits_to_keep: every position, then the same columns
+        logits = model(input_ids=ids, attention_mask=att).logits[:, keep]
+    return torch.nn.functional.cross_entropy(
+        logits.float().reshape(-1, logits.size(-1)), targets[:, keep].reshape(-1), ignore_index=IGNORE, reduction="sum"
+    )
+
+
+def _accepts_logits_to_keep(model) -> bool:
+    """Whether the causal LM under a DDP and/or PEFT wrapper takes transformers' `logits_to_keep` argument."""
+    import inspect
+
+    inner = getattr(model, "module", model)  # DistributedDataParallel
+    inner = inner.get_base_model() if hasattr(inner, "get_base_model") else inner  # PeftModel
+    return "logits_to_keep" in inspect.signature(inner.forward).parameters

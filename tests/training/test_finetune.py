@@ -253,12 +253,26 @@ def test_resume_gives_the_unbroken_run(assets, monkeypatch):
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
-def test_resume_without_a_checkpoint_says_so(assets, capsys):
+def test_resume_of_a_new_folder_starts_and_of_a_run_without_checkpoints_is_refused(assets, capsys):
+    """--resume on a folder that holds nothing of a run yet starts at step 0 (said on stderr); on a finished run
+    whose checkpoints are gone, or a run that saved none, it is refused naming what is missing, before the model
+    loads, and the run is left as it was (it used to train from step 0 and replace it)."""
+    from dataclasses import replace
+
     d, base = assets
     card = ft.finetune(_cfg(d, base, "resume_fresh", resume=True, max_steps=1))
     err = capsys.readouterr().err
     assert card["training"]["resumed_from"] == 0
-    assert f"--resume: no checkpoint in {d / 'resume_fresh' / 'checkpoints'}" in err and "from step 0" in err, err
+    assert f"--resume: {d / 'resume_fresh'} holds no run yet; training from step 0" in err, err
+    done = d / "resume_fresh"  # finished, and saved no checkpoint (no --save-every)
+    unfinished = d / "resume_unfinished"
+    shutil.copytree(done, unfinished)
+    (unfinished / "run_card.json").unlink()
+    for run, what in ((done, "a finished run"), (unfinished, "a run that saved none yet")):
+        before = {f: f.read_bytes() for f in run.rglob("*") if f.is_file()}
+        with pytest.raises(NavcotError, match=rf"no checkpoint to continue from \(.*; {what}.*--overwrite"):
+            ft.finetune(replace(_cfg(d, base, run.name, resume=True, max_steps=1), model="/nowhere/not-loaded"))
+        assert {f: f.read_bytes() for f in run.rglob("*") if f.is_file()} == before
 
 
 def test_micro_batch_split_does_not_change_the_step(assets):

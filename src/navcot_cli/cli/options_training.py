@@ -62,7 +62,14 @@ MicroBatch = Annotated[int, typer.Option("--micro-batch", min=1, help="Samples p
 Epochs = Annotated[float, positive_float("--epochs", "Epochs (ignored with --max-steps).")]
 MaxSteps = Annotated[int | None, typer.Option("--max-steps", min=1, help="Optimizer steps (a fixed budget).")]
 SaveEvery = Annotated[int, typer.Option("--save-every", min=0, help="Checkpoint every N steps (0: never).")]
-Resume = Annotated[bool, typer.Option("--resume", help="Continue from the latest checkpoint in --out.")]
+Resume = Annotated[
+    bool,
+    typer.Option(
+        "--resume",
+        help="Continue from the latest checkpoint in --out (a run there without one is refused; a new or empty "
+        "--out starts at step 0).",
+    ),
+]
 
 # finetune: the held-out evaluation and the hardware
 EvalLimit = Annotated[int, typer.Option("--eval-limit", min=0, help="Evaluate on this many held-out samples (0: all).")]

@@ -17,7 +17,7 @@ from ..fingerprint import first_difference, normalise
 from ..jsonl import atomic_open
 from ..models.hub import resolve_model
 from ..models.peft_methods import load_trainable_state, trainable_state
-from ..navcot_folders import ensure_navcot_dir
+from ..navcot_folders import all_files, ensure_navcot_dir, foreign_files
 
 
 def local_model(spec: str):
@@ -96,13 +96,34 @@ def save_checkpoint(
         shutil.rmtree(old, ignore_errors=True)
 
 
+def no_checkpoint_problem(out: Path) -> str | None:
+    """Why --resume cannot continue the run in `out` when it holds no checkpoint (one line), or None when `out`
+    holds nothing of a run yet (absent, empty, or only files navcot did not write): such a run just starts, so
+    a job that always passes --resume can be started and restarted with the same line."""
+    if not out.is_dir() or not set(all_files(out)) - set(foreign_files(out)):
+        return None
+    what = (
+        "a finished run (run_card.json) whose checkpoints are gone"
+        if (out / "run_card.json").is_file()
+        else "a run that saved none yet: --save-every N saves them"
+    )
+    return (
+        f"--resume {out}: no checkpoint to continue from (no {out / 'checkpoints'}/step-N/state.pt; {what}); "
+        "pass --overwrite to train it anew, or choose another --out"
+    )
+
+
 def check_latest_checkpoint(out: Path) -> None:
-    """--resume, before the model loads: the checkpoint it would continue from is a whole torch archive (a zip
-    whose directory, at its end, a file cut short lacks)."""
+    """--resume, before the model loads: there is a checkpoint to continue from (unless `out` holds nothing of
+    a run yet), and it is a whole torch archive (a zip whose directory, at its end, a file cut short lacks)."""
     import zipfile
 
-    ck = latest_checkpoint(Path(out))
+    out = Path(out)
+    ck = latest_checkpoint(out)
     if ck is None:
+        why = no_checkpoint_problem(out)
+        if why:  # it used to train from step 0 and replace the run it was asked to continue
+            raise NavcotError(why)
         return
     try:
         with zipfile.ZipFile(ck) as z:
@@ -151,9 +172,5 @@ def resume(cfg, out: Path, model, optimizer, key: dict, main: bool) -> tuple[int
         torch.set_rng_state(state["rng"])
         return state["step"], state["history"]
     if cfg.resume and main:
-        print(
-            f"--resume: no checkpoint in {Path(cfg.out) / 'checkpoints'} (none saved yet: --save-every N saves "
-            "them); training from step 0",
-            file=sys.stderr,
-        )
+        print(f"--resume: {cfg.out} holds no run yet; training from step 0", file=sys.stderr)
     return 0, []

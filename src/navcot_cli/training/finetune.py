@@ -44,7 +44,7 @@ from ..models.placement import pick_device
 from ..models.trained_runs import find_trained_dir, load_trained_into, read_trained_run
 from ..navcot_folders import MARKER, all_files, folder_problem, foreign_files, write_marker
 from ..progress import progress
-from .checkpoints import local_model, resume, resume_key, save_checkpoint
+from .checkpoints import check_latest_checkpoint, local_model, resume, resume_key, save_checkpoint
 from .finetune_card import write_run
 from .sft_data import collate, encode_all, global_batch_indices, load_examples
 
@@ -191,6 +191,8 @@ def finetune(cfg: FinetuneConfig) -> dict:
     why = folder_problem(out, cfg.overwrite, resume=cfg.resume)
     if why:
         raise NavcotError(why)
+    if cfg.resume:
+        check_latest_checkpoint(out)  # one to continue from, and whole
     # every input is read and checked before the model loads and anything is written (a bad --eval
     # line used to fail after training, leaving an unfinished run)
     data = _read_inputs(cfg)

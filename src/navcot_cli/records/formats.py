@@ -290,7 +290,9 @@ class Prediction(Record):
 
     FORMAT = "predictions"
     UNIQUE = "instr_id"
-    instr_id: str | int = spec("instruction id (read as a string)")
+    # a string, as every navcot file writes it ("123_0"; RxR's "123"): a JSON number is refused as in every
+    # other record (RxR's own integer instruction_id is turned into a string when its split is read)
+    instr_id: str = spec("instruction id")
     trajectory: tuple[TrajectoryStep, ...] = spec(
         "[viewpoint, heading, elevation] per step; a plain viewpoint or DUET's list of viewpoints also works",
         nonempty=True,
@@ -298,8 +300,6 @@ class Prediction(Record):
     )
 
     def check(self) -> None:
-        if type(self.instr_id) is int:  # RxR ids are numbers in some files: one spelling from here on
-            object.__setattr__(self, "instr_id", str(self.instr_id))
         for i, step in enumerate(self.trajectory):
             # [vp, "0.5", "0"]: heading and elevation quoted, not three viewpoints (DUET's lists name viewpoints)
             if type(step) is tuple and len(step) == 3 and all(_is_number_text(x) for x in step[1:]):

@@ -8,7 +8,7 @@ import typer
 
 from . import app
 from .options import Dtype, GgufType
-from .options_outputs import Json, OutFolder, OverwriteFolder
+from .options_outputs import Json, OutFolder, OverwriteFolder, Quiet
 from .options_training import Converter, ExportDtype, FinetuneRun, Gguf, GgufTensorType, RunBaseModel
 
 
@@ -23,6 +23,7 @@ def export_cmd(
     dtype: ExportDtype = Dtype.auto,
     overwrite: OverwriteFolder = False,
     json_out: Json = False,
+    quiet: Quiet = False,  # its callback turns the libraries' bars off before they load
 ) -> None:
     """Turn a finetune run into a standard model folder that vLLM, SGLang and llama.cpp load as they are.
 

@@ -8,7 +8,7 @@ import typer
 
 from . import app
 from .options import ModelSize, Seed
-from .options_outputs import Json, ModelOut, OverwriteFolder
+from .options_outputs import Json, ModelOut, OverwriteFolder, Quiet
 from .options_training import BackboneSize, BenchSteps, SftFiles
 from .tables import print_fields
 
@@ -22,6 +22,7 @@ def init_model_cmd(
     seed: Seed = 0,
     overwrite: OverwriteFolder = False,
     json_out: Json = False,
+    quiet: Quiet = False,  # its callback turns the libraries' bars off before they load
 ) -> None:
     """Build an embedded Llama-architecture backbone offline: SentencePiece tokenizer (as LLaMA's)
     trained on the SFT texts + random weights.

@@ -67,6 +67,36 @@ def _refusing_server() -> str:
     return f"http://127.0.0.1:{httpd.server_address[1]}/v1"
 
 
+def _trickling_server() -> str:
+    """A server on a free port that sends its HTTP headers at once, then its answer one byte a second (each read
+    returns within any socket timeout, so only a deadline on the whole request ends it)."""
+    import threading
+    import time
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    class H(BaseHTTPRequestHandler):
+        def log_message(self, *a):
+            pass
+
+        def do_GET(self):
+            body = json.dumps({"object": "list", "data": [{"id": "m", "owned_by": "vllm"}]}).encode()
+            self.send_response(200)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            for b in body:
+                try:
+                    self.wfile.write(bytes([b]))
+                    self.wfile.flush()
+                except OSError:  # the client hung up
+                    return
+                time.sleep(1.0)
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
+    httpd.daemon_threads = True
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    return f"http://127.0.0.1:{httpd.server_address[1]}/v1"
+
+
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     from navcot_cli.datasets import load_episodes
@@ -301,6 +331,14 @@ def _sweep_inputs(p, eps, landmark_lines):
             reasoning=root / f"steps_{name}.jsonl",
         )
     p.preds_first, p.steps_last = root / "preds_first.json", root / "steps_last.jsonl"
+    from navcot_cli.navigation.baselines import OracleConfig, write_oracle
+
+    p.preds_rxr = root / "preds_rxr.json"  # RxR's instruction ids are integers in its files: "0", "1", ... here
+    write_oracle(p.world, p.preds_rxr, OracleConfig(dataset="rxr", split="val_unseen"))
+    rxr = json.loads(p.preds_rxr.read_text())
+    p.preds_int_id = root / "preds_int_id.json"  # the second instr_id a JSON number: it was read as "1"
+    p.preds_int_id.write_text(json.dumps([rxr[0], {**rxr[1], "instr_id": int(rxr[1]["instr_id"])}, *rxr[2:]]))
+    p.trickle = _trickling_server()
     p.torn_run = root / "torn_run"  # a run whose newest checkpoint was cut short
     shutil.copytree(p.tiny_run, p.torn_run)
     (p.torn_run / "checkpoints" / "step-1").mkdir(parents=True)
@@ -342,6 +380,29 @@ CASES = [
         "score-duplicate",
         lambda p, o: ("score", p.preds_dup, *D(p.world), "--split", "val_unseen"),
         "preds_dup.json:10: field 'instr_id': duplicate instr_id",
+    ),
+    (
+        "score-integer-instr-id",  # RxR's 1 was read as "1" and scored
+        lambda p, o: ("score", p.preds_int_id, *D(p.world), "--dataset", "rxr", "--split", "val_unseen"),
+        "preds_int_id.json:2: field 'instr_id' must be a string, got integer",
+    ),
+    (
+        "rollout-openai-trickling-server",  # headers at once, then a byte a second: a socket timeout never fires
+        lambda p, o: (
+            "rollout",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--backend",
+            "openai",
+            "--base-url",
+            p.trickle,
+            "--server-timeout",
+            "2",
+            "--out",
+            o / "p.json",
+        ),
+        "/v1/models: no answer for 2 s (no complete answer in time; --server-timeout 2 s)",
     ),
     (
         "score-numbers-as-strings",
@@ -1456,6 +1517,46 @@ CASES = [
         "step-1/state.pt: not a whole checkpoint",
     ),
     (
+        "finetune-resume-finished-no-checkpoint",  # it trained from step 0 and replaced the run
+        lambda p, o: (
+            "finetune",
+            "--model",
+            p.tiny_base,
+            "--train",
+            p.sft,
+            "--out",
+            p.tiny_run,
+            "--resume",
+            "--max-steps",
+            "2",
+            "--global-batch",
+            "2",
+            "--micro-batch",
+            "2",
+        ),
+        "whose checkpoints are gone); pass --overwrite to train it anew",
+    ),
+    (
+        "finetune-resume-unfinished-no-checkpoint",  # it trained from step 0 and replaced the run
+        lambda p, o: (
+            "finetune",
+            "--model",
+            p.tiny_base,
+            "--train",
+            p.sft,
+            "--out",
+            p.unfinished_run,
+            "--resume",
+            "--max-steps",
+            "2",
+            "--global-batch",
+            "2",
+            "--micro-batch",
+            "2",
+        ),
+        "unfinished_run: no checkpoint to continue from (no ",
+    ),
+    (
         "caption-empty-images",
         lambda p, o: ("caption", "--images", p.a_dir, "--model", p.model, "--out", o / "c.jsonl"),
         "a_dir: no views to caption (no scan folders in it",
@@ -1700,7 +1801,7 @@ def test_an_adapter_is_refused_on_its_base_re_initialised_in_place(navcot, input
     assert not (tmp_path / "p.json").exists() and not (tmp_path / "e").exists()
 
 
-@pytest.mark.parametrize("name", ["preds_dup", "preds_strnum", "preds_badline"])
+@pytest.mark.parametrize("name", ["preds_dup", "preds_strnum", "preds_badline", "preds_int_id"])
 def test_data_validate_and_score_apply_one_set_of_rules(navcot, inputs, name):
     """What `score` refuses, `data validate` reports as a bad line, in the same words."""
     f = getattr(inputs, name)
@@ -1709,6 +1810,39 @@ def test_data_validate_and_score_apply_one_set_of_rules(navcot, inputs, name):
     assert s.code == 1 and v.code == 1, (s.err, v.out, v.err)
     assert s.err.strip().removeprefix("Error: ") in v.out.splitlines(), (s.err, v.out)
     assert v.err.strip().endswith("1 bad (predictions)"), v.err
+
+
+def test_rxr_predictions_with_string_ids_still_score(navcot, inputs):
+    """RxR's integer instruction_id is turned into a string when its split is read, so navcot's own RxR
+    predictions ("0", "1", ...) score; only a JSON number in the predictions file is refused."""
+    r = navcot("score", inputs.preds_rxr, *D(inputs.world), "--dataset", "rxr", "--split", "val_unseen", "--json")
+    assert r.code == 0, r.err
+    assert json.loads(r.out)["sr"] == 100.0, r.out
+
+
+def test_a_trickling_server_ends_at_the_deadline(navcot, inputs, tmp_path):
+    """A server that sends its headers, then a byte a second: the rollout ends at --server-timeout, not when
+    (or if) the answer completes."""
+    import time
+
+    t0 = time.monotonic()
+    r = navcot(
+        "rollout",
+        *D(inputs.world),
+        "--split",
+        "val_unseen",
+        "--backend",
+        "openai",
+        "--base-url",
+        inputs.trickle,
+        "--server-timeout",
+        "2",
+        "--out",
+        tmp_path / "p.json",
+    )
+    took = time.monotonic() - t0
+    assert r.code == 1 and r.err.strip().startswith(f"Error: {inputs.trickle}/models: no answer for 2 s"), r.err
+    assert took < 6, f"{took:.1f} s"
 
 
 def test_a_lone_adapter_fits_its_own_base(inputs):
@@ -1891,3 +2025,33 @@ def test_a_full_disk_under_init_model_and_export_is_one_error_line(inputs, tmp_p
     assert r.returncode == 1 and "Traceback" not in r.stderr and len(errors) == 1, r.stderr[-3000:]
     assert errors[0].startswith(f"Error: {out}") and "the disk is full or a size limit was reached" in errors[0]
     assert not out.exists() and _snapshot(inputs.root) == before
+
+
+@pytest.mark.parametrize("command", ["init-model", "export"])
+def test_quiet_hides_transformers_bars_under_init_model_and_export(inputs, tmp_path, command):
+    """Issue 20: init-model and export had no --quiet, and transformers' "Loading weights" and "Writing model
+    shards" bars filled stderr. Each run is a fresh process: in this one transformers' bars may already be off."""
+    import subprocess
+
+    argv = {
+        "init-model": ["init-model", "--sft", str(inputs.sft), "--size", "tiny", "--bench-steps", "0"],
+        "export": ["export", str(inputs.tiny_run)],
+    }[command]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2] / "src")}
+    env.pop("HF_HUB_DISABLE_PROGRESS_BARS", None)
+    errs = {}
+    for quiet in ((), ("--quiet",)):
+        out = tmp_path / f"out{len(quiet)}"
+        r = subprocess.run(
+            [sys.executable, "-m", "navcot_cli", *argv, "--out", str(out), *quiet],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=300,
+            env=env,
+        )
+        assert r.returncode == 0 and (out / "config.json").is_file(), r.stderr[-3000:]
+        errs[quiet] = r.stderr
+    assert "Writing model shards" in errs[()] and "it/s" in errs[()], errs[()]  # what --quiet is to hide
+    assert "Loading weights" not in errs[("--quiet",)] and "Writing model shards" not in errs[("--quiet",)]
+    assert "it/s" not in errs[("--quiet",)], errs[("--quiet",)]

@@ -87,6 +87,24 @@ def test_openai_without_token_ids_reads_top_logprobs(stand_in):
     assert body["temperature"] == 0 and "top_k" not in body and "repeat_penalty" not in body  # only OpenAI's own fields
 
 
+@pytest.mark.parametrize(
+    "owner, server, api, asked",
+    [
+        ("openai", "openai", "completions", {"logprobs": 5}),  # OpenAI's completions cap: 20 is refused
+        ("openai", "openai", "chat", {"logprobs": True, "top_logprobs": 20}),
+        ("m", "tgi", "completions", {}),  # TGI's completions give no logprobs: the greedy token is read
+    ],
+)
+def test_an_unconstrained_letter_asks_for_what_the_route_gives(stand_in, owner, server, api, asked):
+    srv = stand_in(owner=owner, models=("gpt-x",), cot=" C")
+    be = OpenAIBackend(srv.url, "gpt-x", server=server, api=api)
+    assert not be.constrains
+    got = be.pick_letter(["x Action:"], [["A", "C"]])
+    ((_, body),) = srv.bodies
+    assert {k: body[k] for k in ("logprobs", "top_logprobs") if k in body} == asked
+    assert got == ([None] if asked else ["C"])  # the stand-in sends no logprobs: none to rate from
+
+
 def test_served_model_checked_against_v1_models(stand_in):
     srv = stand_in(models=("llama-7b", "qwen-7b"))
     with pytest.raises(NavcotError, match=r"model 'gpt-4' is not served \(served: llama-7b, qwen-7b\)"):

@@ -326,16 +326,16 @@ class OpenAIBackend:
         if self.constrains:
             return self.map_requests(lambda a: self._letter(a[0], "", a[1])[0], list(zip(prefixes, letters)))
 
+        # the server's cap on top logprobs (OpenAI's completions: 5), or None: this route has none
+        fields = self.flavour.logprob_fields(self.api, self.top_logprobs)
+
         def top(args):  # no constraint: the best offered letter among one token's top logprobs
             prefix, ls = args
-            route, body = self.request_body(
-                prefix,
-                1,
-                extra={"logprobs": self.top_logprobs}
-                if self.api == "completions"
-                else {"logprobs": True, "top_logprobs": self.top_logprobs},
-            )
-            _, _, choice = self.answer_text(route, body)
+            route, body = self.request_body(prefix, 1, extra=fields or {})
+            text, _, choice = self.answer_text(route, body)
+            if fields is None:  # no logprobs on this route: the greedy token itself, if it is an offered letter
+                m = LETTER_TOKEN.match(text)
+                return m.group(1) if m and m.group(1) in ls else None
             best, best_lp = None, float("-inf")
             for tok, v in next_token_top(choice):
                 m = LETTER_TOKEN.match(tok)

@@ -161,6 +161,28 @@ def test_dap_and_zero_shot_templates():
         build_step_prompt("x", _opts(), "None", step=0, template="nope")
 
 
+def test_no_example_templates_are_navcots_query_alone():
+    from navcot_cli.text.prompts import dap_template, prompt_mismatch
+
+    for step, hist in ((0, "None"), (2, "Step 2. go forward to <a hall>")):
+        full = build_step_prompt("Walk to the door.", _opts(), hist, step=step)
+        alone = build_step_prompt("Walk to the door.", _opts(), hist, step=step, template="navcot-no-example")
+        assert alone.startswith("Input: Instruction: Walk to the door.") and full.endswith(alone)
+        assert full.count("Input: ") == 2 and alone.count("Input: ") == 1
+        dap = build_step_prompt("Walk to the door.", _opts(), hist, step=step, template="dap-no-example")
+        assert dap == alone  # the same query; only the answer trained after it differs
+    assert dap_template("navcot-no-example") == "dap-no-example"
+    assert dap_template("navcot") == dap_template("navcot-released") == "dap"
+    # a dap run built with --template navcot-no-example rolls out with dap-no-example, not dap (nor the reverse)
+    trained = {"template": "navcot-no-example", "style": "navcot", "history": "last", "released_start_bug": False}
+    used = dict(trained, template="dap-no-example")
+    assert prompt_mismatch(trained, used, ("dap",)) is None
+    assert "--template navcot-no-example in training, dap here" in prompt_mismatch(
+        trained, dict(used, template="dap"), ("dap",)
+    )
+    assert prompt_mismatch(dict(trained, template="navcot"), dict(used, template="dap"), ("dap",)) is None
+
+
 def test_targets():
     assert (
         cot_target("open door", "C")

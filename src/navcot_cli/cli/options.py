@@ -70,6 +70,8 @@ class TemplateName(_Choice):
     navcot_released = "navcot-released"
     dap = "dap"
     zero_shot_cot = "zero-shot-cot"
+    navcot_no_example = "navcot-no-example"
+    dap_no_example = "dap-no-example"
 
 
 class Style(_Choice):

@@ -84,7 +84,19 @@ TEMPLATES: dict[str, Template] = {
     "navcot-released": Template("navcot-released", NAVCOT_RELEASED_EXAMPLES, python_list_observation=True),
     "dap": Template("dap", DAP_EXAMPLES),
     "zero-shot-cot": Template("zero-shot-cot", ("", ""), ZERO_SHOT_PREAMBLE, "Let's think step by step."),
+    # NavCoT's query without its one-shot example, for a backbone trained from scratch: the example prompts a
+    # pretrained LLM in context, which such a backbone cannot read, and it doubles the sequence. On the
+    # synthetic world (README) the example cost a 0.2 M backbone most of its imagination at a CPU budget.
+    "navcot-no-example": Template("navcot-no-example", ("", "")),
+    "dap-no-example": Template("dap-no-example", ("", "")),
 }
+# the template of build-sft's dap task (and of a dap rollout of its model) for a CoT --template
+_DAP_TEMPLATE = {"navcot-no-example": "dap-no-example"}
+
+
+def dap_template(template: str) -> str:
+    """The DAP template that goes with a CoT `template`: its example (or none), direct action output."""
+    return _DAP_TEMPLATE.get(template, "dap")
 
 
 def observation_text(options: Sequence[Option], python_list: bool = False) -> str:
@@ -150,13 +162,14 @@ def prompt_settings(cfg) -> dict:
 def prompt_mismatch(trained: dict, used: dict, tasks=()) -> str | None:
     """The first prompt setting in which `used` differs from what a model was `trained` on, as a hint; else None.
 
-    The template is compared only where it applies: a dap rollout reads the `dap` template, which
-    build-sft uses for its dap task whatever --template says.
+    The template is compared only where it applies: a dap rollout reads the dap template, which
+    build-sft uses for its dap task (`dap_template` of --template: `dap` unless --template navcot-no-example).
     """
     for key in PROMPT_SETTINGS:
         if key not in trained:
             continue
-        if key == "template" and used.get("template") == "dap" and "dap" in (tasks or ("dap",)):
+        dap_used = used.get("template") == dap_template(trained.get("template", "navcot"))
+        if key == "template" and dap_used and "dap" in (tasks or ("dap",)):
             continue
         if trained[key] != used.get(key):
             flag = "--" + key.replace("_", "-")

@@ -44,7 +44,7 @@ from ..records import SFT_TASKS, ImaginationLabel, SFTSample, display, is_stdio,
 from ..text.captions import CaptionStore
 from ..text.observations import DEFAULT_IMAGE_SIZE, check_observations
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
-from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, filtered_text
+from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, dap_template, filtered_text
 from .sft_views import checked_views, with_views
 
 LABEL_TASKS = {"cot", "fi", "vif", "ap", "mev"}
@@ -58,7 +58,7 @@ class BuildSFTConfig:
     tasks: tuple[str, ...] = ("cot",)
     captions: str = "langnav"  # CaptionStore source
     labels: Path | None = None  # imagination labels JSONL (needed by cot/fi/vif/ap)
-    template: str = "navcot"  # prompt template for cot/fi/vif/ap; dap always uses "dap"
+    template: str = "navcot"  # prompt template for cot/fi/vif/ap; dap uses prompts.dap_template of it
     style: str = "navcot"  # direction wording: navcot | mapgpt | navcot-released
     history: str = "last"  # last (released code) | full
     released_start_bug: bool = False  # measure step-0 directions from heading 0
@@ -150,7 +150,9 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
             yield from verifier_samples(ep, st, task, label)
             continue
         if task == "dap":
-            prompt = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template="dap")
+            prompt = build_step_prompt(
+                ep.instruction, st.options, st.history, step=st.step, template=dap_template(template)
+            )
             completion = dap_target(letter)
         else:
             if base is None:

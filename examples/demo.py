@@ -43,6 +43,10 @@ DEFAULTS = dict(
     size="small",
     scans=72,
     unseen_scans=11,
+    template="navcot",
+    warmup=0.1,
+    grad_clip=2.0,  # finetune's own
+    weight_decay=0.02,  # finetune's own
 )
 # --synthetic (or no data found): the synthetic world, a budget that keeps the whole demo under 10 minutes
 # on 2 cores (README, "The synthetic world: does the chain teach?").
@@ -52,8 +56,9 @@ SYNTHETIC = dict(
     train_paths=1000, val_paths=50, steps=400, dap_steps=200, batch=8, lr=3e-3, size="small", scans=72, unseen_scans=11
 )
 QUICK = dict(
-    train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny", scans=6, unseen_scans=2
-)
+    train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny", scans=6, unseen_scans=2,
+    template="navcot", warmup=0.1, grad_clip=2.0, weight_decay=0.02,
+)  # fmt: skip
 
 
 def find_data() -> Path | None:
@@ -202,9 +207,9 @@ def print_comparison(rows: list[dict], title: str) -> None:
             )
 
 
-def build_data(navcot: Pipeline, run: Path, data: Path, dap: bool) -> None:
+def build_data(navcot: Pipeline, run: Path, data: Path, dap: bool, template: str = "navcot") -> None:
     """Landmarks, imagination labels, and the SFT files of both tasks, for the train and val_unseen slices."""
-    d, q = ["--data-dir", data], ["--quiet"]
+    d, q = ["--data-dir", data], ["--quiet", "--template", template]
     for split in ("train", "val_unseen"):
         navcot("extract-landmarks", "--split", split, *d, "--out", run / f"landmarks_{split}.jsonl", *q)
         navcot(
@@ -244,9 +249,18 @@ def init_model(navcot: Pipeline, run: Path, size: str, dap: bool, seed: int = 0)
 
 
 def finetune(
-    navcot: Pipeline, run: Path, task: str, steps: int, batch: int, lr: float, out: Path, seed: int = 0
+    navcot: Pipeline,
+    run: Path,
+    task: str,
+    steps: int,
+    batch: int,
+    lr: float,
+    out: Path,
+    seed: int = 0,
+    schedule: tuple = ("--warmup-frac", 0.1),
 ) -> None:
-    """One full finetune of the backbone on one task's SFT file (cot: sft_*.jsonl, dap: sft_dap_*.jsonl)."""
+    """One full finetune of the backbone on one task's SFT file (cot: sft_*.jsonl, dap: sft_dap_*.jsonl);
+    `schedule`: more finetune flags (warm-up, clipping, weight decay)."""
     prefix = "sft" if task == "cot" else "sft_dap"
     navcot(
         "finetune",
@@ -266,8 +280,7 @@ def finetune(
         batch,
         "--lr",
         lr,
-        "--warmup-frac",
-        "0.1",
+        *schedule,
         "--eval-limit",
         48,
         "--seed",
@@ -278,9 +291,21 @@ def finetune(
     )
 
 
-def rollout(navcot: Pipeline, run: Path, data: Path, task: str, adapter: Path, out: Path, reasoning: Path) -> None:
-    """The finetuned agent on the val_unseen slice, one thread (the numbers do not depend on the machine's cores)."""
-    mode = [] if task == "cot" else ["--mode", "dap"]
+def rollout(
+    navcot: Pipeline,
+    run: Path,
+    data: Path,
+    task: str,
+    adapter: Path,
+    out: Path,
+    reasoning: Path,
+    template: str = "navcot",
+) -> None:
+    """The finetuned agent on the val_unseen slice, one thread (the numbers do not depend on the machine's cores);
+    `template`: the CoT template its SFT files were built with (a DAP rollout reads the DAP one that goes with it)."""
+    from navcot_cli.text.prompts import dap_template
+
+    mode = ["--template", template] if task == "cot" else ["--mode", "dap", "--template", dap_template(template)]
     navcot(
         "rollout",
         "--split",
@@ -358,6 +383,17 @@ def main(argv: list[str] | None = None) -> Path:
     )
     ap.add_argument("--scans", type=int, help=f"synthetic world's scans (--synthetic {SYNTHETIC['scans']})")
     ap.add_argument("--unseen-scans", type=int, help=f"of them, val_unseen's (--synthetic {SYNTHETIC['unseen_scans']})")
+    ap.add_argument(
+        "--template",
+        choices=("navcot", "navcot-no-example"),
+        help=f"build-sft's CoT template (default {DEFAULTS['template']}, --synthetic {SYNTHETIC['template']})",
+    )
+    schedule_flags = (("warmup", "warm-up fraction"), ("grad-clip", "gradient clip"), ("weight-decay", "weight decay"))
+    for flag, what in schedule_flags:
+        key = flag.replace("-", "_")
+        ap.add_argument(
+            f"--{flag}", type=float, help=f"finetune {what} (default {DEFAULTS[key]}, --synthetic {SYNTHETIC[key]})"
+        )
     ap.add_argument("--seed", type=int, default=0, help="seed of the backbone's weights and of finetuning (default 0)")
     a = ap.parse_args(argv)
     synthetic = a.synthetic or find_data() is None
@@ -375,20 +411,21 @@ def main(argv: list[str] | None = None) -> Path:
 
     # 1. Data: landmarks, imagination labels, and the SFT files of both tasks.
     dap = a.dap_steps > 0
-    build_data(navcot, run, data, dap)
+    build_data(navcot, run, data, dap, a.template)
 
     # 2. One embedded backbone, finetuned twice: NavCoT's chain of thought, and direct action (DAP).
     init_model(navcot, run, a.size, dap, a.seed)
-    finetune(navcot, run, "cot", a.steps, a.batch, a.lr, run / "finetune", a.seed)
+    schedule = ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+    finetune(navcot, run, "cot", a.steps, a.batch, a.lr, run / "finetune", a.seed, schedule)
     if dap:
-        finetune(navcot, run, "dap", a.dap_steps, a.batch, a.lr, run / "finetune_dap", a.seed)
+        finetune(navcot, run, "dap", a.dap_steps, a.batch, a.lr, run / "finetune_dap", a.seed, schedule)
 
     # 3. The same val_unseen episodes for every agent: two rollouts, two baselines.
     agents = [("navcot CoT (trained agent)", run / "predictions.json", run / "reasoning.jsonl")]
-    rollout(navcot, run, data, "cot", run / "finetune", *agents[0][1:])
+    rollout(navcot, run, data, "cot", run / "finetune", *agents[0][1:], a.template)
     if dap:
         agents.append(("same backbone, DAP", run / "predictions_dap.json", run / "reasoning_dap.jsonl"))
-        rollout(navcot, run, data, "dap", run / "finetune_dap", *agents[1][1:])
+        rollout(navcot, run, data, "dap", run / "finetune_dap", *agents[1][1:], a.template)
     agents += [(name, pred, None) for name, pred in baselines(navcot, run, data)]
     rows = [score(navcot, name, pred, data, reasoning) for name, pred, reasoning in agents]
 
@@ -423,6 +460,10 @@ def main(argv: list[str] | None = None) -> Path:
             "seed",
             "scans",
             "unseen_scans",
+            "template",
+            "warmup",
+            "grad_clip",
+            "weight_decay",
         )
     }
     (run / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")

@@ -12,11 +12,13 @@ Sizes (`SIZES`; parameter counts with the default vocabulary, embeddings include
 - tiny:  vocab 512,  hidden 64,  4 heads, 2 layers, MLP 128   ->  ~0.1 M parameters (tests)
 - small: vocab 2048, hidden 128, 4 heads, 4 layers, MLP 344   ->  ~1.3 M parameters (CPU experiments:
   sized so a few minutes of training on a shared 2-core machine are tens of optimizer steps)
-- mini:  vocab 2048, hidden 64,  4 heads, 2 layers, MLP 128   ->  ~0.2 M parameters on the synthetic
-  world's corpus (tiny's body, whole words as pieces): the one that learns to read options on a CPU. Matching
-  a word among the options and saying its letter is associative recall, which a model trained from scratch
-  learns abruptly after ~100 k examples (bench/learning_curve.py); this is the size that sees that many in
-  minutes.
+- mini:  vocab 2048, hidden 64,  2 heads, 2 layers, MLP 128   ->  ~0.2 M parameters on the synthetic
+  world's corpus (whole words as pieces): the one that learns to read options on a CPU. Matching a word of
+  the instruction or the options and copying what goes with it is associative recall, which a model trained
+  from scratch learns abruptly after ~100 k examples (bench/learning_curve.py); this is the size that sees
+  that many in minutes. Two heads of 32, not four of 16: a head matches one of ~20 object words to another,
+  and at 16 dimensions it could not (README: imagination 40% right on unseen scans with four heads, 71%
+  with two, at 1,500 steps x 32).
 
 Byte fallback means any string encodes (no <unk> surprises on unseen captions).
 Special tokens: <s> (bos), </s> (eos), <pad> (pad; a real LLaMA tokenizer has none,
@@ -36,7 +38,7 @@ SPECIAL_TOKENS = ["<unk>", "<s>", "</s>", "<pad>"]
 SIZES: dict[str, dict] = {
     "tiny": dict(vocab_size=512, hidden_size=64, num_layers=2, num_heads=4, intermediate_size=128),
     "small": dict(vocab_size=2048, hidden_size=128, num_layers=4, num_heads=4, intermediate_size=344),
-    "mini": dict(vocab_size=2048, hidden_size=64, num_layers=2, num_heads=4, intermediate_size=128),
+    "mini": dict(vocab_size=2048, hidden_size=64, num_layers=2, num_heads=2, intermediate_size=128),
 }
 
 

@@ -41,6 +41,9 @@ from .options_training import (
     SaveEvery,
     Train,
     TrainDevice,
+    TrainImageSize,
+    TrainProjector,
+    TrainViews,
     TuningMethod,
     WarmupFrac,
     WeightDecay,
@@ -77,6 +80,9 @@ def finetune_cmd(
     resume: Resume = False,
     overwrite: ReplaceRun = False,
     init_from: InitFrom = None,
+    views: TrainViews = None,
+    image_size: TrainImageSize = None,
+    train_projector: TrainProjector = False,
     eval_limit: EvalLimit = 500,
     gen_tokens: GenTokens = 64,
     precision: MixedPrecision = Precision.auto,
@@ -98,8 +104,17 @@ def finetune_cmd(
     with warm-up, clip 2.0, 400 tokens, global batch 16). Several GPUs:
     `accelerate launch --num_processes 4 $(which navcot) finetune ...`.
 
+    A vision-language model (config.json with a vision_config) trains on records that show images (build-sft
+    --observations images|both, the views read from the folder the SFT file's run card names, or --views)
+    through its processor: the method on the language model, the vision tower and the projector frozen
+    (--train-projector: the projector trains too). Its run card records what it was shown, so rollout
+    --observations and --image-size are checked against it. A text-only model given image records is refused.
+
     Example: navcot finetune --model runs/small --train sft_train.jsonl --eval sft_val_unseen.jsonl
     --tasks cot --method bias --max-steps 200 --out runs/ft_cot
+
+    A VLM: navcot finetune --model Qwen/Qwen2-VL-2B-Instruct --train sft_images.jsonl --method lora
+    --max-length 1024 --out runs/ft_vlm
 
     Plan a 7B job: navcot finetune --model meta-llama/Llama-2-7b-hf --method bias --dry-run --json
     """
@@ -171,7 +186,7 @@ def check_finetune_files(o: SimpleNamespace) -> None:
     if o.resume and o.overwrite:
         raise NavcotError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
     check_model(o.model)
-    check_inputs(files=[o.train, o.eval_file], folders=[o.init_from])
+    check_inputs(files=[o.train, o.eval_file], folders=[o.init_from, o.views])
     if o.resume:
         from ..training.checkpoints import check_latest_checkpoint
 
@@ -219,6 +234,9 @@ def finetune_config(o: SimpleNamespace):
         precision=o.precision.value,
         device=o.device,
         gradient_checkpointing=o.grad_ckpt,
+        views=str(o.views) if o.views else None,
+        image_size=o.image_size,
+        train_projector=o.train_projector,
         quiet=o.quiet,
         command=" ".join(["navcot"] + sys.argv[1:]),
     )

@@ -41,6 +41,25 @@ MaxEpisodes = Annotated[
     int | None, typer.Option("--max-episodes", min=1, help="Low-resource: train on this many instr_ids.")
 ]
 InitFrom = Annotated[Path | None, typer.Option("--init-from", help="Start from a previous run's adapter/model.")]
+# finetune a vision-language model on records that show images (build-sft --observations images|both)
+TrainViews = Annotated[
+    Path | None,
+    typer.Option(
+        "--views",
+        help="A VLM on image records: the folder of views, VIEWS/{scan}/{viewpoint}/{view}.png (default: the "
+        "one the train file's run card, OUT.run.json, names).",
+    ),
+]
+TrainImageSize = Annotated[
+    int | None,
+    typer.Option(
+        "--image-size", min=8, max=4096, help="A VLM on image records: a view's longer side (default: build-sft's)."
+    ),
+]
+TrainProjector = Annotated[
+    bool,
+    typer.Option("--train-projector", help="A VLM: the projector (vision -> language) trains too; the tower never."),
+]
 
 # finetune: which parameters train
 TuningMethod = Annotated[Method, typer.Option("--method", help="Which parameters train.")]

@@ -304,7 +304,9 @@ def load_causal_lm(model_dir: Path, adapter_dir: Path | None, dtype, device: str
     """(model, tokenizer) with the weights loaded straight onto `device` in `dtype`."""
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    if adapter_dir and _is_navcot_run(adapter_dir):  # `navcot finetune` output: its own loader
+    from .trained_runs import is_navcot_run
+
+    if adapter_dir and is_navcot_run(adapter_dir):  # `navcot finetune` output: its own loader
         from .trained_runs import load_trained
 
         return load_trained(adapter_dir, base_model=str(model_dir), dtype=dtype, device=device)
@@ -374,12 +376,6 @@ class RowControl:
             tail = self.tails[row]  # an `Action: X` that ends inside the generated part
             return any(m.end() > len(tail) for m in ACTION.finditer(tail + text))
         return False
-
-
-def _is_navcot_run(path: Path) -> bool:
-    from .trained_runs import METHOD_FILE
-
-    return any((d / METHOD_FILE).exists() for d in (path, path / "adapter", path / "model"))
 
 
 def _load_adapter(model, adapter: Path, device: str):

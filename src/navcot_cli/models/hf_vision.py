@@ -184,13 +184,19 @@ def load_vision_model(model_dir: Path, adapter_dir: Path | None, dtype, device: 
     """(model, processor), the weights straight onto `device` in `dtype`; a peft adapter merged in."""
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
+    from .trained_runs import is_navcot_run
+
     try:
         processor = AutoProcessor.from_pretrained(model_dir)
         model = AutoModelForImageTextToText.from_pretrained(model_dir, dtype=dtype, device_map={"": device})
     except (OSError, ValueError, KeyError, TypeError) as e:  # unknown architecture, no processor files, ...
         first = str(e).strip().splitlines()[0][:200] if str(e).strip() else type(e).__name__
         raise NavcotError(f"{model_dir}: transformers cannot load it as a vision-language model ({first})") from None
-    if adapter_dir:
+    if adapter_dir and is_navcot_run(adapter_dir):  # `navcot finetune` output: bias, lora or a full model
+        from .vision_methods import load_vision_run
+
+        model = load_vision_run(model, adapter_dir, dtype, device)
+    elif adapter_dir:
         if not (adapter_dir / "adapter_config.json").exists():
             raise NavcotError(f"{adapter_dir}: a vision model takes a peft adapter folder (adapter_config.json)")
         from peft import PeftModel

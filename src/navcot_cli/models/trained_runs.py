@@ -18,8 +18,9 @@ from .peft_methods import METHODS, MethodConfig, apply_method, load_trainable_st
 METHOD_FILE = "navcot_method.json"
 
 
-def save_trained(model, out_dir: Path, cfg: MethodConfig, base_model: str) -> Path:
-    """Write the trained part into `out_dir` (`adapter/` or `model/`); return that folder."""
+def save_trained(model, out_dir: Path, cfg: MethodConfig, base_model: str, extra: dict | None = None) -> Path:
+    """Write the trained part into `out_dir` (`adapter/` or `model/`); return that folder. `extra`: more
+    facts for its navcot_method.json (a VLM run's `train_projector`)."""
     from safetensors.torch import save_file
 
     from ..save_errors import writing
@@ -37,7 +38,8 @@ def save_trained(model, out_dir: Path, cfg: MethodConfig, base_model: str) -> Pa
                 )
             else:
                 model.save_pretrained(target)
-    (target / METHOD_FILE).write_text(json.dumps({**asdict(cfg), "base_model": base_model}, indent=1) + "\n")
+    method = {**asdict(cfg), "base_model": base_model, **(extra or {})}
+    (target / METHOD_FILE).write_text(json.dumps(method, indent=1) + "\n")
     return target
 
 
@@ -181,6 +183,12 @@ def read_trained_run(path: str | Path, option: str = "--adapter") -> TrainedRun 
             f"{card_path}: expected a JSON object (a navcot finetune run card), got {type(card).__name__}"
         )
     return TrainedRun(tdir, method, card_path, card)
+
+
+def is_navcot_run(path: Path) -> bool:
+    """Whether a folder is a `navcot finetune` run or its adapter/ or model/ (a navcot_method.json there)."""
+    path = Path(path)
+    return any((d / METHOD_FILE).exists() for d in (path, path / "adapter", path / "model"))
 
 
 def find_trained_dir(path: Path) -> Path:

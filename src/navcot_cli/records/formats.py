@@ -186,6 +186,12 @@ class RunCard(Record):
         default=None,
         omit_none=True,
     )
+    vision: dict[str, Any] | None = spec(
+        "a vision-language model's run: what the records showed (observations), image_size, the folder of "
+        "views and the shown views' sha256, model_type, train_projector and what stayed frozen",
+        default=None,
+        omit_none=True,
+    )
 
 
 # ----------------------------------------------------------------------------- navigation

@@ -28,10 +28,12 @@ def local_model(spec: str):
         return spec
 
 
-def resume_key(cfg, precision: str | None = None, device: str | None = None) -> dict:
+def resume_key(cfg, precision: str | None = None, device: str | None = None, vision=None) -> dict:
     """What must match for a resumed run to continue the same run (not e.g. --quiet or --eval): the
     training settings (of a `FinetuneConfig`), and the base model, train data and --init-from run by
-    content hash (a changed train file or a model replaced in the same folder is another run)."""
+    content hash (a changed train file or a model replaced in the same folder is another run); a VLM's
+    (`vision_sft.VisionInputs`) also what its records show, the image size, the shown views by content
+    and whether the projector trains (a text run's key is as it was)."""
     from ..fingerprint import content_hash, model_ref
 
     keep = (
@@ -62,6 +64,9 @@ def resume_key(cfg, precision: str | None = None, device: str | None = None) -> 
         d["precision"] = precision
     if device is not None:  # what --device auto resolved to
         d["device"] = device
+    if vision is not None:
+        d["vision"] = {**vision.card(), "train_projector": cfg.train_projector}
+        d["vision"].pop("views")  # where the views are is not what they are (their content is)
     return {**d, "method": asdict(cfg.method)}
 
 

@@ -46,7 +46,7 @@ from ..navcot_folders import MARKER, all_files, folder_problem, foreign_files, w
 from ..progress import progress
 from .checkpoints import check_latest_checkpoint, local_model, resume, resume_key, save_checkpoint
 from .finetune_card import write_run
-from .sft_data import collate, completion_loss, encode_all, global_batch_indices, load_examples
+from .sft_data import TrainSet, completion_loss, global_batch_indices, load_examples, text_train_set
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,9 @@ class FinetuneConfig:
     precision: str = "auto"  # auto | no | bf16 | fp16
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     gradient_checkpointing: bool | None = None  # None: on for CUDA
+    views: str | None = None  # a VLM on image records: the folder of views (None: the SFT card's)
+    image_size: int | None = None  # a VLM on image records: a view's longer side (None: the SFT card's)
+    train_projector: bool = False  # a VLM: the projector trains too (the vision tower never)
     quiet: bool = False
     command: str = ""
 
@@ -124,6 +127,8 @@ class FinetuneConfig:
             raise NavcotError(f"--precision {self.precision!r}: expected auto, no, bf16 or fp16")
         if self.resume and self.overwrite:
             raise NavcotError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
+        if self.image_size is not None and not 8 <= self.image_size <= 4096:
+            raise NavcotError(f"--image-size must be 8..4096 pixels, got {self.image_size}")
 
 
 def check_batches(global_batch: int, micro_batch: int) -> None:
@@ -207,8 +212,9 @@ def finetune(cfg: FinetuneConfig) -> dict:
     return card
 
 
-def _read_inputs(cfg: FinetuneConfig) -> tuple[list, list | None]:
-    """(train examples, eval examples or None), each record checked; --init-from holds a trained run."""
+def _read_inputs(cfg: FinetuneConfig) -> tuple[list, list | None, object]:
+    """(train examples, eval examples or None, a VLM's `VisionInputs` or None), each record and shown view
+    checked; --init-from holds a trained run."""
     examples = load_examples(cfg.train, cfg.hf_dataset, cfg.hf_split, cfg.tasks)
     if cfg.max_episodes:
         examples = _select_episodes(examples, cfg.max_episodes, cfg.seed)
@@ -222,14 +228,17 @@ def _read_inputs(cfg: FinetuneConfig) -> tuple[list, list | None]:
     from ..io_guard import check_model_files
 
     # a cut model.safetensors, a config-only folder or one without a tokenizer: one line, not a traceback
-    check_model_files(resolve_model(cfg.model, "--model"), f"--model {cfg.model}", weights=True, tokenizer=True)
-    return examples, held_out
+    model_dir = resolve_model(cfg.model, "--model")
+    check_model_files(model_dir, f"--model {cfg.model}", weights=True, tokenizer=True)
+    from .vision_sft import vision_inputs
+
+    return examples, held_out, vision_inputs(cfg, model_dir, examples)
 
 
 # --------------------------------------------------------------------------- the recipe
 
 
-def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None]) -> dict:
+def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None, object]) -> dict:
     """`finetune`, writing the run into `out` (cfg.out itself, or the folder that replaces it): the
     recipe, a step a line (their order is the RNG's: the seed, then the method's initial weights)."""
     if cfg.quiet:
@@ -241,8 +250,9 @@ def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None]) ->
     check_method(cfg.method.method, read_model_type(model_dir), f"--model {cfg.model}")  # before any data is read
     acc, precision, cuda = _setup_device(cfg)
     train_set = _setup_data(cfg, model_dir, data)
-    model, optimizer, gc = _setup_model(cfg, acc, precision, cuda, model_dir, init_dir)
-    key = resume_key(cfg, precision, "cuda" if cuda else "cpu")
+    vision = data[2]
+    model, optimizer, gc = _setup_model(cfg, acc, precision, cuda, model_dir, init_dir, vision is not None)
+    key = resume_key(cfg, precision, "cuda" if cuda else "cpu", vision)
     start, history = resume(cfg, out, model, optimizer, key, acc.is_main_process)
     model, optimizer = acc.prepare(model, optimizer)
     model.train()
@@ -261,7 +271,8 @@ def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None]) ->
         "wall_s": round(train_s, 2),
         "tokens_per_s": round(tokens_seen / train_s, 1) if train_s > 0 else None,
     }
-    return write_run(cfg, out, acc, model_dir, train_set, acc.unwrap_model(model), gc, training, history, key)
+    trained = acc.unwrap_model(model)
+    return write_run(cfg, out, acc, model_dir, train_set, trained, gc, training, history, key, vision)
 
 
 def _setup_device(cfg: FinetuneConfig):
@@ -284,47 +295,41 @@ def _setup_device(cfg: FinetuneConfig):
     return acc, precision, cuda
 
 
-@dataclass(frozen=True)
-class TrainSet:
-    """The training data as the loop reads it, and the schedule it gives."""
+def _setup_data(cfg: FinetuneConfig, model_dir: Path, data: tuple[list, list | None, object]) -> TrainSet:
+    examples, held_out, vision = data
+    if vision is None:
+        return text_train_set(cfg, model_dir, examples, held_out)
+    from .vision_sft import vision_train_set
 
-    tokenizer: object
-    examples: list  # the records (train)
-    held_out: list | None  # the --eval records
-    encoded: list = field(repr=False)  # (token ids, labels) per record
-    truncated: int  # records whose prompt was cut to --max-length
-    per_epoch: int  # optimizer steps per epoch
-    total: int  # optimizer steps of the run
+    return vision_train_set(cfg, model_dir, examples, vision)
 
 
-def _setup_data(cfg: FinetuneConfig, model_dir: Path, data: tuple[list, list | None]) -> TrainSet:
-    from transformers import AutoTokenizer
-
-    examples, held_out = data
-    tokenizer = AutoTokenizer.from_pretrained(model_dir)
-    if tokenizer.pad_token_id is None:  # real LLaMA tokenizers have none
-        tokenizer.pad_token = tokenizer.unk_token or tokenizer.eos_token
-    enc = encode_all(tokenizer, examples, cfg.max_length)
-    encoded, n_trunc = [(ids, labels) for ids, labels, _ in enc], sum(t for *_, t in enc)
-    per_epoch = max(1, len(encoded) // cfg.global_batch)
-    total = cfg.max_steps or max(1, int(round(cfg.epochs * per_epoch)))
-    return TrainSet(tokenizer, examples, held_out, encoded, n_trunc, per_epoch, total)
-
-
-def _setup_model(cfg: FinetuneConfig, acc, precision: str, cuda: bool, model_dir: Path, init_dir: Path | None):
-    """(model with the method applied, its AdamW, whether gradient checkpointing is on)."""
+def _setup_model(
+    cfg: FinetuneConfig, acc, precision: str, cuda: bool, model_dir: Path, init_dir: Path | None, vision: bool
+):
+    """(model with the method applied, its AdamW, whether gradient checkpointing is on); a VLM is loaded as
+    rollout loads it (`hf_vision.load_vision_model`), the method on its language model."""
     import torch
-    from transformers import AutoModelForCausalLM
 
     base = model_dir
     if init_dir and cfg.method.method == "full":
         base = find_trained_dir(init_dir)  # full: the previous model *is* the base
     half = precision == "bf16" and cfg.method.method != "full"
+    dtype = torch.bfloat16 if half else torch.float32
     # straight onto this process's device in the training dtype: no fp32 copy of a 7B on the host
-    model = AutoModelForCausalLM.from_pretrained(
-        base, dtype=torch.bfloat16 if half else torch.float32, device_map={"": acc.device}
-    )
-    model = apply_method(model, cfg.method)
+    if vision:
+        from ..models.hf_vision import load_vision_model
+        from ..models.vision_methods import apply_vision_method
+
+        model = apply_vision_method(
+            load_vision_model(base, None, dtype, acc.device)[0], cfg.method, cfg.train_projector
+        )
+    else:
+        from transformers import AutoModelForCausalLM
+
+        model = apply_method(
+            AutoModelForCausalLM.from_pretrained(base, dtype=dtype, device_map={"": acc.device}), cfg.method
+        )
     for p in model.parameters():  # fp32 master copies of what AdamW updates
         if p.requires_grad and p.dtype != torch.float32:
             p.data = p.data.float()
@@ -359,20 +364,20 @@ def _optimizer_step(cfg: FinetuneConfig, acc, data: TrainSet, model, optimizer, 
     """One step on global batch `step` (this process's share, in micro-batches); (its loss, tokens seen)."""
     import torch
 
-    world, encoded = acc.num_processes, data.encoded
-    idx = global_batch_indices(len(encoded), step, cfg.global_batch, cfg.seed)
-    n_tok = sum(sum(1 for y in encoded[i][1] if y != -100) for i in idx)  # whole global batch
+    world = acc.num_processes
+    idx = global_batch_indices(len(data.label_counts), step, cfg.global_batch, cfg.seed)
+    n_tok = sum(data.label_counts[i] for i in idx)  # whole global batch
     mine = idx[acc.process_index :: world]
     micro = [mine[j : j + cfg.micro_batch] for j in range(0, len(mine), cfg.micro_batch)]
     for g in optimizer.param_groups:
         g["lr"] = lr_at(step, data.total, cfg)
     loss_sum, tokens = 0.0, 0
     for j, mb in enumerate(micro):
-        pad = data.tokenizer.pad_token_id
-        ids, att, lab = (t.to(acc.device) for t in collate([encoded[i] for i in mb], pad))
+        batch = {k: v.to(acc.device) for k, v in data.batch(mb).items()}
+        ids, att, lab = batch.pop("input_ids"), batch.pop("attention_mask"), batch.pop("labels")
         ctx = acc.no_sync(model) if j < len(micro) - 1 else contextlib.nullcontext()
         with ctx, acc.autocast():
-            tok_loss = completion_loss(model, ids, att, lab)
+            tok_loss = completion_loss(model, ids, att, lab, **batch)  # batch: a VLM's image tensors, or none
             # DDP averages gradients over processes; scale so the sum is over the global batch
             loss = tok_loss * world / n_tok
             acc.backward(loss)

@@ -15,7 +15,8 @@ from ..navcot_folders import ensure_navcot_dir
 from .sft_data import data_hash
 
 if TYPE_CHECKING:
-    from .finetune import FinetuneConfig, TrainSet
+    from .finetune import FinetuneConfig
+    from .sft_data import TrainSet
 
 
 def write_run(
@@ -29,21 +30,25 @@ def write_run(
     training: dict,
     history: list,
     key: dict,
+    vision=None,
 ) -> dict:
     """Save the trained `model` (unwrapped) and its tokenizer into `out`, evaluate it on --eval, and
-    write the run card (`training`: the card's facts about the loop); return the card."""
+    write the run card (`training`: the card's facts about the loop); return the card. A VLM run
+    (`vision`: its `VisionInputs`) saves its processor as tokenizer/ (and into a full run's model/, so
+    that folder loads as a VLM checkpoint) and records what it was shown."""
     model.eval()
     if gradient_checkpointing:  # generation wants its KV cache back
         model.gradient_checkpointing_disable()
         model.config.use_cache = True
     ensure_navcot_dir(out, grows=("checkpoints",))
-    save_trained(
-        model, out, cfg.method, base_model=cfg.model if not Path(cfg.model).exists() else str(model_dir.resolve())
-    )
+    base = cfg.model if not Path(cfg.model).exists() else str(model_dir.resolve())
+    extra = {"train_projector": cfg.train_projector} if vision is not None else None
+    trained_dir = save_trained(model, out, cfg.method, base_model=base, extra=extra)
     from ..save_errors import writing
 
-    with writing(out / "tokenizer"):
-        data.tokenizer.save_pretrained(out / "tokenizer")
+    for folder in [out / "tokenizer"] + ([trained_dir] if vision is not None and cfg.method.method == "full" else []):
+        with writing(folder):
+            data.tokenizer.save_pretrained(folder)
     _plot(history, out / "loss_curve.png", f"{cfg.method.method} on {Path(cfg.train or cfg.hf_dataset).name}")
     metrics = {
         "train_loss_last": history[-1]["loss"] if history else None,
@@ -52,6 +57,11 @@ def write_run(
     if cfg.eval:
         metrics.update(_evaluate(cfg, acc, model, data))
     card = _run_card(cfg, model_dir, data, model, training, metrics, history, key)
+    if vision is not None:  # rollout --observations is checked against card["prompt"], which says the same
+        card["vision"] = {**vision.card(), "model_type": vision.model_type, "train_projector": cfg.train_projector}
+        card["vision"]["frozen"] = "the vision tower" + ("" if cfg.train_projector else " and the projector")
+        if "prompt" in card and card["prompt"].get("observations", "captions") != "captions":
+            card["prompt"]["image_size"] = vision.image_size  # --image-size may differ from build-sft's
     from ..records import RunCard, write_record
 
     write_record(out / "run_card.json", RunCard.from_json(card, out / "run_card.json"), indent=1)
@@ -87,7 +97,7 @@ def _run_card(
         "data": {
             "train": cfg.train or cfg.hf_dataset,
             "train_sha256": data_hash(cfg.train, data.examples),
-            "examples": len(data.encoded),
+            "examples": len(data.examples),
             "episodes": len({e.instr_id for e in data.examples}),
             "truncated": data.truncated,
             "eval": cfg.eval,

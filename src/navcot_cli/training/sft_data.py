@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import hashlib
 import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import NavcotError
@@ -146,6 +148,45 @@ def global_batch_indices(n: int, step: int, global_batch: int, seed: int) -> lis
     return [int(i) for i in perm[k * global_batch : (k + 1) * global_batch]]
 
 
+@dataclass(frozen=True)
+class TrainSet:
+    """The training data as finetune's loop reads it, and the schedule it gives."""
+
+    tokenizer: object  # what is saved as the run's tokenizer/ (a VLM's: its processor)
+    examples: list  # the records (train)
+    held_out: list | None  # the --eval records
+    label_counts: list[int]  # loss tokens (the completion and eos) per record
+    batch: Callable[[list[int]], dict] = field(repr=False)  # records -> input_ids, attention_mask, labels, ...
+    truncated: int  # records whose prompt was cut to --max-length
+    per_epoch: int  # optimizer steps per epoch
+    total: int  # optimizer steps of the run
+
+
+def schedule(n: int, global_batch: int, epochs: float, max_steps: int | None) -> tuple[int, int]:
+    """(optimizer steps per epoch, steps of the run) for `n` records."""
+    per_epoch = max(1, n // global_batch)
+    return per_epoch, max_steps or max(1, int(round(epochs * per_epoch)))
+
+
+def text_train_set(cfg, model_dir: Path, examples: list, held_out: list | None) -> TrainSet:
+    """A causal LM's training data: every record tokenized once (`encode_all`), collated per micro-batch."""
+    from transformers import AutoTokenizer
+
+    tokenizer = AutoTokenizer.from_pretrained(model_dir)
+    if tokenizer.pad_token_id is None:  # real LLaMA tokenizers have none
+        tokenizer.pad_token = tokenizer.unk_token or tokenizer.eos_token
+    enc = encode_all(tokenizer, examples, cfg.max_length)
+    encoded, n_trunc = [(ids, labels) for ids, labels, _ in enc], sum(t for *_, t in enc)
+
+    def batch(rows: list[int]) -> dict:
+        ids, att, lab = collate([encoded[i] for i in rows], tokenizer.pad_token_id)
+        return {"input_ids": ids, "attention_mask": att, "labels": lab}
+
+    counts = [sum(1 for y in labels if y != IGNORE) for _, labels in encoded]
+    per_epoch, total = schedule(len(encoded), cfg.global_batch, cfg.epochs, cfg.max_steps)
+    return TrainSet(tokenizer, examples, held_out, counts, batch, n_trunc, per_epoch, total)
+
+
 def encode_all(tokenizer, examples, max_length: int, chunk: int = 2048):
     """`encode` for many examples, tokenizing in batches (the fast tokenizer runs them in parallel)."""
     out = []
@@ -162,8 +203,9 @@ def _first_line(e: BaseException, limit: int = 160) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-def completion_loss(model, ids, att, lab):
-    """Summed cross-entropy of the completion tokens of a collated batch.
+def completion_loss(model, ids, att, lab, **inputs):
+    """Summed cross-entropy of the completion tokens of a collated batch (`inputs`: the model's other
+    inputs, a VLM's image tensors from `vision_sft.collate_vision`).
 
     The logits are computed only at the positions that predict a completion token of some row: the
     prompt is most of each row, and the output layer (vocabulary x hidden) is the largest matrix a small
@@ -175,9 +217,9 @@ def completion_loss(model, ids, att, lab):
     targets = lab[:, 1:]
     keep = (targets != IGNORE).any(dim=0).nonzero().squeeze(1)  # positions t whose token t+1 is labelled
     if _accepts_logits_to_keep(model):
-        logits = model(input_ids=ids, attention_mask=att, logits_to_keep=keep).logits
+        logits = model(input_ids=ids, attention_mask=att, logits_to_keep=keep, **inputs).logits
     else:  # a family whose forward has no logits_to_keep: every position, then the same columns
-        logits = model(input_ids=ids, attention_mask=att).logits[:, keep]
+        logits = model(input_ids=ids, attention_mask=att, **inputs).logits[:, keep]
     return torch.nn.functional.cross_entropy(
         logits.float().reshape(-1, logits.size(-1)), targets[:, keep].reshape(-1), ignore_index=IGNORE, reduction="sum"
     )

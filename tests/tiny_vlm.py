@@ -181,4 +181,4 @@ VLM_FAMILIES = {
     "Idefics3": make_tiny_idefics3,
     "Gemma-3": make_tiny_gemma3,
 }
-END_TO_END = "Qwen2-VL"  # the family tests/navigation/test_visual_rollout.py takes through the whole pipeline
+END_TO_END = ("Qwen2-VL", "Idefics3")  # the families tests/navigation/test_visual_rollout.py takes through it all

@@ -108,7 +108,7 @@ def inputs(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("inputs")
     w = root / "world"
-    make_synthetic_world(w, scans=4, train_paths=4, val_paths=3)
+    make_synthetic_world(w, scans=4, train_paths=4, val_paths=3, views=True)  # views/: every other file the same
     p = SimpleNamespace(
         root=root, world=w, split=w / "R2R" / "R2R_val_unseen.json", train_split=w / "R2R" / "R2R_train.json"
     )
@@ -288,7 +288,41 @@ def inputs(tmp_path_factory):
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").unlink()
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").mkdir()
     _sweep_inputs(p, eps, lines)
+    _visual_inputs(p, texts)
     return p
+
+
+def _visual_inputs(p, texts) -> None:
+    """Records that show images, a tiny Qwen2-VL, a VLM run's card (trained on images), and folders of views
+    with a view missing or laid out otherwise."""
+    from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
+
+    sys.path.insert(0, str(Path(__file__).parents[1]))
+    from tiny_vlm import make_tiny_qwen2_vl
+
+    p.views = p.world / "views"
+    p.sft_images = p.root / "sft_images.jsonl"
+    cfg = BuildSFTConfig(split="train", tasks=("dap",), observations="images", image_size=32, quiet=True)
+    build_sft(p.world, p.sft_images, cfg)
+    p.vlm = make_tiny_qwen2_vl(p.root / "vlm", texts)
+    p.vlm_run = p.root / "vlm_run"  # its run card: trained on images at 32 pixels
+    (p.vlm_run / "adapter").mkdir(parents=True)
+    prompt = {"template": "navcot", "style": "navcot", "history": "last", "released_start_bug": False}
+    card = {"prompt": {**prompt, "observations": "images", "image_size": 32, "tasks": ["dap"]}}
+    (p.vlm_run / "run_card.json").write_text(json.dumps(card))
+    p.views_missing = p.root / "views_missing"  # the first record's first view gone, and one view of every scan
+    shutil.copytree(p.views, p.views_missing)
+    first = json.loads(p.sft_images.read_text().splitlines()[0])["images"][0]
+    (p.views_missing / first["scan"] / first["viewpoint"] / f"{first['view']}.png").unlink()
+    for scan in p.views_missing.iterdir():
+        sorted(scan.rglob("*.png"))[-1].unlink()
+    p.views_flat = p.root / "views_flat"  # VIEWS/scan/viewpoint_view.png: no viewpoint folders
+    p.views_unscanned = p.root / "views_unscanned"  # VIEWS/viewpoint/view.png: no scan folders
+    for png in p.views.rglob("*.png"):
+        scan, vp = png.parent.parent.name, png.parent.name
+        for dest in (p.views_flat / scan / f"{vp}_{png.name}", p.views_unscanned / vp / png.name):
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy(png, dest)
 
 
 def _sweep_inputs(p, eps, landmark_lines):
@@ -351,6 +385,37 @@ def _sweep_inputs(p, eps, landmark_lines):
 
 def D(w):
     return ("--data-dir", w)
+
+
+VISUAL = {  # each command shown images, before the flags a case adds (rollout's last two: --model VLM)
+    "build-sft": lambda p, o: (
+        "build-sft",
+        *D(p.world),
+        "--tasks",
+        "dap",
+        "--observations",
+        "images",
+        "--out",
+        o / "s.jsonl",
+    ),
+    "finetune": lambda p, o: ("finetune", "--train", p.sft_images, "--out", o / "r", "--model", p.vlm),
+    "rollout": lambda p, o: (
+        "rollout",
+        *D(p.world),
+        "--split",
+        "val_unseen",
+        "--mode",
+        "dap",
+        "--observations",
+        "images",
+        "--image-size",
+        "32",
+        "--out",
+        o / "p.json",
+        "--model",
+        p.vlm,
+    ),  # fmt: skip
+}
 
 
 # (id, argv(p, out) -> tuple, a needle the one line must contain)
@@ -1642,6 +1707,45 @@ CASES = [
         "report-sample-0",
         lambda p, o: ("report", p.preds, "--reasoning", p.labels, "--out", o / "r", "--sample", "0"),
         "--sample",
+    ),
+    *[  # what an option shows: images from a folder of views (--observations images), a VLM's training
+        (f"{cmd}-{name}", lambda p, o, c=cmd, f=flags: VISUAL[c](p, o) + f(p), needle)
+        for cmd in ("build-sft", "finetune", "rollout")
+        for name, flags, needle in (
+            ("view-missing", lambda p: ("--views", p.views_missing), "view image missing"),
+            ("views-flat", lambda p: ("--views", p.views_flat), "not in viewpoint folders"),
+            ("views-unscanned", lambda p: ("--views", p.views_unscanned), "not a folder of views laid out by scan"),
+        )
+    ],
+    (
+        "finetune-images-text-model",
+        lambda p, o: ("finetune", "--model", p.model, "--train", p.sft_images, "--out", o / "r"),
+        "is text-only",
+    ),
+    (
+        "finetune-vlm-adapter-method",
+        lambda p, o: VISUAL["finetune"](p, o) + ("--method", "adapter"),
+        "--method adapter is not offered for a vision-language model",
+    ),
+    (
+        "finetune-vlm-eval",
+        lambda p, o: VISUAL["finetune"](p, o) + ("--eval", p.sft_images),
+        "--eval is not offered for a vision-language model",
+    ),
+    (
+        "rollout-images-text-model",
+        lambda p, o: (*VISUAL["rollout"](p, o)[:-2], "--model", p.model),
+        "needs a vision-language model",
+    ),
+    (
+        "rollout-image-run-on-captions",
+        lambda p, o: (*VISUAL["rollout"](p, o)[:-2], "--adapter", p.vlm_run, "--observations", "captions"),
+        "--observations images in training, captions here",
+    ),
+    (
+        "rollout-image-run-other-size",
+        lambda p, o: (*VISUAL["rollout"](p, o), "--adapter", p.vlm_run, "--image-size", "64"),
+        "--image-size 32 in training, 64 here",
     ),
 ]
 

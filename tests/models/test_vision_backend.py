@@ -154,5 +154,5 @@ def test_readme_vision_table_says_what_these_tests_show(families):
     for name, folder in families.items():
         kind = json.loads((folder / "config.json").read_text())["model_type"]
         shown = image_text(AutoProcessor.from_pretrained(folder), kind)
-        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", "yes" if name == END_TO_END else "-"]
+        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", "yes" if name in END_TO_END else "-"]
     assert readme_vision_table() == want

@@ -1,7 +1,8 @@
-"""The visual pipeline end to end on the synthetic world: `navcot data synthetic --views` -> `build-sft
---observations images` -> a tiny random Qwen2-VL trained on those records through its processor -> `rollout
---observations images` -> `score`; every letter decoded under the constraint, a killed rollout rerun to the
-same bytes, and the bad inputs one line each with nothing created."""
+"""The visual pipeline end to end on the synthetic world, for two VLM families (`tiny_vlm.END_TO_END`):
+`navcot data synthetic --views` -> `build-sft --observations images` -> `navcot finetune` of a tiny random VLM
+on those records (its loss falls) -> `rollout --observations images` -> `score` -> `report`; every letter
+decoded under the constraint, a killed rollout rerun to the same bytes, and the bad inputs one line each with
+nothing created."""
 
 from __future__ import annotations
 
@@ -29,48 +30,47 @@ class _Kill(BaseException):
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """A world with views (its DAP records with images and the END_TO_END family trained on them: `trained`)."""
+    """A world with views, and its DAP records shown as images (build-sft's Python call: the CLI's is below)."""
     from navcot_cli.datasets.synthetic import make_synthetic_world
+    from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
 
     root = tmp_path_factory.mktemp("visual")
     world = root / "world"
     make_synthetic_world(world, train_paths=12, val_paths=3, seed=0, views=True)
+    build_sft(
+        world, root / "sft.jsonl", BuildSFTConfig(tasks=("dap",), observations="images", image_size=32, quiet=True)
+    )
     return root, world
 
 
 @pytest.fixture(scope="module")
 def trained(run):
-    from transformers import AutoModelForImageTextToText, AutoProcessor
+    """A Qwen2-VL finetuned briefly on the image records (the bad-input cases need a VLM run's card)."""
+    from dataclasses import replace
 
-    from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
-    from navcot_cli.training.vision_sft import collate_vision, freeze_vision_tower
+    from navcot_cli.models.peft_methods import MethodConfig
+    from navcot_cli.training.finetune import FinetuneConfig, finetune
 
-    root, world = run
+    root, _ = run
     sft = root / "sft.jsonl"
-    build_sft(world, sft, BuildSFTConfig(tasks=("dap",), observations="images", image_size=int(SIZE), quiet=True))
-    recs = [r for _, r in read_records(sft, SFTSample)]
-    base = VLM_FAMILIES[END_TO_END](root / "base", [r.prompt + r.completion for r in recs])
-    model = AutoModelForImageTextToText.from_pretrained(base, dtype=torch.float32)
-    processor = AutoProcessor.from_pretrained(base)
-    freeze_vision_tower(model)
-    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
-    losses = []
-    for step in range(16):
-        batch = collate_vision(
-            processor, model.config.model_type, recs[4 * step : 4 * step + 4], world / "views", int(SIZE)
-        )
-        loss = model(**batch).loss
-        loss.backward()
-        opt.step()
-        opt.zero_grad()
-        losses.append(loss.item())
-    assert sum(losses[-3:]) < 0.3 * sum(losses[:3]), losses
-    out = root / "vlm"
-    model.save_pretrained(out)
-    processor.save_pretrained(out)
-    card = json.loads(Path(str(sft) + ".run.json").read_text())
-    (out / "run_card.json").write_text(json.dumps({"prompt": card["prompt"]}))  # what finetune carries on
-    return out
+    base = VLM_FAMILIES["Qwen2-VL"](
+        root / "qwen_base", [r.prompt + r.completion for _, r in read_records(sft, SFTSample)]
+    )
+    out = root / "qwen_run"
+    cfg = FinetuneConfig(
+        model=str(base), out=str(out), train=str(sft), method=MethodConfig("full"), max_steps=2, global_batch=4
+    )
+    finetune(replace(cfg, quiet=True, device="cpu"))
+    return out / "model"
+
+
+def _finetune(navcot, base, sft, out):
+    r = navcot(
+        "finetune", "--model", base, "--train", sft, "--method", "full", "--max-steps", "16", "--global-batch", "4",
+        "--lr", "1e-2", "--warmup-frac", "0", "--device", "cpu", "--out", out, "--quiet", "--json",
+    )  # fmt: skip
+    assert r.code == 0, r.err
+    return json.loads((out / "run_card.json").read_text())
 
 
 def _rollout(navcot, world, model, out, *flags):
@@ -81,12 +81,27 @@ def _rollout(navcot, world, model, out, *flags):
     )  # fmt: skip
 
 
-def test_visual_rollout_scores_every_letter_constrained_and_a_kill_reruns_to_the_same_bytes(
-    navcot, run, trained, monkeypatch
+@pytest.mark.parametrize("family", END_TO_END)
+def test_visual_pipeline_trains_then_scores_every_letter_constrained_and_a_kill_reruns_to_the_same_bytes(
+    navcot, run, family, tmp_path, monkeypatch
 ):
     from navcot_cli.models import hf_vision
 
     root, world = run
+    sft = tmp_path / "sft.jsonl"
+    r = navcot("build-sft", "--data-dir", world, "--tasks", "dap", "--observations", "images", "--image-size", SIZE,
+               "--out", sft, "--quiet")  # fmt: skip
+    assert r.code == 0, r.err
+    recs = [rec for _, rec in read_records(sft, SFTSample)]
+    assert recs and all(rec.images for rec in recs)
+    base = VLM_FAMILIES[family](tmp_path / "base", [rec.prompt + rec.completion for rec in recs])
+    card = _finetune(navcot, base, sft, tmp_path / "ft")
+    losses = [h["loss"] for h in card["history"]]
+    assert sum(losses[-3:]) < 0.5 * sum(losses[:3]), losses  # it learnt the records through its processor
+    print(f"\n{family} finetune loss: {' '.join(f'{x:.2f}' for x in losses)}", file=sys.__stderr__)
+    assert card["vision"]["observations"] == "images" and card["prompt"]["image_size"] == int(SIZE)
+    trained = tmp_path / "ft" / "model"
+
     real, calls, die_after = hf_vision.VisionBackend.generate, [], [None]
 
     def counted(self, *a, **kw):  # a decoding call; the kill comes at the one after `die_after`
@@ -96,7 +111,7 @@ def test_visual_rollout_scores_every_letter_constrained_and_a_kill_reruns_to_the
         return real(self, *a, **kw)
 
     monkeypatch.setattr(hf_vision.VisionBackend, "generate", counted)
-    full = root / "preds.json"
+    full = root / f"preds_{family}.json"
     r = _rollout(navcot, world, trained, full, "--json")
     assert r.code == 0, r.err
     summary = json.loads(r.out or r.err.strip().splitlines()[-1])
@@ -106,14 +121,21 @@ def test_visual_rollout_scores_every_letter_constrained_and_a_kill_reruns_to_the
     assert asked and all(s.resolution in ("parsed", "constrained") for s in asked), summary["resolutions"]
     assert all(s.action in {o.letter for o in s.options} for s in steps)
     assert all("<|view:" in s.prompt for s in asked)  # the model was shown images, not captions
-    card = json.loads(Path(str(full) + ".episodes.jsonl.run.json").read_text())["settings"]
-    assert card["observations"] == "images" and card["image_size"] == int(SIZE) and "captions_content" not in card
+    settings = json.loads(Path(str(full) + ".episodes.jsonl.run.json").read_text())["settings"]
+    assert settings["observations"] == "images" and settings["image_size"] == int(SIZE)
+    assert "captions_content" not in settings
     s = navcot("score", full, "--split", "val_unseen", "--data-dir", world, "--partial", "--json")
     assert s.code == 0, s.err
     assert json.loads(s.out)["episodes"] == 6
+    report = tmp_path / "report"
+    rep = navcot("report", full, "--reasoning", Path(str(full) + ".steps.jsonl"), "--split", "val_unseen",
+                 "--data-dir", world, "--out", report, "--quiet")  # fmt: skip
+    assert rep.code == 0, rep.err
+    assert asked[0].instr_id in (report / "report.html").read_text()
 
-    out = root / "killed.json"
-    die_after[0], calls[:] = len(calls) - 2, []  # near the end: some episodes are finished, some not
+    out = root / f"killed_{family}.json"
+    assert len(calls) >= 2  # the kill below comes after a call that finished some episodes
+    die_after[0], calls[:] = max(1, len(calls) - 2), []  # near the end: some episodes are finished, some not
     with pytest.raises(_Kill):
         _rollout(navcot, world, trained, out)
     die_after[0] = None

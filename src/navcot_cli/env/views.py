@@ -36,7 +36,25 @@ def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
         raise NavcotError(f"{root}: views folder not found (expected {root}/SCAN/VIEWPOINT/VIEW.png)")
     for scan, vp, view in refs:
         if view_path(root, scan, vp, view) is None:
-            raise missing_view(root, scan, vp, view)
+            raise _wrong_layout(root, scan, vp) or missing_view(root, scan, vp, view)
+
+
+def _wrong_layout(root: Path, scan: str, vp: str) -> NavcotError | None:
+    """A folder of views laid out otherwise (no scan folders, or images straight in a scan's folder), in words."""
+    layout = f"expected {root}/SCAN/VIEWPOINT/VIEW.png"
+    if not (root / scan).is_dir():
+        found = sorted(p.name for p in root.iterdir())[:1]
+        return NavcotError(
+            f"{root}: not a folder of views laid out by scan: no folder {scan} in it "
+            f"({'it holds ' + found[0] if found else 'it is empty'}; {layout})"
+        )
+    if not (root / scan / vp).is_dir():
+        loose = sorted(p.name for p in (root / scan).iterdir() if p.suffix in SUFFIXES)[:1]
+        if loose:
+            return NavcotError(
+                f"{root / scan}: images straight in a scan's folder ({loose[0]}), not in viewpoint folders ({layout})"
+            )
+    return None
 
 
 def missing_view(root: str | Path, scan: str, vp: str, view: int) -> NavcotError:

@@ -1739,7 +1739,7 @@ CASES = [
     ),
     (
         "rollout-image-run-on-captions",
-        lambda p, o: (*VISUAL["rollout"](p, o)[:-2], "--adapter", p.vlm_run, "--observations", "captions"),
+        lambda p, o: (*VISUAL["rollout"](p, o), "--adapter", p.vlm_run, "--observations", "captions"),
         "--observations images in training, captions here",
     ),
     (

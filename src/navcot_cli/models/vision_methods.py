@@ -39,7 +39,7 @@ def check_vision_method(method: str, source: str = "--model") -> None:
     if method not in VISION_METHODS:
         raise NavcotError(
             f"{source}: --method {method} is not offered for a vision-language model (peft's adaption prompt "
-            f"knows no VLM family); use --method {', '.join(VISION_METHODS)}"
+            f"knows no VLM family); use --method bias, lora or full"
         )
 
 

@@ -143,16 +143,19 @@ def readme_vision_table() -> dict[str, list[str]]:
 
 def test_readme_vision_table_says_what_these_tests_show(families):
     """Every family of the table is built above and passes each test of this file (a failing one fails the
-    suite); its model_type and image text are the checkpoint's own; end to end: the rollout test's family."""
+    suite); its model_type and image text are the checkpoint's own; trains: the methods
+    tests/training/test_finetune_vision.py runs on every family; end to end: the rollout test's families."""
     import json
 
     from transformers import AutoProcessor
 
     from navcot_cli.models.hf_vision import image_text
+    from navcot_cli.models.vision_methods import VISION_METHODS
 
     want = {}
     for name, folder in families.items():
         kind = json.loads((folder / "config.json").read_text())["model_type"]
         shown = image_text(AutoProcessor.from_pretrained(folder), kind)
-        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", "yes" if name in END_TO_END else "-"]
+        trains = ", ".join(VISION_METHODS)  # each one a case of tests/training/test_finetune_vision.py
+        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", trains, "yes" if name in END_TO_END else "-"]
     assert readme_vision_table() == want

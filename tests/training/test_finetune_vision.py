@@ -21,12 +21,11 @@ from tiny_vlm import VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models.peft_methods import MethodConfig  # noqa: E402
-from navcot_cli.models.vision_methods import PROJECTORS, VISION_TOWERS, is_vision_part  # noqa: E402
+from navcot_cli.models.vision_methods import PROJECTORS, VISION_METHODS, VISION_TOWERS, is_vision_part  # noqa: E402
 from navcot_cli.records import SFTSample, read_records  # noqa: E402
 from navcot_cli.training.finetune import FinetuneConfig, finetune  # noqa: E402
 
 SIZE = 32
-METHODS = ("bias", "lora", "full")
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +68,7 @@ def _state(model) -> dict:
     return {n: p.detach().clone() for n, p in model.named_parameters()}
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", VISION_METHODS)
 @pytest.mark.parametrize("family", list(VLM_FAMILIES))
 def test_family_trains_with_method_on_the_language_model_and_loads_back(family, method, world, tmp_path):
     from navcot_cli.models import BackendSpec, build_backend

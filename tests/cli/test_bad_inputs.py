@@ -1728,6 +1728,11 @@ CASES = [
         "--method adapter is not offered for a vision-language model",
     ),
     (
+        "finetune-out-onto-views",
+        lambda p, o: ("finetune", "--model", p.vlm, "--train", p.sft_images, "--views", p.views, "--out", p.views),
+        "is an input of this command",
+    ),
+    (
         "finetune-vlm-eval",
         lambda p, o: VISUAL["finetune"](p, o) + ("--eval", p.sft_images),
         "--eval is not offered for a vision-language model",

@@ -194,7 +194,7 @@ def check_finetune_files(o: SimpleNamespace) -> None:
     check_outputs(
         files=[o.out / "run_card.json", o.out / "loss_curve.png"],
         folders=[o.out],
-        inputs=[o.model, o.train, o.eval_file, o.init_from, hf_dataset_path(o.hf_dataset)],
+        inputs=[o.model, o.train, o.eval_file, o.init_from, o.views, hf_dataset_path(o.hf_dataset)],
         overwrite=o.overwrite,
         resume=o.resume,
     )

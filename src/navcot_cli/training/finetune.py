@@ -24,6 +24,10 @@ the frozen base is loaded in bf16 (7B: ~13.5 GB) and only the trainable tensors 
 
 Resume: the batch of step s is a pure function of (seed, s), and a checkpoint holds the rest (the
 trainable tensors, the optimizer, the torch RNG), so `--resume` reproduces the unbroken run.
+
+A vision-language model (`hf_vision.is_vision_model`) runs the same recipe: `vision_sft.vision_inputs` reads
+what the records show before it loads, its data is collated through its processor (`vision_train_set`), and
+the method acts on its language model only (`models.vision_methods`).
 """
 
 from __future__ import annotations

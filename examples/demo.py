@@ -49,11 +49,24 @@ DEFAULTS = dict(
     weight_decay=0.02,  # finetune's own
 )
 # --synthetic (or no data found): the synthetic world, a budget that keeps the whole demo under 10 minutes
-# on 2 cores (README, "The synthetic world: does the chain teach?").
-# Its world has R2R's 61 train + 11 unseen scans: on 4 train scans of 16 rooms a backbone can learn each room's
-# doors by heart (its train loss falls, its val_unseen accuracy does not), which no unseen scan rewards.
+# on 2 cores (README, "The synthetic world: does the chain teach?"). What it takes for a backbone from scratch
+# to learn the chain there, each measured: 1,000 scans (on 4 train scans, or 61, a backbone learns the rooms'
+# doors by heart before the rule), the mini backbone (two heads of 32), NavCoT's query without its one-shot
+# example (which the backbone cannot read, and which cost it most of its imagination), clip 1, no decay.
 SYNTHETIC = dict(
-    train_paths=1000, val_paths=50, steps=400, dap_steps=200, batch=8, lr=3e-3, size="small", scans=72, unseen_scans=11
+    train_paths=3000,
+    val_paths=50,
+    steps=4000,
+    dap_steps=2000,
+    batch=16,
+    lr=3e-3,
+    size="mini",
+    scans=1000,
+    unseen_scans=11,
+    template="navcot-no-example",
+    warmup=0.05,
+    grad_clip=1.0,
+    weight_decay=0.0,
 )
 QUICK = dict(
     train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny", scans=6, unseen_scans=2,
@@ -209,7 +222,7 @@ def print_comparison(rows: list[dict], title: str) -> None:
 
 def build_data(navcot: Pipeline, run: Path, data: Path, dap: bool, template: str = "navcot") -> None:
     """Landmarks, imagination labels, and the SFT files of both tasks, for the train and val_unseen slices."""
-    d, q = ["--data-dir", data], ["--quiet", "--template", template]
+    d, q, t = ["--data-dir", data], ["--quiet"], ["--template", template]
     for split in ("train", "val_unseen"):
         navcot("extract-landmarks", "--split", split, *d, "--out", run / f"landmarks_{split}.jsonl", *q)
         navcot(
@@ -236,10 +249,11 @@ def build_data(navcot: Pipeline, run: Path, data: Path, dap: bool, template: str
             run / f"labels_{split}.jsonl",
             "--out",
             run / f"sft_{split}.jsonl",
+            *t,
             *q,
         )
         if dap:
-            navcot("build-sft", "--split", split, *d, "--tasks", "dap", "--out", run / f"sft_dap_{split}.jsonl", *q)
+            navcot("build-sft", "--split", split, *d, "--tasks", "dap", "--out", run / f"sft_dap_{split}.jsonl", *t, *q)
 
 
 def init_model(navcot: Pipeline, run: Path, size: str, dap: bool, seed: int = 0) -> None:

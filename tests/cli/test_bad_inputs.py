@@ -1747,6 +1747,16 @@ CASES = [
         lambda p, o: (*VISUAL["rollout"](p, o), "--adapter", p.vlm_run, "--observations", "captions"),
         "--observations images in training, captions here",
     ),
+    (  # a server takes images on chat only: refused before /v1/models is asked (nothing listens there)
+        "rollout-images-server-completions",
+        lambda p, o: (*VISUAL["rollout"](p, o)[:-2], "--backend", "openai", "--base-url", "http://127.0.0.1:9/v1"),
+        "--observations images|both needs --api chat",
+    ),
+    (
+        "rollout-max-request-mb-local",
+        lambda p, o: (*VISUAL["rollout"](p, o), "--max-request-mb", "5"),
+        "--max-request-mb needs --backend openai",
+    ),
     (
         "rollout-image-run-other-size",
         lambda p, o: (*VISUAL["rollout"](p, o), "--adapter", p.vlm_run, "--image-size", "64"),

@@ -12,7 +12,7 @@ from ..errors import NavcotError
 
 def server_options(o) -> dict:
     """The server options both commands share (`--base-url`, `--served-model`, `--server`, `--api`,
-    `--system-prompt`, `--concurrency`, `--server-timeout`), as BackendSpec fields."""
+    `--system-prompt`, `--concurrency`, `--server-timeout`, `--max-request-mb`), as BackendSpec fields."""
     return dict(
         base_url=o.base_url,
         served_model=o.served_model,
@@ -21,6 +21,7 @@ def server_options(o) -> dict:
         system_prompt=o.system_prompt,
         concurrency=o.concurrency,
         server_timeout=o.server_timeout,
+        max_request_mb=o.max_request_mb,
     )
 
 
@@ -37,4 +38,6 @@ def backend_spec(backend: str, **options):
         raise NavcotError("--base-url needs --backend openai")
     if options.get("served_model"):
         raise NavcotError("--served-model needs --backend openai (hf takes the model itself with --model)")
+    if options.get("max_request_mb") is not None:
+        raise NavcotError("--max-request-mb needs --backend openai")
     return None

@@ -100,6 +100,16 @@ ServerTimeout = Annotated[
         "a restart). Default: 300, but 5 for a server that has not answered yet (a closed port fails fast).",
     ),
 ]
+MaxRequestMb = Annotated[
+    float | None,
+    typer.Option(
+        "--max-request-mb",
+        callback=check_finite_positive,
+        show_default=False,
+        help="openai backend: the largest request body to send, in MB (10^6 bytes); a step over it is refused "
+        "in one line naming it (--observations images: lower --image-size). Default: 20.",
+    ),
+]
 Concurrency = Annotated[
     int,
     typer.Option("--concurrency", min=1, help="openai backend: requests in flight at once (the server batches them)."),

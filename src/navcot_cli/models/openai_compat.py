@@ -20,7 +20,9 @@ Standard library only (urllib). What differs from one server to the next is its 
   max_model_len, meta, ...), not the address it was reached at (`localhost` = `127.0.0.1`).
 
 `api="completions"` sends the prompt as text to continue; `api="chat"` one user message (after
-an optional system prompt) that the server formats with its chat template. The key comes from
+an optional system prompt) that the server formats with its chat template; with `views` (a folder of
+views, `--observations images|both`) that message is text and image parts (`server_images`), and a body
+over `max_request_mb` is refused before it is sent. The key comes from
 `api_key` or $OPENAI_API_KEY and goes only into the Authorization header. Every byte a server sends
 back, answers and error bodies alike, has the key removed before anything reads it, so a server that
 echoes it (a 401 "incorrect API key sk-...") cannot put it on stderr, in an output or in a cache.
@@ -43,6 +45,7 @@ from ..fingerprint import backend_settings
 from .base import LETTER_TOKEN, Generation, cut_at_stop, finish_text
 from .flavours import FLAVOURS, Flavour, flavour_named, flavour_of
 from .http_guards import Deadline, error_body, error_reason, says_invalid, scrub
+from .server_images import MAX_REQUEST_MB, ViewImages, check_request_size
 from .server_sampling import answer_logprobs, next_token_top, sampled_generate
 
 
@@ -161,8 +164,8 @@ def served_identity(entry: dict, flavour: Flavour) -> dict:
 class OpenAIBackend:
     """The backend protocol over HTTP; requests go out `concurrency` at a time, answers keep prompt order."""
 
-    # arguments that change no answer (left out of resume fingerprints): the key, the pace, the patience
-    NOT_DECIDING = frozenset({"api_key", "concurrency", "timeout", "deadline", "startup"})
+    # arguments that change no answer (left out of resume fingerprints): the key, the pace, the patience, the cap
+    NOT_DECIDING = frozenset({"api_key", "concurrency", "timeout", "deadline", "startup", "max_request_mb"})
 
     def __init__(
         self,
@@ -177,8 +180,14 @@ class OpenAIBackend:
         deadline: float = 300.0,
         top_logprobs: int = 20,
         startup: float | None = None,
+        views: str | None = None,
+        image_size: int = 224,
+        max_request_mb: float = MAX_REQUEST_MB,
     ):
         asked = {k: v for k, v in locals().items() if k not in ("self", "base_url")}
+        if views is None:  # a text run's fingerprint stays what it was before images
+            asked = {k: v for k, v in asked.items() if k not in ("views", "image_size")}
+        self.images, self.max_request_mb = ViewImages(views, image_size), max_request_mb
         self.base_url = base_url.rstrip("/")
         if not self.base_url.endswith("/v1"):
             self.base_url += "/v1"
@@ -204,6 +213,8 @@ class OpenAIBackend:
         self.name = f"openai:{self.base_url}:{model}:{server}:{api}" + (
             f":system={system_prompt}" if system_prompt else ""
         )
+        if views is not None:
+            self.name += f":images@{image_size}"
 
     def _served_model(self, model: str | None, ids: list[str]) -> str:
         """The model asked for, checked against what the server serves (None: the one it serves)."""
@@ -254,13 +265,15 @@ class OpenAIBackend:
             route = "/completions"
         else:
             msgs = [{"role": "system", "content": self.system_prompt}] if self.system_prompt else []
-            msgs.append({"role": "user", "content": prompt})
+            msgs.append({"role": "user", "content": self.images.content(prompt)})  # text, or text and images
             if prefill:  # the answer so far, continued (not a new turn)
                 msgs.append({"role": "assistant", "content": prefill})
                 body.update(self.flavour.continue_fields)
             body["messages"] = msgs
             route = "/chat/completions"
         body.update(extra or {})
+        # before it is sent: a body over --max-request-mb is refused, naming the step (its views' viewpoint)
+        check_request_size(self.base_url + route, body, self.max_request_mb, prompt, self.images.image_size)
         return route, body
 
     def answer_choices(self, route: str, body: dict, n: int = 1) -> list[tuple[str, str | None, dict]]:

@@ -53,6 +53,7 @@ class BackendSpec:
     system_prompt: str | None = None  # chat only
     concurrency: int = 8
     server_timeout: float | None = None  # seconds of retries before giving up (None: DEADLINE_S; at start STARTUP_S)
+    max_request_mb: float | None = None  # a request body's cap (None: server_images.MAX_REQUEST_MB)
 
     def __post_init__(self):
         if self.kind == "hf":
@@ -70,6 +71,8 @@ class BackendSpec:
             raise NavcotError("--base-url needs --backend openai")
         if self.served_model:
             raise NavcotError("--served-model needs --backend openai (hf takes the model itself with --model)")
+        if self.max_request_mb is not None:
+            raise NavcotError("--max-request-mb needs --backend openai (a local model is sent no request)")
         if self.lookahead < 0 or self.prefix_cache_mb < 0:
             raise NavcotError(
                 f"--lookahead ({self.lookahead}) and --prefix-cache-mb ({self.prefix_cache_mb}) must be >= 0"
@@ -102,8 +105,6 @@ class BackendSpec:
         return self.kind == "hf" and is_vision_model(self.model)
 
     def _check_server(self) -> None:
-        if self.views is not None:
-            raise NavcotError("--observations images needs --backend hf (the openai backend sends no images yet)")
         if not self.base_url:
             raise NavcotError("--backend openai needs --base-url URL (an OpenAI-compatible server)")
         if self.model or self.adapter:
@@ -117,6 +118,13 @@ class BackendSpec:
             raise NavcotError(f"--api {self.api!r}: choose from {', '.join(APIS)}")
         if self.system_prompt and self.api != "chat":
             raise NavcotError("--system-prompt needs --api chat")
+        if self.views is not None and self.api != "chat":  # /v1/completions takes a prompt of text only
+            raise NavcotError(
+                "--observations images|both needs --api chat with --backend openai (a server takes images as chat "
+                "image_url parts; /v1/completions carries text only)"
+            )
+        if self.max_request_mb is not None and not self.max_request_mb > 0:
+            raise NavcotError(f"--max-request-mb must be > 0, got {self.max_request_mb}")
         if self.concurrency < 1:
             raise NavcotError(f"--concurrency must be >= 1, got {self.concurrency}")
         if self.server_timeout is not None and self.server_timeout <= 0:
@@ -151,7 +159,7 @@ def backend_arguments(spec: BackendSpec) -> dict:
         if spec.vision:
             return {**local, "views": spec.views, "image_size": spec.image_size}
         return {**local, "prefix_cache_mb": spec.prefix_cache_mb, "lookahead": spec.lookahead}
-    return dict(
+    server = dict(
         base_url=spec.base_url,
         model=spec.served_model,
         api=spec.api,
@@ -161,6 +169,11 @@ def backend_arguments(spec: BackendSpec) -> dict:
         deadline=spec.deadline,
         startup=spec.startup,
     )
+    if spec.views is not None:  # images as chat parts (server_images)
+        server.update(views=str(spec.views), image_size=spec.image_size)
+    if spec.max_request_mb is not None:
+        server["max_request_mb"] = spec.max_request_mb
+    return server
 
 
 def registry_name(spec: BackendSpec) -> str:

@@ -188,6 +188,7 @@ def print_rollout_plan(o: SimpleNamespace) -> None:
         prefix_cache_mb=o.prefix_cache_mb,
         batch_size=o.batch_size,
         memory_gb=o.memory_gb,
+        image_size=o.image_size if o.observations != "captions" else None,  # a VLM's views: their image tokens
     )
     print_plan(f"rollout --dry-run: {o.model}", plan, o.json_out)
 
@@ -308,12 +309,11 @@ def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path) -> None:
         data_dir=data_dir,
     )
     if folder:  # weights and tokenizer present and whole; the tokenizer comes from --adapter when it holds one
-        adapter = o.adapter
         check_model_files(
             folder,
             f"--model {o.model}",
             weights=True,
-            tokenizer=not (adapter and Path(adapter).is_dir() and any(Path(adapter).glob("tokenizer*"))),
+            tokenizer=not (o.adapter and Path(o.adapter).is_dir() and any(Path(o.adapter).glob("tokenizer*"))),
         )
         check_new_tokens(folder, o.max_new_tokens)
     for note in check_trained_runs(o.model if o.backend.value == "hf" else None, o.adapter):

@@ -16,7 +16,8 @@ rollout_plan keys: model, model_type, device, weights_dtype (the same key as fin
   tokens_per_row_is (that sum, spelled out), kv_bytes_per_row, prefix_cache_bytes, memory_bytes (the
   device's, or --memory-gb), batch (episodes in flight: what the rollout's `TransformersBackend.rows_per_call`
   gives, both sized by `memory.decode_rows`), kv_bytes_in_flight, decoding (our loop, or transformers'
-  generate for a window the rows outgrow).
+  generate for a window the rows outgrow). A vision-language model's plan (`vision_plan`) adds the image
+  tokens of the step's views to tokens_per_row (`image_size`: the views' --image-size; None: captions).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ GiB = 2**30
 def _meta_model(spec: str):
     """(resolved folder, config, model on the meta device)."""
     import torch
-    from transformers import AutoConfig, AutoModelForCausalLM
+    from transformers import AutoConfig, AutoModelForCausalLM, AutoModelForImageTextToText
 
     from .hub import resolve_model
 
@@ -40,8 +41,9 @@ def _meta_model(spec: str):
         raise NavcotError(f"{spec}: no config.json (a model folder, or a folder holding just its config.json)")
     try:
         config = AutoConfig.from_pretrained(path)
+        auto = AutoModelForImageTextToText if hasattr(config, "vision_config") else AutoModelForCausalLM
         with torch.device("meta"):
-            model = AutoModelForCausalLM.from_config(config)
+            model = auto.from_config(config)  # a VLM: its vision tower's weights counted too
     except (ValueError, KeyError, OSError) as e:
         raise NavcotError(
             f"{path / 'config.json'}: transformers cannot build a causal LM from it "
@@ -151,12 +153,19 @@ def rollout_plan(
     prefix_cache_mb: float = 1024,
     batch_size: int | None = None,
     memory_gb: float | None = None,
+    image_size: int | None = None,
 ) -> dict:
     from .hf_local import _window
 
     path, config, net = _meta_model(model)
     dev = pick_device(device, check=False)  # a plan may be for a GPU this machine lacks
     dtype = pick_dtype(dtype, dev)  # what the backend loads the weights in
+    if hasattr(config, "vision_config"):  # hf_vision decodes it: generate, the views' image tokens in each row
+        from .vision_plan import vision_rollout_plan
+
+        asked = dict(model=str(model), prompt_tokens_assumed=prompt_tokens, max_new_tokens=max_new_tokens)
+        asked.update(image_size=image_size, batch_size=batch_size, memory_bytes=_memory(dev, memory_gb))
+        return vision_rollout_plan(path, config, net, dev, dtype, asked)
     total = sum(p.numel() for p in net.parameters())
     weights = total * BYTES[dtype]
     kv = kv_bytes_per_token(config, dtype)

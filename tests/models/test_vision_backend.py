@@ -125,7 +125,7 @@ def test_a_text_only_model_given_images_is_refused_before_it_loads(tmp_path, wor
     llama = make_tiny_llama(tmp_path / "llama", [recs[0].prompt], vocab_size=300, hidden_size=16, num_layers=1)
     with pytest.raises(NavcotError, match="needs a vision-language model: .* is text-only"):
         BackendSpec("hf", model=str(llama), device="cpu", views=world_dir / "views")
-    with pytest.raises(NavcotError, match="needs --backend hf"):
+    with pytest.raises(NavcotError, match="needs --api chat"):  # a server takes images as chat parts only
         BackendSpec("openai", base_url="http://127.0.0.1:9/v1", views=world_dir / "views")
 
 

@@ -208,9 +208,9 @@ def completion_loss(model, ids, att, lab, **inputs):
     inputs, a VLM's image tensors from `vision_sft.collate_vision`).
 
     The logits are computed only at the positions that predict a completion token of some row: the
-    prompt is most of each row, and the output layer (vocabulary x hidden) is the largest matrix a small
-    model multiplies, so projecting the prompt's positions was most of the step's work (and, for a 7B
-    model, a (B, T, 32k) float tensor held for the backward). The loss is the same sum.
+    prompt is most of each row, and its logits were a (B, T, vocabulary) float tensor held for the
+    backward (for a 7B model with a 32k vocabulary, 128 KB per position) that no loss term reads. The
+    loss is the same sum (the same history to the last digit over 20 steps of the synthetic demo).
     """
     import torch
 

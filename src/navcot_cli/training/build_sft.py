@@ -353,6 +353,16 @@ def sft_card_path(out: str | Path) -> Path:
     return card_path(out)
 
 
+def read_sft_card(train: str | Path | None) -> dict:
+    """The run card build-sft wrote beside the SFT file `train` ({} where there is none: stdin, a
+    --hf-dataset, a file written elsewhere)."""
+    from ..checked_reads import load_json
+
+    card = sft_card_path(train) if train and str(train) != "-" else None
+    obj = load_json(card) if card is not None and card.is_file() else {}
+    return obj if isinstance(obj, dict) else {}
+
+
 def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
     """The SFT file's run card. Its `prompt` is what finetune carries into its own run card (rollout
     checks it); `settings` say where the data came from (another stage resuming onto this file sees

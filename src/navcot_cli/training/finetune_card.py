@@ -124,14 +124,9 @@ def _run_card(
 def _trained_prompt_settings(cfg: FinetuneConfig) -> dict | None:
     """The prompt settings build-sft recorded in the train file's run card (OUT.run.json), if it did.
     (A --hf-dataset carries none: rollout then cannot check the prompts.)"""
-    from ..checked_reads import load_json
-    from .build_sft import sft_card_path
+    from .build_sft import read_sft_card
 
-    card = sft_card_path(cfg.train) if cfg.train else None
-    if card is None or not card.is_file():
-        return None
-    obj = load_json(card)
-    prompt = obj.get("prompt") if isinstance(obj, dict) else None
+    prompt = read_sft_card(cfg.train).get("prompt")
     if not isinstance(prompt, dict):
         return None
     if cfg.tasks:  # only the tasks this run trained on

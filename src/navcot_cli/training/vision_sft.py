@@ -148,12 +148,9 @@ def vision_inputs(cfg, model_dir: Path, examples: list[SFTSample]) -> VisionInpu
 
 def _sft_card(train: str | None) -> tuple[dict, dict]:
     """(settings, prompt) of the build-sft run card beside the train file ({} where there is none)."""
-    from ..checked_reads import load_json
-    from .build_sft import sft_card_path
+    from .build_sft import read_sft_card
 
-    card = sft_card_path(train) if train and train != "-" else None
-    obj = load_json(card) if card is not None and card.is_file() else {}
-    obj = obj if isinstance(obj, dict) else {}
+    obj = read_sft_card(train)
     parts = obj.get("settings"), obj.get("prompt")
     return tuple(p if isinstance(p, dict) else {} for p in parts)
 
@@ -188,13 +185,15 @@ def vision_train_set(cfg, model_dir: Path, examples: list[SFTSample], vision: Vi
             processor, vision.model_type, [examples[i] for i in rows], vision.views, vision.image_size
         )
 
+    counts = []  # loss tokens per record, read off the labels the loop will see
     for i, e in enumerate(examples):  # the length with the image tokens the processor expands
-        n = batch([i])["input_ids"].shape[1]
+        one = batch([i])
+        n = one["input_ids"].shape[1]
         if n > cfg.max_length:
             raise NavcotError(
                 f"{cfg.train or cfg.hf_dataset}: record {e.id} is {n} tokens with its images, above --max-length "
                 f"{cfg.max_length} (a prompt that shows images is not cut); give a larger --max-length"
             )
-    counts = [len(tok(e.completion, add_special_tokens=False)["input_ids"]) + 1 for e in examples]
+        counts.append(int((one["labels"] != IGNORE).sum()))
     per_epoch, total = schedule(len(examples), cfg.global_batch, cfg.epochs, cfg.max_steps)
     return TrainSet(processor, examples, None, counts, batch, 0, per_epoch, total)

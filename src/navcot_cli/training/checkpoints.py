@@ -136,10 +136,15 @@ def check_latest_checkpoint(out: Path) -> None:
     except (zipfile.BadZipFile, OSError) as e:
         bad = str(e) or type(e).__name__
     if bad:
-        raise NavcotError(
-            f"{ck}: not a whole checkpoint (cut short or overwritten: {bad}); delete its folder "
-            f"{ck.parent.name} to resume from the one before, or use another --out to train anew"
-        )
+        raise _torn(ck, bad)
+
+
+def _torn(ck: Path, reason: str) -> NavcotError:
+    """The one line for a checkpoint file that is not whole, found before loading or while loading."""
+    return NavcotError(
+        f"{ck}: not a whole checkpoint (cut short or overwritten: {reason}); delete its folder "
+        f"{ck.parent.name} to resume from the one before, or use another --out to train anew"
+    )
 
 
 def _load_state(ck: Path) -> dict:
@@ -150,11 +155,7 @@ def _load_state(ck: Path) -> dict:
     try:
         state = torch.load(ck, map_location="cpu", weights_only=False)
     except Exception as e:  # noqa: BLE001 - torch raises RuntimeError, OSError, pickle and EOF errors alike
-        reason = (str(e).splitlines() or [type(e).__name__])[0][:120]
-        raise NavcotError(
-            f"{ck}: not a whole checkpoint (cut short or overwritten: {reason}); delete its folder "
-            f"{ck.parent.name} to resume from the one before, or use another --out to train anew"
-        ) from None
+        raise _torn(ck, (str(e).splitlines() or [type(e).__name__])[0][:120]) from None
     if not isinstance(state, dict) or not {"step", "trainable", "optimizer", "rng"} <= state.keys():
         raise NavcotError(f"{ck}: not a navcot checkpoint (no step, trainable, optimizer and rng state in it)")
     return state

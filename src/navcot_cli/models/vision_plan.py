@@ -21,7 +21,6 @@ budget for images yet) and the prefix cache is off (`hf_vision`'s docstring says
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from .placement import BYTES, kv_bytes_per_token
@@ -35,8 +34,12 @@ def view_pixels(image_size: int) -> tuple[int, int]:
 
 
 def _json(path: Path, name: str) -> dict:
+    """A JSON file of the model folder ({} where it has none); a corrupt one is one line (`load_json`)."""
+    from ..checked_reads import load_json
+
     f = path / name
-    return json.loads(f.read_text()) if f.is_file() else {}
+    obj = load_json(f) if f.is_file() else {}
+    return obj if isinstance(obj, dict) else {}
 
 
 def _image_settings(path: Path) -> dict:

@@ -103,11 +103,8 @@ def make_data_folder(
     src = None if synthetic else find_data()
     if src is not None:
         return slice_real(src, data, train_paths, val_paths)
-    print(
-        "demo: no R2R data folder found ($NAVCOT_DATA, ../shared/data, ./data): "
-        "using a small SYNTHETIC world that navcot generates instead",
-        flush=True,
-    )
+    why = "--synthetic" if synthetic else "no R2R data folder found ($NAVCOT_DATA, ../shared/data, ./data)"
+    print(f"demo: {why}: using a SYNTHETIC world that navcot generates", flush=True)
     navcot(
         "data", "synthetic", "--out", data, "--scans", scans[0], "--unseen-scans", scans[1],
         "--train-paths", train_paths, "--val-paths", val_paths,

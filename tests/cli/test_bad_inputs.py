@@ -387,6 +387,12 @@ def D(w):
     return ("--data-dir", w)
 
 
+def VERIFY(p, o):
+    """rollout with --select verify on the tiny model, before the verifier flags a case adds."""
+    sampled = ("--temperature", "1", "--samples", "2", "--select", "verify")
+    return ("rollout", *D(p.world), "--split", "val_unseen", "--model", p.model, *sampled, "--out", o / "p.json")
+
+
 VISUAL = {  # each command shown images, before the flags a case adds (rollout's last two: --model VLM)
     "build-sft": lambda p, o: (
         "build-sft",
@@ -1127,6 +1133,62 @@ CASES = [
             o / "p.json",
         ),
         "--style mapgpt in training",
+    ),
+    # a separate verifier (--verifier-model/--verifier-adapter): checked before either model loads
+    (
+        "rollout-verifier-without-verify",
+        lambda p, o: (
+            "rollout",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--model",
+            p.model,
+            "--verifier-model",
+            p.model,
+            "--out",
+            o / "p.json",
+        ),
+        "--verifier-model/--verifier-adapter (the backend TFV and MEV ask) needs --select verify",
+    ),
+    ("rollout-verifier-missing", lambda p, o: (*VERIFY(p, o), "--verifier-model", p.root / "none"), "--verifier-model"),
+    (
+        "rollout-verifier-adapter-missing",
+        lambda p, o: (*VERIFY(p, o), "--verifier-adapter", p.root / "none"),
+        "--verifier-adapter",
+    ),
+    ("rollout-verifier-is-file", lambda p, o: (*VERIFY(p, o), "--verifier-model", p.a_file), "a_file.txt: is a file"),
+    (
+        "rollout-verifier-learnt-no-verifying",  # tiny_run learnt dap only
+        lambda p, o: (*VERIFY(p, o), "--verifier-adapter", p.tiny_run),
+        "field 'prompt.tasks': the verifier was trained on dap, neither tfv nor mev",
+    ),
+    (
+        "rollout-verifier-other-base",
+        lambda p, o: (*VERIFY(p, o), "--verifier-model", p.tiny_other, "--verifier-adapter", p.tiny_run),
+        "but --verifier-model",
+    ),
+    (
+        "rollout-verifier-cut-weights",
+        lambda p, o: (*VERIFY(p, o), "--verifier-model", p.cut_weights),
+        "--verifier-model",
+    ),
+    ("rollout-verifier-vlm", lambda p, o: (*VERIFY(p, o), "--verifier-model", p.vlm), "a vision-language model"),
+    (
+        "rollout-verifier-adapter-on-a-server",
+        lambda p, o: (
+            "rollout",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--backend",
+            "openai",
+            "--base-url",
+            "http://127.0.0.1:9/v1",
+            *("--temperature", "1", "--samples", "2", "--select", "verify"),
+            *("--verifier-adapter", p.tiny_run, "--out", o / "p.json"),
+        ),
+        "--verifier-adapter needs --backend hf",
     ),
     (
         "rollout-unknown-scan",

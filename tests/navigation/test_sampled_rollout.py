@@ -1,6 +1,8 @@
 """Generate, then select, in a real rollout: K sampled chains per decision on a tiny model over the synthetic
 world; seeds make it repeatable (and batching does not change it), vote and verify records are consistent with
-the selection rules, a killed run resumes to the same file, and the flags are checked before anything runs."""
+the selection rules, a killed run resumes to the same file, and the flags are checked before anything runs.
+A separate verifier backend (rollout --verifier-model): the agent's own model as verifier changes nothing,
+another model changes the verifier's answers, and a work file resumes only under the verifier it was made with."""
 
 from __future__ import annotations
 
@@ -30,15 +32,30 @@ def world(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.fixture(scope="module")
-def backend(tmp_path_factory, world):
+def _tiny(folder: Path, world: Path, seed: int) -> Path:
     from navcot_cli.models.tiny import make_tiny_llama
 
     eps = load_episodes(world, "r2r", "train")
     texts = [e.instruction for e in eps] + [
         "Imagination: kitchen. Filtered observation: B matches the imagination. Action: B.",
     ] * 20
-    return TransformersBackend(make_tiny_llama(tmp_path_factory.mktemp("m") / "tiny", texts, seed=0), threads=1)
+    return make_tiny_llama(folder / "tiny", texts, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory, world) -> Path:
+    return _tiny(tmp_path_factory.mktemp("m"), world, seed=0)
+
+
+@pytest.fixture(scope="module")
+def backend(tiny):
+    return TransformersBackend(tiny, threads=1)
+
+
+@pytest.fixture(scope="module")
+def other_tiny(tmp_path_factory, world) -> Path:
+    """Another seed's tiny model: same shape and vocabulary source, other weights."""
+    return _tiny(tmp_path_factory.mktemp("m1"), world, seed=1)
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +70,9 @@ def landmarks(tmp_path_factory, world) -> Path:
     return p
 
 
-def _run(world, out: Path, backend, **kw):
+def _run(world, out: Path, backend, verifier=None, **kw):
     cfg = RolloutConfig(**{**SMALL, **kw})
-    run_rollout(world, out, cfg, backend, reasoning=out.with_suffix(".steps.jsonl"))
+    run_rollout(world, out, cfg, backend, reasoning=out.with_suffix(".steps.jsonl"), verifier=verifier)
     return out.read_text(), [json.loads(x) for x in out.with_suffix(".steps.jsonl").read_text().splitlines()]
 
 
@@ -137,3 +154,84 @@ def test_greedy_fingerprint_has_no_sampling_keys(world, backend):
     assert not {"samples", "temperature", "top_p", "select", "seed"} & set(greedy)
     sampled = RolloutConfig(**SMALL, **SAMPLED).resolved().settings(backend, eps, world)
     assert {"samples": 3, "temperature": 1.2, "top_p": 0.95, "select": "vote", "seed": 5}.items() <= sampled.items()
+
+
+VERIFY = dict(**SAMPLED, select="verify")
+
+
+class _OneByOne:
+    """A backend asked one prompt per call: what an unbatched verifier would answer."""
+
+    def __init__(self, inner):
+        self.inner, self.name, self.calls = inner, "one-by-one", 0
+
+    def answer_logprobs(self, prefixes, answers):
+        self.calls += len(prefixes)
+        return [self.inner.answer_logprobs([p], answers)[0] for p in prefixes]
+
+    def generate(self, prompts, max_new_tokens, stop=None, letters=None, **sampled):
+        self.calls += len(prompts)
+        return [self.inner.generate([p], max_new_tokens, stop, letters, **sampled)[0] for p in prompts]
+
+
+def _split_p_true(steps: list[dict]) -> tuple[list[float], list[dict]]:
+    """Every TFV P(True) of the step records, and the records without them."""
+    rest = json.loads(json.dumps(steps))
+    checks = [c for s in rest if s.get("selection") for c in s["selection"]["checks"].values()]
+    return [c.pop("tfv_p_true") for c in checks], rest
+
+
+def test_the_agents_own_model_as_verifier_changes_nothing(world, backend, tiny, tmp_path, landmarks):
+    own = _run(world, tmp_path / "own.json", backend, **VERIFY, landmarks=landmarks)
+    # a second backend built from the same folder (its own tokenizer and weights, loaded again)
+    again = _run(
+        world, tmp_path / "again.json", backend, TransformersBackend(tiny, threads=1), **VERIFY, landmarks=landmarks
+    )
+    assert again == own
+    # each decision's TFV and MEV prompts go in one call each; asked one by one, the same moves, chains and MEV
+    # answers, and P(True) up to float32 rounding (a padded row of a batched forward sums in another order)
+    single = _OneByOne(backend)
+    one_by_one = _run(world, tmp_path / "single.json", backend, single, **VERIFY, landmarks=landmarks)
+    assert one_by_one[0] == own[0]
+    (p_one, rest_one), (p_own, rest_own) = _split_p_true(one_by_one[1]), _split_p_true(own[1])
+    assert rest_one == rest_own and p_one == pytest.approx(p_own, abs=1e-5)
+    assert single.calls > 0
+
+
+def test_another_verifier_answers_otherwise_and_is_recorded(world, backend, other_tiny, tmp_path, landmarks):
+    from navcot_cli import fingerprint as fp
+
+    _, own = _run(world, tmp_path / "own.json", backend, **VERIFY, landmarks=landmarks)
+    out = tmp_path / "other.json"
+    other = TransformersBackend(other_tiny, threads=1)
+    cfg = RolloutConfig(**{**SMALL, **VERIFY, "landmarks": landmarks})
+    result = run_rollout(world, out, cfg, backend, reasoning=out.with_suffix(".steps.jsonl"), verifier=other)
+    theirs = [json.loads(x) for x in out.with_suffix(".steps.jsonl").read_text().splitlines()]
+    first = {s["instr_id"]: s for s in own if s["step"] == 0}
+    their_first = {s["instr_id"]: s for s in theirs if s["step"] == 0}
+    # the first decision of each episode: the agent drew the same chains, the verifier judged them otherwise
+    assert all(their_first[i]["samples"] == first[i]["samples"] for i in first)
+    p_true = lambda steps: [c["tfv_p_true"] for i in sorted(steps) for c in steps[i]["selection"]["checks"].values()]  # noqa: E731
+    assert p_true(their_first) != p_true(first)
+    card = json.loads(fp.card_path(Path(str(out) + ".episodes.jsonl")).read_text())
+    assert card["settings"]["verifier"]["model_path"] == fp.content_hash(other_tiny)
+    assert result.verifier["settings"] == card["settings"]["verifier"] and "verifier" in result.as_dict()
+
+
+def test_a_work_file_resumes_only_under_its_verifier(world, backend, other_tiny, tmp_path, landmarks):
+    other = TransformersBackend(other_tiny, threads=1)
+    kw = dict(**VERIFY, landmarks=landmarks)
+    whole = _run(world, tmp_path / "whole.json", backend, other, **kw)
+    out = tmp_path / "part.json"
+    _run(world, out, backend, other, **kw)
+    work = Path(str(out) + ".episodes.jsonl")
+    lines = work.read_text().splitlines(keepends=True)
+    work.write_text("".join(lines[:2]))
+    out.unlink()
+    with pytest.raises(NavcotError, match="verifier"):  # the agent's own model verifying: another verifier
+        _run(world, out, backend, **kw)
+    with pytest.raises(NavcotError, match="verifier.model_path"):
+        _run(world, out, backend, TransformersBackend(_tiny(tmp_path, world, seed=2), threads=1), **kw)
+    assert _run(world, out, backend, other, **kw) == whole  # the same verifier resumes
+    with pytest.raises(NavcotError, match="needs --select verify"):
+        _run(world, tmp_path / "vote.json", backend, other, **SAMPLED)

@@ -55,6 +55,22 @@ VerifyLandmarks = Annotated[
         "(without it, TFV only).",
     ),
 ]
+VerifierModel = Annotated[
+    str | None,
+    typer.Option(
+        "--verifier-model",
+        help="--select verify: TFV and MEV ask this model instead of the agent's (hf: a folder or hub id, built as "
+        "--model is, with its own tokenizer; openai: another model the same server serves). Default: the agent's.",
+    ),
+]
+VerifierAdapter = Annotated[
+    str | None,
+    typer.Option(
+        "--verifier-adapter",
+        help="--select verify, hf backend: a finetune run trained on tfv and/or mev, put on --verifier-model "
+        "(default: on --model).",
+    ),
+]
 
 # Models and backends.
 Device = Annotated[

@@ -42,7 +42,6 @@ from .options_data import (
     Subset,
     Template,
     Views,
-    caption_file,
 )
 from .options_models import (
     Adapter,
@@ -74,6 +73,8 @@ from .options_models import (
     Temperature,
     Threads,
     TopP,
+    VerifierAdapter,
+    VerifierModel,
     VerifyLandmarks,
 )
 from .options_outputs import Json, MergedReasoning, OutPredictions, Overwrite, Quiet, Reasoning, RolloutOut
@@ -94,9 +95,10 @@ ROLLOUT_HELP = (
     "\n"
     "Generate, then select: --temperature T --samples K draws K chains per decision (seeded by\n"
     "--seed: the same seed, the same rollout), and --select vote|verify picks the action (DV-VLN's TFV and MEV\n"
-    "verifiers ask the same model; train them with build-sft --tasks cot,tfv,mev). Each step line keeps the\n"
-    "samples and the selection. A server (--backend openai) samples with its own sampler: temperature, top_p\n"
-    "and a seed per sample, K samples in one request where it takes n (README: which servers repeat a seed).\n"
+    "verifiers ask the same model, train them with build-sft --tasks cot,tfv,mev; or another, --verifier-model\n"
+    "[--verifier-adapter]). Each step line keeps the samples and the selection. A server (--backend openai)\n"
+    "samples with its own sampler: temperature, top_p and a seed per sample, K samples in one request where it\n"
+    "takes n (README: which servers repeat a seed).\n"
     "\n"
     "Servers (--backend openai): greedy with every sampling knob of the --server flavour, the\n"
     'letter after "Action:" constrained by the server itself (each flavour\'s own field: vLLM\n'
@@ -159,6 +161,8 @@ def rollout(
     top_p: TopP = 1.0,
     select: Select = None,
     landmarks: VerifyLandmarks = None,
+    verifier_model: VerifierModel = None,
+    verifier_adapter: VerifierAdapter = None,
     seed: Seed = 0,
     overwrite: Overwrite = False,
     json_out: Json = False,
@@ -205,6 +209,7 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     from ..models.server_sampling import check_verifier
     from ..models.spec import build_backend
     from ..navigation.launch import run_rollout_launched
+    from .rollout_checks import check_rollout_files, check_server_verifiers, verifier_spec
 
     cfg = rollout_config(o)
     verify = cfg.resolved().select == "verify"  # check options before loading a model
@@ -215,19 +220,22 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     data_dir = resolve_data_dir(o.data_dir)
     if cfg.observations != "captions":  # the folder of views: --views, else DATA/views
         cfg = replace(cfg, views=Path(o.views or data_dir / "views").resolve())
-    check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model])
+    verifier_folders = [o.verifier_model, o.verifier_adapter] if o.backend.value == "hf" else []  # a server's: a name
+    check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model, *verifier_folders])
     check_threads(o.threads)
     spec = rollout_backend_spec(o, cfg)  # checked, and the model folder and device resolved, once
+    vspec = verifier_spec(o, spec, verify)  # None: TFV and MEV ask the agent's backend
     if cfg.sampled and spec.vision:
         raise NavcotError("sampling (--temperature > 0) is not offered for a vision-language model yet")
     if verify and spec.kind == "openai" and spec.flavour != "auto":  # TFV's logprobs: before connecting
         check_verifier(flavour_named(spec.flavour), spec.api)
-    check_rollout_files(o, spec, cfg, data_dir)
+    check_rollout_files(o, spec, cfg, data_dir, vspec)
     backend = build_backend(spec)
-    if verify and spec.kind == "openai" and spec.flavour == "auto":  # known once /v1/models said who serves
-        check_verifier(backend.load().flavour, spec.api)
+    verifier = None if vspec is None else backend if vspec == spec else build_backend(vspec)  # one load if alike
+    if verify:
+        check_server_verifiers(spec, [backend] + ([verifier] if verifier not in (None, backend) else []))
     torch.manual_seed(o.seed)  # greedy decoding needs no seed; this pins anything a backend might sample
-    result = run_rollout_launched(data_dir, o.out, cfg, backend, reasoning=o.reasoning)
+    result = run_rollout_launched(data_dir, o.out, cfg, backend, reasoning=o.reasoning, verifier=verifier)
     if result is None:  # a non-zero rank of `accelerate launch`: rank 0 reports the merged rollout
         return
     print_rollout_result(o, result, backend)
@@ -295,32 +303,6 @@ def rollout_backend_spec(o: SimpleNamespace, cfg):
     )
 
 
-def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path) -> None:
-    """The outputs are free, the model folder is whole, and the model was trained on these prompts."""
-    from ..io_guard import check_model, check_model_files, check_new_tokens, check_outputs
-    from ..models.peft_methods import check_trained_runs
-    from ..navigation.loop import work_path
-    from ..navigation.rollout import check_prompts_match_training
-
-    folder = check_model(spec.model, "--model") if spec.kind == "hf" else None
-    check_outputs(
-        files=[o.out, work_path(o.out), o.reasoning],
-        inputs=[caption_file(o.captions), o.adapter, o.model, o.landmarks],
-        data_dir=data_dir,
-    )
-    if folder:  # weights and tokenizer present and whole; the tokenizer comes from --adapter when it holds one
-        check_model_files(
-            folder,
-            f"--model {o.model}",
-            weights=True,
-            tokenizer=not (o.adapter and Path(o.adapter).is_dir() and any(Path(o.adapter).glob("tokenizer*"))),
-        )
-        check_new_tokens(folder, o.max_new_tokens)
-    for note in check_trained_runs(o.model if o.backend.value == "hf" else None, o.adapter):
-        typer.echo(f"Warning: {note}", err=True)
-    check_prompts_match_training(cfg, model_path=o.model, adapter=o.adapter)
-
-
 def print_rollout_result(o: SimpleNamespace, result, backend) -> None:
     """One JSON object (--json), or the counts, resolutions, imaginations and scores on stderr."""
     from ..navigation.loop import parse_warning
@@ -361,6 +343,10 @@ def print_rollout_result(o: SimpleNamespace, result, backend) -> None:
     if result.selection:
         sel = result.selection
         typer.echo(f"sampled decisions: {sel['sampled']}, verification overruled the vote {sel['overruled']}", err=True)
+    if result.verifier:  # --verifier-model/--verifier-adapter: which model answered TFV and MEV
+        v = result.verifier
+        shown = " + ".join(str(x) for x in (v.get("model") or v.get("served_model"), v.get("adapter")) if x)
+        typer.echo(f"verifier: {shown or v['name']}", err=True)
     if result.scores:
         title = f"{o.dataset.value} {o.split}: {result.scores['episodes']} episodes"
         print_metrics(title, [(o.mode.value, result.scores)], err=err)

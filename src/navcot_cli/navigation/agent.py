@@ -93,9 +93,10 @@ def _candidate(graph, state, viewpoint):
 
 
 def step_batch(
-    builder: AgentSteps, backend, running: list[EpisodeInFlight], cfg: RolloutConfig, similarity=None
+    builder: AgentSteps, backend, running: list[EpisodeInFlight], cfg: RolloutConfig, similarity=None, verifier=None
 ) -> int:
-    """Advance every episode in `running` by one decision; return how many model decisions."""
+    """Advance every episode in `running` by one decision; return how many model decisions. `verifier`: the
+    backend --select verify asks (None: `backend`)."""
     asked, opts_l, prompts = [], [], []
     for r in running:
         opts = builder.options(r)
@@ -113,7 +114,7 @@ def step_batch(
 
         names = [(r.ep.instr_id, len(r.steps)) for r in asked]
         contexts = [(r.ep.instruction, history_text(r.chosen, cfg.history)) for r in asked]
-        ds = decide_sampled(backend, prompts, opts_l, names, cfg, contexts, builder.landmarks)
+        ds = decide_sampled(backend, prompts, opts_l, names, cfg, contexts, builder.landmarks, verifier)
     else:
         ds = decide(backend, prompts, opts_l, cfg.mode, cfg.max_new_tokens, similarity)
     for r, opts, p, d in zip(asked, opts_l, prompts, ds):

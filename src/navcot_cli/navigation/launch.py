@@ -11,7 +11,15 @@ from pathlib import Path
 
 from ..errors import NavcotError
 from ..records import RolloutEpisode, read_records
-from .loop import RolloutResult, finish_rollout, run_rollout, select_episodes, work_path, write_outputs
+from .loop import (
+    RolloutResult,
+    finish_rollout,
+    run_rollout,
+    select_episodes,
+    verifier_summary,
+    work_path,
+    write_outputs,
+)
 from .rollout import RolloutConfig
 
 
@@ -53,18 +61,24 @@ def _ids_in(work_file: Path) -> set[str]:
 
 
 def run_rollout_launched(
-    data_dir: Path, out: Path, cfg: RolloutConfig, backend, reasoning: Path | None = None, poll_s: float = 0.5
+    data_dir: Path,
+    out: Path,
+    cfg: RolloutConfig,
+    backend,
+    reasoning: Path | None = None,
+    poll_s: float = 0.5,
+    verifier=None,
 ) -> RolloutResult | None:
     """`run_rollout`, spread over the processes of `accelerate launch --num_processes N`.
 
     Process `rank` rolls out shard rank/N into `OUT.rank{r}of{N}.json` (its own work file, so a
     rerun resumes each shard); rank 0 then waits until every shard's work file is complete and
     writes the merged predictions and reasoning to OUT (`merge_rollouts`) and scores them. The
-    other ranks return None. One process: `run_rollout` itself.
+    other ranks return None. One process: `run_rollout` itself. `verifier`: as `run_rollout`'s.
     """
     rank, world = launched_rank()
     if world <= 1:
-        return run_rollout(data_dir, out, cfg, backend, reasoning)
+        return run_rollout(data_dir, out, cfg, backend, reasoning, verifier)
     if tuple(cfg.shard) != (0, 1):
         raise NavcotError(
             f"--shard {cfg.shard[0]}/{cfg.shard[1]} and a launch of {world} processes both split the "
@@ -76,7 +90,9 @@ def run_rollout_launched(
     parts = [shard_path(out, r, world) for r in range(world)]
     # what the rank files held before this launch (the summary counts what was rolled out now over all ranks)
     before = set().union(*(_ids_in(work_path(p)) for p in parts)) if rank == 0 else set()
-    result = run_rollout(data_dir, part, mine, backend, shard_path(reasoning, rank, world) if reasoning else None)
+    result = run_rollout(
+        data_dir, part, mine, backend, shard_path(reasoning, rank, world) if reasoning else None, verifier
+    )
     if rank != 0:
         return None
     t0 = time.perf_counter()
@@ -99,6 +115,7 @@ def run_rollout_launched(
         seconds=result.seconds,
         work_file=", ".join(str(work_path(p)) for p in parts),
         truncated_prompts=result.truncated_prompts,
+        verifier=verifier_summary(verifier),
     )
     return replace(summary, seconds=result.seconds + (time.perf_counter() - t0))  # the wait and the merge count too
 

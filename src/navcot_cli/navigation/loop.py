@@ -65,12 +65,14 @@ class RolloutResult:
     truncated_prompts: int = 0
     imaginations: dict | None = None  # text.imagination.imagination_distribution of the model's decisions
     selection: dict | None = None  # --samples: sampled decisions, and how often verification overruled the vote
+    verifier: dict | None = None  # a separate verifier backend: what it is (`verifier_summary`)
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["decisions_per_s"] = self.decisions / self.seconds if self.seconds else 0.0
-        if d["selection"] is None:  # greedy: the summary stays what it was
-            del d["selection"]
+        for key in ("selection", "verifier"):  # greedy, or verified by the agent: the summary stays what it was
+            if d[key] is None:
+                del d[key]
         return d
 
 
@@ -124,11 +126,15 @@ def run_rollout(
     cfg: RolloutConfig,
     backend,
     reasoning: Path | None = None,
+    verifier=None,
 ) -> RolloutResult:
-    """Roll out the selected episodes with `backend`; write predictions (+ reasoning); score if possible."""
+    """Roll out the selected episodes with `backend`; write predictions (+ reasoning); score if possible.
+    `verifier`: the backend --select verify asks TFV and MEV of (None: `backend` itself)."""
     from ..text.captions import CaptionStore
 
     cfg = cfg.resolved()
+    if verifier is not None and cfg.select != "verify":
+        raise NavcotError("--verifier-model/--verifier-adapter (the backend TFV and MEV ask) needs --select verify")
     data_dir, out = Path(data_dir), Path(out)
     graphs = NavGraphs.from_data_dir(data_dir)
     split = split_episodes(data_dir, cfg)
@@ -142,7 +148,7 @@ def run_rollout(
             raise NavcotError(f"{cfg.dataset} {cfg.split}: instr_id {e.instr_id}: {err}") from None
     if cfg.observations != "captions":  # every view an agent could be shown, before anything loads or is written
         check_shown_views(graphs, selected, cfg.views or data_dir / "views")
-    settings = cfg.settings(backend, split, data_dir)
+    settings = cfg.settings(backend, split, data_dir, verifier)
     fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 
     wpath = work_path(out)
@@ -166,7 +172,7 @@ def run_rollout(
                 while pending and len(active) < batch:  # finished episodes leave, new ones join
                     active.append(builder.start(*pending.popleft()))
                 try:
-                    decisions += step_batch(builder, backend, active, cfg, similarity)
+                    decisions += step_batch(builder, backend, active, cfg, similarity, verifier)
                 except ServerUnavailable as e:  # what is in the work file stays; a rerun goes on from there
                     raise ServerUnavailable(
                         f"{e}; {finished} of {len(selected)} episodes are finished and kept in "
@@ -193,7 +199,25 @@ def run_rollout(
         seconds=seconds,
         work_file=None if is_stdio(out) else str(wpath),
         truncated_prompts=getattr(backend, "truncated", 0),
+        verifier=verifier_summary(verifier),
     )
+
+
+def verifier_summary(verifier) -> dict | None:
+    """What a separate verifier backend is, for the rollout's summary: its name, the model and adapter it was
+    built from (a server's: the served model) and its settings as the run card holds them (`verifier`)."""
+    if verifier is None:
+        return None
+    from ..fingerprint import settings_of
+
+    out: dict = {"name": getattr(verifier, "name", type(verifier).__name__)}
+    spec = getattr(verifier, "spec", None)  # a models.spec.LazyBackend
+    if spec is not None and spec.kind == "hf":
+        out.update(model=str(spec.model), adapter=str(spec.adapter) if spec.adapter else None)
+    elif spec is not None:
+        out.update(served_model=verifier.settings.get("model"), base_url=spec.base_url)
+    out["settings"] = normalise(settings_of(verifier))
+    return out
 
 
 def check_shown_views(graphs, selected, views) -> None:
@@ -230,6 +254,7 @@ def finish_rollout(
     seconds: float,
     work_file: str | None,
     truncated_prompts: int,
+    verifier: dict | None = None,
 ) -> RolloutResult:
     """The end of a rollout (one process, or rank 0 of a launch): the predictions and reasoning of
     `records` (the selected episodes') written, scored when the split has ground truth, summed up."""
@@ -248,6 +273,7 @@ def finish_rollout(
         reasoning=str(reasoning) if reasoning else None,
         work_file=work_file,
         truncated_prompts=truncated_prompts,
+        verifier=verifier,
         **stats,
     )
 

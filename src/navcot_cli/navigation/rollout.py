@@ -110,11 +110,12 @@ class RolloutConfig:
             raise NavcotError("--landmarks (the entities MEV masks) needs --select verify")
         return select
 
-    def settings(self, backend, episodes: list, data_dir: Path) -> dict:
+    def settings(self, backend, episodes: list, data_dir: Path, verifier=None) -> dict:
         """What decides the trajectories, for the work file's run card: the prompt and decoding settings,
         the backend's own settings (model and adapter by content hash, dtype, device, lookahead,
-        prefix-cache size, ...), the split's episodes and the captions by content. Not which episodes
-        run (--subset, --limit, sharding), batching, progress display or --overwrite."""
+        prefix-cache size, ...), the split's episodes and the captions by content, and a separate verifier
+        backend's settings as `verifier` (absent without one). Not which episodes run (--subset, --limit,
+        sharding), batching, progress display or --overwrite."""
         from .. import fingerprint as fp
         from ..text.captions import caption_source_path
 
@@ -135,6 +136,8 @@ class RolloutConfig:
 
             s["sim_model"] = fp.model_ref(self.sim_model or default_sentence_model())
         s.update(fp.settings_of(backend))
+        if verifier is not None:  # --verifier-model/--verifier-adapter: TFV and MEV answer from this backend
+            s["verifier"] = fp.settings_of(verifier)
         return s
 
 
@@ -169,5 +172,33 @@ def check_prompts_match_training(cfg: RolloutConfig, model_path=None, adapter=No
     if hint:
         raise NavcotError(
             f"{card}: field 'prompt': the model was trained on other prompts ({hint}); "
+            "give rollout the prompt flags build-sft had"
+        )
+
+
+VERIFIER_TASKS = ("tfv", "mev")
+
+
+def check_verifier_training(cfg: RolloutConfig, model_path=None, adapter=None) -> None:
+    """Refuse a verifier (--verifier-model/--verifier-adapter) whose finetune run card says it learnt neither
+    TFV nor MEV, or learnt them on other options or history (the verifier prompts hold both; the template is
+    the agent's alone). A model with no run card (a base) is not checked."""
+    from ..text.prompts import prompt_mismatch, prompt_settings
+
+    found = trained_prompt_settings(adapter, model_path)
+    if found is None:
+        return
+    card, trained = found
+    tasks = [str(t) for t in trained.get("tasks") or ()]
+    if tasks and not set(VERIFIER_TASKS) & set(tasks):
+        raise NavcotError(
+            f"{card}: field 'prompt.tasks': the verifier was trained on {', '.join(tasks)}, neither tfv nor mev; "
+            "give --verifier-model/--verifier-adapter a run of build-sft --tasks tfv,mev (or leave them out)"
+        )
+    shown = {k: v for k, v in trained.items() if k != "template"}
+    hint = prompt_mismatch(shown, prompt_settings(cfg.resolved()), tuple(tasks))
+    if hint:
+        raise NavcotError(
+            f"{card}: field 'prompt': the verifier was trained on other prompts ({hint}); "
             "give rollout the prompt flags build-sft had"
         )

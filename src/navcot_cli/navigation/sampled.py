@@ -3,7 +3,7 @@ two verifiers (`selection`, `text.verify_prompts`).
 
 API (used by `agent.step_batch` when --samples > 1 or --temperature > 0)::
 
-    decide_sampled(backend, prompts, options, names, cfg, landmarks=None) -> list[Decision]
+    decide_sampled(backend, prompts, options, names, cfg, contexts, landmarks=None, verifier=None) -> list[Decision]
 
 `names[i]` = (instr_id, step) names prompt i; sample k of it draws from its own generator seeded with
 `row_seed(cfg.seed, instr_id, step, k)`, so a rerun, a resumed run or another batch size draws the same
@@ -14,8 +14,11 @@ constrained or scored), then --select picks one:
           the two answers "True." and "False.", tokenised as finetune tokenises a completion) and MEV (the
           instruction with one landmark masked, `--landmarks`; the model's greedy answer must name it),
           summed over the samples that chose the letter (`selection.verify`)
-The verifier prompts go to the same backend (the same model and adapter: one adapter can learn cot, tfv and
-mev together, `build-sft --tasks cot,tfv,mev`). The decision keeps every sample and the selection.
+The verifier prompts go to `verifier` (rollout --verifier-model/--verifier-adapter: another model or adapter,
+with its own tokenizer, trained with `build-sft --tasks tfv,mev`), else to the agent's own backend (one adapter
+can learn cot, tfv and mev together, `build-sft --tasks cot,tfv,mev`). A decision's TFV prompts (one per
+distinct letter) are scored in one `answer_logprobs` call and its MEV prompts generated in one `generate` call.
+The decision keeps every sample and the selection.
 """
 
 from __future__ import annotations
@@ -38,10 +41,14 @@ from .selection import Check, Choice, verify, vote
 MEV_NEW_TOKENS = 12  # a landmark is a few words
 
 
-def decide_sampled(backend, prompts, options, names, cfg, contexts=None, landmarks=None) -> list[Decision]:
+def decide_sampled(
+    backend, prompts, options, names, cfg, contexts=None, landmarks=None, verifier=None
+) -> list[Decision]:
     """One Decision per prompt, chosen among cfg.samples sampled chains (see the module docstring).
 
-    contexts[i] = (instruction, history) of prompt i, for the verifier prompts; landmarks: instr_id -> list."""
+    contexts[i] = (instruction, history) of prompt i, for the verifier prompts; landmarks: instr_id -> list;
+    verifier: the backend TFV and MEV ask (None: `backend`)."""
+    judge = backend if verifier is None else verifier
     k = cfg.samples
     wide = [p for p in prompts for _ in range(k)]
     wide_opts = [o for o in options for _ in range(k)]
@@ -55,7 +62,7 @@ def decide_sampled(backend, prompts, options, names, cfg, contexts=None, landmar
         samples = each[i * k : (i + 1) * k]
         actions = [d.action for d in samples]
         if cfg.select == "verify":
-            checks = verifier_checks(backend, options[i], actions, samples, contexts[i], names[i], landmarks)
+            checks = verifier_checks(judge, options[i], actions, samples, contexts[i], names[i], landmarks)
             choice = verify(actions, checks)
         else:
             checks, choice = {}, vote(actions)

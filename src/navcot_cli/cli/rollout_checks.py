@@ -1,0 +1,109 @@
+"""What `navcot rollout` checks before a model loads: its outputs, the agent's model folder and run, and the
+separate verifier of --select verify (--verifier-model, --verifier-adapter), made into its own BackendSpec.
+
+The verifier is built exactly as the agent is (`models.spec.BackendSpec`, the same device, dtype, threads,
+prefix cache and lookahead), from its own model folder (its own tokenizer) and adapter. With --backend openai,
+--verifier-model NAME is another model the same server serves; a server takes no adapter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import typer
+
+from ..errors import NavcotError
+from .options_data import caption_file
+
+VERIFIER_FLAGS = "--verifier-model/--verifier-adapter (the backend TFV and MEV ask)"
+
+
+def verifier_spec(o: SimpleNamespace, spec, verify: bool):
+    """The verifier's checked BackendSpec: the agent's `spec` with --verifier-model (default: --model) and
+    --verifier-adapter (default: none) in its place; None without either flag."""
+    if not (o.verifier_model or o.verifier_adapter):
+        return None
+    if not verify:
+        raise NavcotError(f"{VERIFIER_FLAGS} needs --select verify")
+    if spec.kind == "openai":
+        if o.verifier_adapter:
+            raise NavcotError(
+                "--verifier-adapter needs --backend hf (a server's verifier is another model it serves: "
+                "--verifier-model NAME)"
+            )
+        return replace(spec, served_model=o.verifier_model)
+    from ..models.hub import resolve_model
+
+    # resolved here, so a missing folder is named by its own flag
+    model = resolve_model(o.verifier_model, "--verifier-model") if o.verifier_model else spec.model
+    adapter = resolve_model(o.verifier_adapter, "--verifier-adapter") if o.verifier_adapter else None
+    vspec = replace(spec, model=model, adapter=adapter, views=None)
+    if vspec.vision:
+        raise NavcotError(
+            f"--verifier-model {o.verifier_model}: a vision-language model; the verifier prompts are text "
+            "(give a text model)"
+        )
+    return vspec
+
+
+def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path, vspec=None) -> None:
+    """The outputs are free, the model folders are whole, and the models were trained on these prompts (the
+    verifier `vspec`, when there is one, on TFV or MEV)."""
+    from ..io_guard import check_model, check_outputs
+    from ..navigation.loop import work_path
+    from ..navigation.rollout import check_prompts_match_training
+
+    folder = check_model(spec.model, "--model") if spec.kind == "hf" else None
+    verifier = [vspec.model, vspec.adapter] if vspec is not None and vspec.kind == "hf" else []
+    check_outputs(
+        files=[o.out, work_path(o.out), o.reasoning],
+        inputs=[caption_file(o.captions), o.adapter, o.model, o.landmarks, *verifier],
+        data_dir=data_dir,
+    )
+    if folder:  # weights and tokenizer present and whole; the tokenizer comes from --adapter when it holds one
+        check_model_parts(folder, f"--model {o.model}", o.adapter, o.max_new_tokens)
+    _check_runs(o.model if o.backend.value == "hf" else None, o.adapter, ("--model", "--adapter"))
+    check_prompts_match_training(cfg, model_path=o.model, adapter=o.adapter)
+    if vspec is not None and vspec.kind == "hf":
+        check_verifier_files(o, vspec, cfg)
+
+
+def check_verifier_files(o: SimpleNamespace, vspec, cfg) -> None:
+    """The verifier's model folder is whole, its run finished and on its base, and it learnt TFV or MEV."""
+    from ..io_guard import check_model
+    from ..navigation.rollout import check_verifier_training
+
+    model_flag = "--verifier-model" if o.verifier_model else "--model"
+    folder = check_model(vspec.model, model_flag) if o.verifier_model else None
+    if folder:
+        check_model_parts(folder, f"--verifier-model {o.verifier_model}", o.verifier_adapter, None)
+    _check_runs(vspec.model, vspec.adapter, (model_flag, "--verifier-adapter"))
+    check_verifier_training(cfg, model_path=o.verifier_model, adapter=o.verifier_adapter)
+
+
+def check_model_parts(folder: Path, what: str, adapter, max_new_tokens) -> None:
+    """Weights and tokenizer present and whole (the tokenizer may come from the adapter), and the new tokens fit."""
+    from ..io_guard import check_model_files, check_new_tokens
+
+    own_tokenizer = adapter and Path(adapter).is_dir() and any(Path(adapter).glob("tokenizer*"))
+    check_model_files(folder, what, weights=True, tokenizer=not own_tokenizer)
+    check_new_tokens(folder, max_new_tokens)
+
+
+def _check_runs(model, adapter, flags: tuple[str, str]) -> None:
+    from ..models.peft_methods import check_trained_runs
+
+    for note in check_trained_runs(model, adapter, flags):
+        typer.echo(f"Warning: {note}", err=True)
+
+
+def check_server_verifiers(spec, backends) -> None:
+    """--select verify on a server of --server auto: each backend's route gives the logprobs TFV reads (known
+    once /v1/models said who serves)."""
+    from ..models.server_sampling import check_verifier
+
+    if spec.kind == "openai" and spec.flavour == "auto":
+        for b in backends:
+            check_verifier(b.load().flavour, spec.api)

@@ -107,18 +107,20 @@ class SamplingStandIn:
     choices (llama.cpp: n != 1 refused with its HTTP 500; TGI: n ignored), a chain of thought and a constrained
     letter drawn from (prompt, seed, choice) when temperature > 0, and the first token's top logprobs in the
     route's shape (completions {token: logprob}, chat and llama.cpp's own server `content[0].top_logprobs`).
-    `true_share(prompt) -> P(True)` sets TFV's answer (None: neither True nor False among the top tokens)."""
+    `true_share(prompt) -> P(True)` sets TFV's answer (None: neither True nor False among the top tokens);
+    `models`: the ids /v1/models lists (every one answers alike)."""
 
     WORDS = ("kitchen", "stairs", "bedroom", "hallway", "door", "table")
 
-    def __init__(self, owner="vllm", true_share=None):
+    def __init__(self, owner="vllm", true_share=None, models=("m",)):
         self.bodies, self.lock, self.owner = [], threading.Lock(), owner
         self.true_share = true_share or (lambda prompt: (_draw(prompt) % 100) / 100)
         outer = self
+        served = [{"id": m, "object": "model", "owned_by": owner} for m in models]
 
         class H(QuietJSONHandler):
             def do_GET(self):
-                self._send(200, {"object": "list", "data": [{"id": "m", "object": "model", "owned_by": owner}]})
+                self._send(200, {"object": "list", "data": served})
 
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))

@@ -237,6 +237,25 @@ def test_the_cli_refuses_verify_without_logprobs_before_any_request(navcot, serv
     assert r.code == 0, r.err
 
 
+def test_a_servers_verifier_is_another_model_it_serves(navcot, server, world, tmp_path):
+    from navcot_cli.fingerprint import card_path
+
+    srv = server("vllm", models=("m", "judge"))
+    out = tmp_path / "p.json"
+    args = ["rollout", "--data-dir", world, "--split", "val_unseen", "--backend", "openai", "--base-url", srv.url]
+    args += ["--served-model", "m", "--temperature", "1", "--samples", "2", "--select", "verify", "--limit", "1"]
+    r = navcot(*args, "--max-moves", "2", "--verifier-model", "judge", "--out", out, "--quiet", "--json")
+    assert r.code == 0, r.err
+    tfv = srv.posts(logprobs=None)
+    assert tfv and {b["model"] for b in tfv} == {"judge"}  # TFV went to the verifier
+    assert {b["model"] for _, b in srv.bodies if "logprobs" not in b} == {"m"}  # the chains to the agent
+    assert json.loads(r.out)["verifier"]["served_model"] == "judge"
+    assert (
+        json.loads(card_path(Path(str(out) + ".episodes.jsonl")).read_text())["settings"]["verifier"]["model"]
+        == "judge"
+    )
+
+
 def test_n_refused_by_llamacpp_fails_at_once_quoting_it(server):
     """`--server vllm` against llama.cpp sends `n`: its HTTP 500 says the request is wrong, so no retries."""
     import time

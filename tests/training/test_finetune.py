@@ -371,8 +371,8 @@ def test_eval_counts_actions_and_imaginations(assets):
     d, base = assets
     tok = AutoTokenizer.from_pretrained(base)
     recs = [json.loads(x) for x in (d / "val.jsonl").read_text().splitlines()]
-    fake = _ConstantAnswer(tok, " Imagination: door. Filtered observation: B matches the imagination. Action: B.")
-    m = evaluate(fake, tok, d / "val.jsonl", None, 400, None, 120, "cpu")
+    answer = " Imagination: door. Filtered observation: B matches the imagination. Action: B."
+    m = evaluate(_ConstantAnswer(tok, answer), tok, d / "val.jsonl", None, 400, None, 120, "cpu")
     expect_b = sum(r["completion"].rstrip(".").endswith("Action: B") for r in recs) / len(recs)
     assert m["action_acc"] == pytest.approx(expect_b) and m["no_action_rate"] == 0
     assert m["predicted_letters"] == {"B": len(recs)} and sum(m["target_letters"].values()) == len(recs)
@@ -380,6 +380,28 @@ def test_eval_counts_actions_and_imaginations(assets):
     cot = [r for r in recs if r["task"] == "cot"]
     assert m["imagination_acc"] == pytest.approx(sum(" Imagination: door." in r["completion"] for r in cot) / len(cot))
     assert m["eval_loss"] == pytest.approx(math.log(len(tok)), rel=1e-5)  # uniform logits
+    by_task = {t: [r for r in recs if r["task"] == t] for t in {r["task"] for r in recs}}
+    assert m["answer_acc_by_task"] == {
+        t: pytest.approx(sum(r["completion"].strip() == answer.strip() for r in rs) / len(rs))
+        for t, rs in by_task.items()
+    }
+
+
+def test_eval_scores_verifier_answers_whole(assets):
+    # tfv and mev name no action: their accuracy is the whole answer's (True./False., the masked landmark)
+    from transformers import AutoTokenizer
+
+    from navcot_cli.records import SFTSample
+    from navcot_cli.training.sft_eval import evaluate
+
+    _, base = assets
+    tok = AutoTokenizer.from_pretrained(base)
+    rec = lambda i, task, c: SFTSample(f"x_{i}_{task}", "x", i, task, "Input: p\nOutput: ", c, ("A", "B"), "B")  # noqa: E731
+    recs = [rec(0, "tfv", "True."), rec(1, "tfv", "False."), rec(2, "mev", "door."), rec(3, "mev", "sofa.")]
+    m = evaluate(_ConstantAnswer(tok, " true"), tok, recs, None, 400, None, 8, "cpu")
+    assert m["answer_acc_by_task"] == {"mev": 0.0, "tfv": 0.5} and m["action_examples"] == 0
+    m = evaluate(_ConstantAnswer(tok, " Door."), tok, recs, None, 400, None, 8, "cpu")
+    assert m["answer_acc_by_task"] == {"mev": 0.5, "tfv": 0.0}
 
 
 # ---------------------------------------------------------------- 7B architectures (meta device, no weights)

@@ -6,6 +6,8 @@
   when it equals the record's target `action` (cot, ap and dap records; fi/vif targets name none).
 - imagination accuracy (CoT records): the parsed imagination equals the target's (case and
   surrounding punctuation ignored).
+- answer accuracy per task: the whole answer equals the target (case and punctuation ignored) — for tfv
+  the True/False verdict, for mev the recovered landmark, the tasks that name no action.
 Answers are parsed with `text.parser.parse_cot`, as in `navcot rollout`.
 """
 
@@ -94,6 +96,7 @@ def _scores(exs, answers: list[str], eval_loss: float) -> dict:
     """Each answer parsed and compared with its record's target: the accuracies, letter counts and samples."""
     right = acts = imag_ok = imag_n = no_action = 0
     by_task: dict[str, list[int]] = {}
+    answer_by_task: dict[str, list[int]] = {}
     samples: list[dict] = []
     pred_counts: dict[str, int] = {}  # a model that always answers the commonest letter shows here
     gold_counts: dict[str, int] = {}
@@ -107,7 +110,8 @@ def _scores(exs, answers: list[str], eval_loss: float) -> dict:
         if e.task == "cot" and gi is not None:
             imag_n += 1
             imag_ok += int(_norm(pi) == _norm(gi))
-        if ga is None:  # a target without an action (an fi/vif record)
+        answer_by_task.setdefault(e.task, []).append(int(_norm(text) == _norm(e.completion)))
+        if ga is None:  # a target without an action (an fi/vif/tfv/mev record)
             continue
         ok = int(pa is not None and pa == ga)
         right += ok
@@ -123,6 +127,7 @@ def _scores(exs, answers: list[str], eval_loss: float) -> dict:
         "action_examples": acts,
         "no_action_rate": no_action / max(1, acts),
         "action_acc_by_task": {t: sum(v) / len(v) for t, v in sorted(by_task.items())},
+        "answer_acc_by_task": {t: sum(v) / len(v) for t, v in sorted(answer_by_task.items())},
     }
     if imag_n:
         out["imagination_acc"] = imag_ok / imag_n

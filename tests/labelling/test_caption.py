@@ -137,11 +137,11 @@ def test_caption_views_end_to_end_resume_and_no_model_on_rerun(tmp_path, blip, m
     # interrupted after 3 batches, then resumed: same file as the uninterrupted run
     real_call, calls = cap.BlipCaptioner.__call__, []
 
-    def dying(self, images, prompt, n):
+    def dying(self, images, prompt, n, views):
         calls.append(1)
         if len(calls) > 3:
             raise KeyboardInterrupt
-        return real_call(self, images, prompt, n)
+        return real_call(self, images, prompt, n, views)
 
     part = tmp_path / "part.jsonl"
     monkeypatch.setattr(cap.BlipCaptioner, "__call__", dying)

@@ -179,7 +179,24 @@ CaptionSplits = Annotated[
         "--split", help="Comma-separated splits: only scans with episodes in them (default: all scans in IMAGES)."
     ),
 ]
-CaptionPrompt = Annotated[str, typer.Option("--prompt", help="Conditional captioning prefix ('' for none).")]
+CaptionPrompt = Annotated[
+    str,
+    typer.Option(
+        "--prompt",
+        help="BLIP: the conditional prefix each caption starts with ('' for none, e.g. 'a photo of'). A "
+        "vision-language model: the instruction asked about each view ('': 'Describe this view in one short "
+        "phrase.').",
+    ),
+]
+CaptionImageSize = Annotated[
+    int,
+    typer.Option(
+        "--image-size",
+        min=8,
+        max=4096,
+        help="A vision-language model (or --backend openai): a view's longer side in pixels (BLIP resizes itself).",
+    ),
+]
 LandmarksIn = Annotated[
     Path, typer.Option("--landmarks", help="Landmarks JSONL from extract-landmarks ('-': standard input).")
 ]

@@ -242,12 +242,21 @@ RequestCache = Annotated[
 ]
 
 # caption
-BlipModel = Annotated[
-    Path,
+CaptionModel = Annotated[
+    Path | None,
     typer.Option(
         "--model",
-        help="BLIP checkpoint (BlipForConditionalGeneration): a folder or a hub id, e.g. "
+        help="hf backend: a BLIP checkpoint (BlipForConditionalGeneration) or any vision-language model "
+        "(AutoModelForImageTextToText: Qwen2-VL, SmolVLM, LLaVA, ...), a folder or a hub id, e.g. "
         "Salesforce/blip-image-captioning-large (Hugging Face cache; HF_HUB_OFFLINE=1 honoured).",
+    ),
+]
+CaptionBackend = Annotated[
+    LMBackend,
+    typer.Option(
+        "--backend",
+        help="hf: the --model folder, run here; openai: a vision-language model behind an OpenAI-compatible "
+        "server (--base-url), each view sent as a chat image_url part.",
     ),
 ]
 

@@ -71,8 +71,14 @@ def load_view(root: str | Path, scan: str, viewpoint: str, view: int, size: int 
     path = view_path(root, scan, viewpoint, view)
     if path is None:
         raise missing_view(root, scan, viewpoint, view)
-    img = Image.open(path).convert("RGB")
-    if size is not None and max(img.size) != size:
-        scale = size / max(img.size)
-        img = img.resize((max(1, round(img.width * scale)), max(1, round(img.height * scale))), Image.BICUBIC)
-    return img
+    return fit_longer_side(Image.open(path).convert("RGB"), size)
+
+
+def fit_longer_side(img, size: int | None):
+    """`img` (PIL) with its longer side resized to `size` pixels, the aspect kept (None: as it is)."""
+    from PIL import Image
+
+    if size is None or max(img.size) == size:
+        return img
+    scale = size / max(img.size)
+    return img.resize((max(1, round(img.width * scale)), max(1, round(img.height * scale))), Image.BICUBIC)

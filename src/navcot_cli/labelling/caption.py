@@ -1,4 +1,5 @@
-"""`navcot caption`: BLIP captions of the 36 discretized views of each viewpoint.
+"""`navcot caption`: captions of the 36 discretized views of each viewpoint, by BLIP or by a vision-language
+model (local, or behind an OpenAI-compatible server: `captioners`).
 
 Images come from one of two layouts under IMAGES:
 
@@ -15,6 +16,10 @@ is all that build-sft and any rollout ever show. `splits` restricts the scans
 to those with episodes in these splits. Output: canonical captions JSONL (`records.Caption`),
 one line per view `{"scan","viewpoint","view","caption"}`, appended record by record; a rerun
 skips what is there and, when nothing is left, loads no model ('-': standard output, no resume).
+The file is the same whichever model wrote it; its run card (`caption_settings`) names the model (a folder
+by content, a server by what it says it serves), the prompt and the decoding, so a resume with other
+settings is refused. What the captioner is comes from the model folder's config.json (`captioner_kind`)
+or `server` (`--backend openai`), before any file is made; so is every selected view's image checked.
 """
 
 from __future__ import annotations
@@ -26,9 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from ..checked_reads import load_json
+from ..env.views import fit_longer_side
 from ..errors import NavcotError
 from ..progress import progress
 from ..records import Caption, RecordWriter
+from .captioners import VLM_PROMPT, BlipCaptioner, ServerCaptioner, VisionCaptioner, captioner_kind
 
 LAYOUTS = ("views", "skybox")
 _SKYBOX = re.compile(r"^(?P<vp>[0-9a-f]+)_skybox0_sami\.jpg$")
@@ -41,11 +48,13 @@ class CaptionConfig:
     only_candidate_views: bool = False
     dataset: str = "r2r"
     splits: tuple[str, ...] = ()  # non-empty: only scans with episodes in these splits
-    prompt: str = ""  # BLIP conditional prefix, e.g. "a photo of"
+    prompt: str = ""  # BLIP: the conditional prefix ("a photo of"); a VLM: the instruction ('': VLM_PROMPT)
     max_new_tokens: int = 30
     batch_size: int = 16
     device: str = "auto"
     size: tuple[int, int] = (640, 480)  # skybox renders (width, height): the simulator's camera
+    image_size: int = 224  # a VLM's view: its longer side in pixels (BLIP's processor resizes on its own)
+    server: object | None = None  # a models.spec.BackendSpec of kind openai: a VLM behind a server
     quiet: bool = False
     overwrite: bool = False  # start the output again instead of resuming
 
@@ -82,6 +91,8 @@ class ViewImages:
     def viewpoints(self, scan: str) -> list[str]:
         d = self.root / scan
         if self.layout == "views":
+            if (d / "matterport_skybox_images").is_dir():  # every "viewpoint" would be that one folder
+                raise NavcotError(f"{d}: holds matterport_skybox_images, the skybox layout: pass --layout skybox")
             return sorted(p.name for p in d.iterdir() if p.is_dir()) if d.is_dir() else []
         sky = d / "matterport_skybox_images"
         if not sky.is_dir():
@@ -104,6 +115,22 @@ class ViewImages:
 
             self._faces_key, self._faces = (scan, vp), cube_stack(faces)
         return self._faces
+
+    def check(self, keys: list[tuple[str, str, int]]) -> None:
+        """Every view of `keys` can be read (its image, or its viewpoint's six faces and pose), else one line."""
+        if self.layout == "views":
+            from ..env.views import check_views
+
+            return check_views(self.root, keys)
+        for scan, vp in dict.fromkeys((scan, vp) for scan, vp, _ in keys):
+            for i in range(6):
+                path = self.root / scan / "matterport_skybox_images" / f"{vp}_skybox{i}_sami.jpg"
+                if not path.is_file():
+                    raise NavcotError(f"{path}: skybox face missing (scan {scan}, viewpoint {vp})")
+            if scan not in self._poses:
+                self._poses[scan] = scan_poses(self.data_dir, scan)
+            if vp not in self._poses[scan]:
+                raise NavcotError(f"viewpoint {vp} is not in connectivity/{scan}_connectivity.json")
 
     def load(self, scan: str, vp: str, view: int):
         from PIL import Image
@@ -157,61 +184,56 @@ def episode_scans(data_dir: Path, dataset: str, splits: tuple[str, ...]) -> set[
     return {e.scan for split in splits for e in load_episodes(data_dir, dataset, split)}
 
 
-class BlipCaptioner:
-    def __init__(self, path: str | Path, device: str = "auto"):
-        import torch
-        from transformers import AutoTokenizer, BlipForConditionalGeneration, BlipImageProcessorPil
+def caption_kind(model_path: Path | None, cfg: CaptionConfig) -> str:
+    """blip, vlm (a local vision-language model) or openai (one behind a server)."""
+    if cfg.server is not None:
+        return "openai"
+    from ..models.hub import resolve_model
 
-        from ..models.hub import resolve_model
-        from ..models.placement import pick_device
-
-        path = resolve_model(path, "--model")
-        if not (path / "config.json").exists():
-            raise NavcotError(f"{path}: not a transformers BLIP folder (no config.json)")
-        self.torch, self.device = torch, pick_device(device)
-        self.model = BlipForConditionalGeneration.from_pretrained(path, device_map={"": self.device}).eval()
-        self.images = BlipImageProcessorPil.from_pretrained(path)
-        self.tok = AutoTokenizer.from_pretrained(path)
-
-    def __call__(self, images: list, prompt: str, max_new_tokens: int) -> list[str]:
-        px = self.images(images=images, return_tensors="pt")["pixel_values"].to(self.device)
-        kw = {}
-        if prompt:
-            enc = self.tok([prompt] * len(images), return_tensors="pt")
-            kw["input_ids"] = enc["input_ids"].to(self.device)
-        with self.torch.no_grad():
-            ids = self.model.generate(
-                pixel_values=px, max_new_tokens=max_new_tokens, do_sample=False, num_beams=1, **kw
-            )
-        return [" ".join(t.split()) for t in self.tok.batch_decode(ids, skip_special_tokens=True)]
+    return captioner_kind(resolve_model(model_path, "--model"))
 
 
-def caption_settings(cfg: CaptionConfig, images_root: Path, model_path: Path) -> dict:
-    """What decides the captions: the model (by content), the images, the views chosen and the decoding.
-    (Not --batch-size or --quiet.)"""
+def caption_prompt(kind: str, cfg: CaptionConfig) -> str:
+    """What `--prompt` is for this captioner: BLIP's prefix as given, a VLM's instruction (VLM_PROMPT if '')."""
+    return cfg.prompt if kind == "blip" else cfg.prompt or VLM_PROMPT
+
+
+def caption_settings(cfg: CaptionConfig, images_root: Path, model_path: Path | None, kind="blip", server=None) -> dict:
+    """What decides the captions: the model (by content; a server: what it serves), the images, the views
+    chosen and the decoding. (Not --batch-size or --quiet.) BLIP's keys are what they were before VLMs."""
     from .. import fingerprint as fp
 
-    return {
+    settings = {
         "stage": "caption",
-        "model": fp.model_ref(model_path),
+        "model": server.settings if kind == "openai" else fp.model_ref(model_path),
         "images": str(Path(images_root).resolve()),
         "layout": cfg.layout,
         "scans": list(cfg.scans),
         "only_candidate_views": cfg.only_candidate_views,
         "dataset": cfg.dataset,
         "splits": list(cfg.splits),
-        "prompt": cfg.prompt,
+        "prompt": caption_prompt(kind, cfg),
         "max_new_tokens": cfg.max_new_tokens,
         "size": list(cfg.size),
         "device": cfg.device,
     }
+    if kind == "blip":
+        return settings
+    if kind == "openai":  # where the server runs decides nothing here
+        del settings["device"]
+    return {**settings, "captioner": kind, "image_size": cfg.image_size}
 
 
-def caption_views(
-    images_root: Path, model_path: Path, out_path: Path, cfg: CaptionConfig, data_dir: Path | None = None
-) -> dict:
-    """Caption every selected view into `out_path` (resumable). Returns counts."""
-    images = ViewImages(images_root, cfg.layout, data_dir, cfg.size)
+def build_captioner(kind: str, model_path: Path | None, cfg: CaptionConfig, server=None):
+    if kind == "openai":
+        return ServerCaptioner(server, cfg.image_size)
+    if kind == "vlm":
+        return VisionCaptioner(model_path, cfg.device)
+    return BlipCaptioner(model_path, cfg.device)
+
+
+def selected_views(images: ViewImages, cfg: CaptionConfig, data_dir: Path | None) -> list[tuple[str, str, int]]:
+    """(scan, viewpoint, view) of every view to caption, in order."""
     scans = list(cfg.scans) or images.scans()
     if cfg.splits:  # only the scans some episode of these splits is in
         if data_dir is None:
@@ -225,24 +247,44 @@ def caption_views(
     else:
         items = [(s, vp, v) for s in scans for vp in images.viewpoints(s) for v in range(36)]
     if not items:  # an empty or mistyped --images folder wrote an empty file and ended 0
-        raise NavcotError(f"{images_root}: no views to caption ({_found(images, scans, cfg)})")
+        raise NavcotError(f"{images.root}: no views to caption ({_found(images, scans, cfg)})")
+    return items
+
+
+def caption_views(
+    images_root: Path, model_path: Path | None, out_path: Path, cfg: CaptionConfig, data_dir: Path | None = None
+) -> dict:
+    """Caption every selected view into `out_path` (resumable). Returns counts."""
+    images = ViewImages(images_root, cfg.layout, data_dir, cfg.size)
+    items = selected_views(images, cfg, data_dir)
+    kind = caption_kind(model_path, cfg)
+    server = None
+    if kind == "openai":
+        from ..models.spec import build_backend
+
+        server = build_backend(cfg.server)  # its settings (what it serves) connect; nothing is written yet
     writer = RecordWriter(
         out_path,
         Caption,
         key=lambda r: (r.scan, r.viewpoint, r.view),
-        settings=caption_settings(cfg, images_root, model_path),
+        settings=caption_settings(cfg, images_root, model_path, kind, server),
         overwrite=cfg.overwrite,
     )
     todo = [k for k in items if k not in writer.done]
     stats = {"views": len(items), "resumed": len(items) - len(todo), "written": 0, "model_loaded": False}
     with writer:
         if todo:
-            captioner = BlipCaptioner(model_path, cfg.device)
+            images.check(todo)  # a missing image: one line before any model loads (the writer removes a new file)
+            captioner = build_captioner(kind, model_path, cfg, server)
             stats["model_loaded"] = True
+            prompt = caption_prompt(kind, cfg)
+            fit = None if kind == "blip" else cfg.image_size  # BLIP's processor resizes to its own size
+
             with progress(len(todo), "caption", cfg.quiet) as advance:
                 for i in range(0, len(todo), cfg.batch_size):
                     batch = todo[i : i + cfg.batch_size]
-                    caps = captioner([images.load(*k) for k in batch], cfg.prompt, cfg.max_new_tokens)
+                    shown = [fit_longer_side(images.load(*k), fit) for k in batch]
+                    caps = captioner(shown, prompt, cfg.max_new_tokens, batch)
                     for (scan, vp, view), cap in zip(batch, caps):
                         writer.write(Caption(scan, vp, view, cap))
                         stats["written"] += 1

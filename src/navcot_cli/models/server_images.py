@@ -17,6 +17,8 @@ navcot knows documents this one shape on /v1/chat/completions:
   `--clip_model_path` and a multimodal `--chat_format` (docs/server.md, "Multimodal Models");
 - OpenAI: https://platform.openai.com/docs/guides/vision (Chat Completions: "image_url" parts, a URL or
   a base64 data URL; `detail` left to the API's default).
+`navcot caption --backend openai` sends each view it captions the same way, one request per view
+(`labelling.captioners.ServerCaptioner`: `image_data_url`, `check_body_size`).
 /v1/completions carries text only, so `--observations images|both` needs `--api chat` (`spec.BackendSpec`).
 The letter after "Action:" is constrained as in a text run: the same requests, their user message in parts.
 
@@ -49,9 +51,7 @@ class ViewImages:
     def _encode(self, scan: str, viewpoint: str, view: int) -> str:
         from ..env.views import load_view
 
-        buf = io.BytesIO()
-        load_view(self.views, scan, viewpoint, view, size=self.image_size).save(buf, format="PNG")
-        return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+        return image_data_url(load_view(self.views, scan, viewpoint, view, size=self.image_size))
 
     def content(self, prompt: str) -> str | list[dict]:
         """The user message's content: the prompt itself without markers, else text and image parts."""
@@ -71,17 +71,29 @@ class ViewImages:
         return parts
 
 
+def image_data_url(img) -> str:
+    """A PIL image as the PNG data URL of an `image_url` part."""
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
 def check_request_size(url: str, body: dict, max_mb: float, prompt: str, image_size: int) -> None:
     """Refuses a request body over `max_mb` MB, naming the step its prompt is (the views' scan and viewpoint)."""
-    size = len(json.dumps(body).encode())  # as post_json sends it
-    if size <= max_mb * 1e6:
-        return
     from ..text.observations import prompt_views
 
     refs = prompt_views(prompt)
     step = f" for the step at scan {refs[0][0]} viewpoint {refs[0][1]}" if refs else ""
-    shown = f" ({len(refs)} images at --image-size {image_size})" if refs else ""
+    check_body_size(url, body, max_mb, step, len(refs), image_size)
+
+
+def check_body_size(url: str, body: dict, max_mb: float, what: str, images: int, image_size: int) -> None:
+    """Refuses a request body over `max_mb` MB; `what` names what it was for (" for the step at ...")."""
+    size = len(json.dumps(body).encode())  # as post_json sends it
+    if size <= max_mb * 1e6:
+        return
+    shown = f" ({images} images at --image-size {image_size})" if images else ""
     raise NavcotError(
-        f"{url}: the request{step} is {size / 1e6:.3g} MB{shown}, over --max-request-mb {max_mb:g}: "
+        f"{url}: the request{what} is {size / 1e6:.3g} MB{shown}, over --max-request-mb {max_mb:g}: "
         "lower --image-size or raise --max-request-mb"
     )

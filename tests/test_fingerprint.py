@@ -212,11 +212,12 @@ def test_caption(tmp_path, monkeypatch):
         def __init__(self, path, device):
             pass
 
-        def __call__(self, images, prompt, n):
+        def __call__(self, images, prompt, n, views):
             return [f"{prompt} view {int(np.asarray(i)[0, 0, 0])}" for i in images]
 
     monkeypatch.setattr(cap, "BlipCaptioner", Captioner)
     model = _fake_model(tmp_path / "blip")
+    (model / "config.json").write_text('{"model_type": "blip"}')  # BLIP, not a VLM: its own fingerprint keys
     cfg = CaptionConfig(batch_size=8, quiet=True)
     out = tmp_path / "caps.jsonl"
     caption_views(tmp_path / "img", model, out, cfg)
@@ -241,6 +242,43 @@ def test_caption(tmp_path, monkeypatch):
     _refused(run, out, [({}, "model")])
     monkeypatch.setattr(cap, "BlipCaptioner", Captioner)
     assert run(dict(overwrite=True, prompt="a photo of"))["written"] == 36
+
+
+def test_caption_by_a_vlm(tmp_path, monkeypatch):
+    from navcot_cli.labelling import caption as cap
+    from navcot_cli.labelling.caption import CaptionConfig, caption_views
+
+    img = tmp_path / "img" / "scanA" / "vp1"
+    img.mkdir(parents=True)
+    for v in range(36):
+        Image.fromarray(np.full((8, 8, 3), v, dtype=np.uint8)).save(img / f"{v}.png")
+    asked = []
+
+    class Captioner:  # stands in for the VLM: records the instruction and the size each view comes at
+        def __init__(self, path, device):
+            pass
+
+        def __call__(self, images, prompt, n, views):
+            asked.extend((prompt, i.size) for i in images)
+            return [f"view {v}" for _, _, v in views]
+
+    monkeypatch.setattr(cap, "VisionCaptioner", Captioner)
+    model = _fake_model(tmp_path / "vlm")
+    (model / "config.json").write_text('{"model_type": "qwen2_vl", "vision_config": {}}')
+    cfg = CaptionConfig(batch_size=8, image_size=16, quiet=True)
+    out = tmp_path / "caps.jsonl"
+    assert caption_views(tmp_path / "img", model, out, cfg)["written"] == 36
+    assert set(asked) == {("Describe this view in one short phrase.", (16, 16))}  # '' is the default instruction
+    monkeypatch.setattr(cap, "VisionCaptioner", _no_load)
+
+    def run(c):
+        return caption_views(tmp_path / "img", model, out, replace(cfg, **c))
+
+    assert run(dict(batch_size=3))["written"] == 0
+    assert run(dict(prompt="Describe this view in one short phrase."))["written"] == 0  # the same instruction
+    _refused(run, out, [(dict(prompt="Name the room."), "prompt"), (dict(image_size=32), "image_size")])
+    _edit_in_place(model)
+    _refused(run, out, [({}, "model")])
 
 
 # --------------------------------------------------------------------------- rollout

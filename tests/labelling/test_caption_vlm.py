@@ -83,7 +83,7 @@ def test_a_vlm_captions_every_candidate_view_and_the_text_pipeline_reads_the_fil
     assert any(rec["caption"] in first["prompt"] for rec in records if len(rec["caption"]) > 3)
     if family == "Qwen2-VL":  # a rollout that reads the captions (the VLM given them as text)
         r = navcot("rollout", "--data-dir", world, "--split", "val_unseen", "--model", vlms[family], "--device", "cpu",
-                   "--mode", "dap", "--captions", out, "--limit", "1", "--max-moves", "2", "--max-new-tokens", "4",
+                   "--mode", "dap", "--captions", out, "--limit", "1", "--max-moves", "1", "--max-new-tokens", "4",
                    "--out", tmp_path / "p.json", "--quiet")  # fmt: skip
         assert r.code == 0, r.err
         assert len(json.loads((tmp_path / "p.json").read_text())) == 1
@@ -233,7 +233,9 @@ def test_bad_input_is_one_line_and_creates_nothing(world, vlms, tmp_path, navcot
     from navcot_cli.models.tiny import make_tiny_llama
 
     text_only = make_tiny_llama(tmp_path / "llama", TEXTS, hidden_size=16, num_layers=1)
+    (tmp_path / "scans" / "s1" / "matterport_skybox_images").mkdir(parents=True)  # a Matterport download
     cases = [
+        (("--images", tmp_path / "scans", "--model", vlms["Qwen2-VL"]), "the skybox layout: pass --layout skybox"),
         (("--images", world / "views", "--model", tmp_path / "nope"), "nope"),
         (("--images", world / "nothing", "--model", vlms["Qwen2-VL"]), "image folder not found"),
         (

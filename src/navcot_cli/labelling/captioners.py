@@ -102,19 +102,35 @@ class VisionCaptioner:
             return self.processor.apply_chat_template(turn, add_generation_prompt=True, tokenize=False)
         return self.image_text + prompt
 
+    def generation_config(self, max_new_tokens: int):
+        """Greedy, fresh: the checkpoint's sampling or repetition penalty must not change the captions; its
+        end-of-turn ids are kept (an instruction model's eos is often not the tokenizer's)."""
+        from transformers import GenerationConfig
+
+        eos = self.model.generation_config.eos_token_id
+        eos = sorted({*([eos] if isinstance(eos, int) else eos or []), self.tok.eos_token_id} - {None})
+        return GenerationConfig(
+            max_new_tokens=max_new_tokens,
+            do_sample=False,
+            num_beams=1,
+            eos_token_id=eos,
+            pad_token_id=self.tok.pad_token_id,
+        )
+
+    def on_device(self, value):
+        """A processor output on the model's device: pixels in the weights' dtype (bfloat16 on CUDA), ids unchanged."""
+        if not isinstance(value, self.torch.Tensor):
+            return value
+        return value.to(self.device, self.model.dtype) if value.is_floating_point() else value.to(self.device)
+
     def __call__(self, images: list, prompt: str, max_new_tokens: int, views=()) -> list[str]:
         text = self.prompt_text(prompt)
-        inputs = self.processor(
+        batch = self.processor(
             text=[text] * len(images), images=[[im] for im in images], return_tensors="pt", padding=True
-        ).to(self.device)
+        )
+        inputs = {k: self.on_device(v) for k, v in batch.items()}
         with self.torch.no_grad():
-            ids = self.model.generate(
-                **inputs,
-                max_new_tokens=max_new_tokens,
-                do_sample=False,
-                num_beams=1,
-                pad_token_id=self.tok.pad_token_id,
-            )
+            ids = self.model.generate(**inputs, generation_config=self.generation_config(max_new_tokens))
         answers = ids[:, inputs["input_ids"].shape[1] :]  # (B, new): the prompt's tokens cut off
         return [one_line(t) for t in self.tok.batch_decode(answers, skip_special_tokens=True)]
 

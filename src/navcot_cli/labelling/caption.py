@@ -19,7 +19,8 @@ skips what is there and, when nothing is left, loads no model ('-': standard out
 The file is the same whichever model wrote it; its run card (`caption_settings`) names the model (a folder
 by content, a server by what it says it serves), the prompt and the decoding, so a resume with other
 settings is refused. What the captioner is comes from the model folder's config.json (`captioner_kind`)
-or `server` (`--backend openai`), before any file is made; so is every selected view's image checked.
+or `server` (`--backend openai`), before any file is made; every view left to caption has its image checked
+before a model loads (a file the run made is removed again).
 """
 
 from __future__ import annotations

@@ -161,8 +161,8 @@ ViewLayout = Annotated[
     ImageLayout,
     typer.Option(
         "--layout",
-        help="views: IMAGES/{scan}/{viewpoint}/{view}.jpg; skybox: "
-        "IMAGES/{scan}/matterport_skybox_images/{vp}_skybox{0..5}_sami.jpg (navcot renders the 36 views).",
+        help="views: IMAGES/{scan}/{viewpoint}/{view}.jpg; skybox: IMAGES/{scan}/matterport_skybox_images/ "
+        "holding {vp}_skybox{0..5}_sami.jpg (navcot renders the 36 views).",
     ),
 ]
 Scans = Annotated[str | None, typer.Option("--scans", help="Comma-separated scan ids (default: every scan in IMAGES).")]

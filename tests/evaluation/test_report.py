@@ -121,6 +121,7 @@ def test_report_structure_and_metrics(rollout, tmp_path, data_dir, episodes, gra
     assert len(re.findall(r"<tbody>.*?</tbody>", page, re.S)[0].split("<tr")) - 1 == 3
     pngs = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
     assert len(pngs) == 3 + 4 and all(base64.b64decode(p)[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    assert 'class="view"' not in page  # a text rollout's options: no view image (report_views)
     assert not re.search(r'(src|href)="(https?:)?//', page), "the page must not reach the network"
     assert "<link" not in page and "@import" not in page and "url(" not in page
     # The standalone PNGs are the embedded bytes.

@@ -131,7 +131,9 @@ def test_visual_pipeline_trains_then_scores_every_letter_constrained_and_a_kill_
     rep = navcot("report", full, "--reasoning", Path(str(full) + ".steps.jsonl"), "--split", "val_unseen",
                  "--data-dir", world, "--out", report, "--quiet")  # fmt: skip
     assert rep.code == 0, rep.err
-    assert asked[0].instr_id in (report / "report.html").read_text()
+    page = (report / "report.html").read_text()
+    assert asked[0].instr_id in page
+    _assert_one_image_per_option(page, steps)
 
     out = root / f"killed_{family}.json"
     assert len(calls) >= 2  # the kill below comes after a call that finished some episodes
@@ -144,6 +146,36 @@ def test_visual_pipeline_trains_then_scores_every_letter_constrained_and_a_kill_
     assert r.code == 0, r.err
     assert out.read_bytes() == full.read_bytes()
     assert Path(str(out) + ".steps.jsonl").read_bytes() == Path(str(full) + ".steps.jsonl").read_bytes()
+
+
+def _assert_one_image_per_option(page: str, steps: list) -> None:
+    """Each step card shows, in its options, the view image of every option that leads somewhere (stop has
+    none): the views the step's prompt showed, in order, each a PNG at the rollout's --image-size."""
+    import base64
+    import io
+    import re
+
+    from PIL import Image
+
+    from navcot_cli.text.observations import prompt_views
+
+    by_step = {(s.instr_id, s.step): s for s in steps}
+    cards = 0
+    for section in page.split('<section class="episode"')[1:]:
+        instr_id = re.search(r"<h3>([^ <]+) ", section).group(1)
+        for k, card in enumerate(section.split('<li class="step')[1:]):
+            options = re.search(r'<ul class="options">(.*?)</ul>', card, re.S).group(1)
+            shown = re.findall(
+                r'<img class="view" alt="view ([^"]+)"[^>]* src="data:image/png;base64,([^"]+)"', options
+            )
+            step = by_step[(instr_id, k)]
+            want = [f"{sc}/{vp}/{v}" for o in step.options for sc, vp, v in prompt_views(o.text)]
+            assert [name for name, _ in shown] == want
+            assert len(want) == sum(o.viewpoint is not None for o in step.options)  # one per option but stop
+            assert options.count("<li") == len(step.options)
+            assert all(max(Image.open(io.BytesIO(base64.b64decode(png))).size) == int(SIZE) for _, png in shown)
+            cards += 1
+    assert cards == len(steps)
 
 
 def test_bad_visual_inputs_are_one_line_and_create_nothing(navcot, run, trained, tmp_path):

@@ -78,6 +78,14 @@ Views = Annotated[
         "(default DATA/views, as `navcot data synthetic --views` writes it).",
     ),
 ]
+ReportViews = Annotated[
+    Path | None,
+    typer.Option(
+        "--views",
+        help="A visual rollout's folder of views, VIEWS/{scan}/{viewpoint}/{view}.png or .jpg, for the options' "
+        "images (default: the one its run card names, else DATA/views).",
+    ),
+]
 
 
 def caption_file(captions: str) -> Path | None:

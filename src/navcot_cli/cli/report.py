@@ -7,7 +7,7 @@ from types import SimpleNamespace
 
 from . import app
 from .options import DataDir, Dataset, DatasetName, Predictions, Seed, Split
-from .options_data import Episodes, ReasoningIn, ReportLandmarks, Sample
+from .options_data import Episodes, ReasoningIn, ReportLandmarks, ReportViews, Sample
 from .options_outputs import Dpi, Json, OverwriteFolder, Quiet, ReportOut, Title
 from .tables import print_metrics
 
@@ -39,6 +39,7 @@ def report(
     dataset: Dataset = DatasetName.r2r,
     data_dir: DataDir = None,
     landmarks: ReportLandmarks = None,
+    views: ReportViews = None,
     episodes: Episodes = None,
     sample: Sample = None,
     seed: Seed = 0,
@@ -51,10 +52,12 @@ def report(
     """Write a self-contained HTML report of a rollout: summary metrics and charts, a sortable
     table of episodes, and per episode a top-down map of the navigation graph (ground truth,
     agent, start, goal) next to the step-by-step reasoning (options, imagination, filtered
-    observation, action, and whether the action left the ground-truth path).
+    observation, action, and whether the action left the ground-truth path; a visual rollout's options
+    with their view images, inline).
 
     Reads: PREDICTIONS (R2R submission JSON), --reasoning (rollout JSONL), the split's
-    ground truth and connectivity from the data folder, optionally --landmarks.
+    ground truth and connectivity from the data folder, optionally --landmarks; for a visual rollout
+    (--observations images|both) the views its run card names (or --views).
     Writes: OUT/report.html (no network needed: CSS, script and images inline),
     OUT/summary.json, OUT/plots/*.png and OUT/plots/episodes/<instr_id>.png.
 
@@ -68,11 +71,11 @@ def report(
 
     cfg = report_config(options)
     data = resolve_data_dir(data_dir)
-    check_inputs(files=[predictions, reasoning, landmarks])
+    check_inputs(files=[predictions, reasoning, landmarks], folders=[views])
     check_outputs(
         files=[out / "report.html", out / "summary.json"],
         folders=[out],
-        inputs=[predictions, reasoning, landmarks],
+        inputs=[predictions, reasoning, landmarks, views],
         data_dir=data,
         overwrite=overwrite,
     )
@@ -90,6 +93,7 @@ def report_config(o: SimpleNamespace):
         sample=o.sample,
         seed=o.seed,
         landmarks=o.landmarks,
+        views=o.views,
         title=o.title,
         dpi=o.dpi,
         progress=not o.quiet and not o.json_out,

@@ -8,6 +8,8 @@ one line per step; either may be '-', standard input), optionally landmarks
                              table, and per episode a top-down map next to the
                              step-by-step chain (options, imagination, filtered
                              observation, action, did it leave the path)
+                             and, for a visual rollout, each option's view image
+                             (`report_views`)
     OUT/summary.json         the same numbers as data
     OUT/plots/*.png          every chart alone (episode maps: OUT/plots/episodes/)
 
@@ -33,6 +35,7 @@ from ..navcot_folders import folder_problem
 from ..progress import progress
 from ..records import Landmarks, RolloutStep, display, read_records
 from .report_analysis import episode_row, summarize_rows
+from .report_views import view_images
 
 
 @dataclass(frozen=True)
@@ -43,6 +46,7 @@ class ReportConfig:
     sample: int | None = None  # or a random sample of this many
     seed: int = 0
     landmarks: Path | None = None  # extract-landmarks JSONL (optional)
+    views: Path | None = None  # a visual rollout's folder of views (None: its run card's, else DATA/views)
     dpi: int = 90
     title: str = "navcot report"
     progress: bool = False  # rich progress bar on stderr
@@ -179,6 +183,7 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
     source = "a landmark of the instruction" if cfg.landmarks else "a phrase of the instruction (no landmarks file)"
     summary = summarize_rows(rows, source)
     summary["reasoning_lines_for_other_episodes"] = got.other
+    shown = view_images(predictions, rows, data_dir, cfg.views)  # a visual rollout's thumbnails, checked now
     t_analysis = time.perf_counter() - t0
 
     maps = _episode_maps(rows, got.graphs, cfg)
@@ -186,7 +191,10 @@ def build_report(predictions: Path, reasoning: Path, out_dir: Path, data_dir: Pa
     t_plots = time.perf_counter() - t0 - t_analysis
 
     inputs = _inputs_shown(predictions, reasoning, cfg, len(rows), len(got.preds))
-    page = render_page(cfg.title, inputs, summary, charts, rows, maps)
+    if shown is not None:
+        inputs["views"] = f"{shown.views.name} ({shown.observations}, --image-size {shown.image_size})"
+        summary["view_images"] = len(shown.urls)
+    page = render_page(cfg.title, inputs, summary, charts, rows, maps, shown.urls if shown else None)
     _write_folder(out_dir, cfg.overwrite, rows, maps, charts, {**summary, "inputs": inputs}, page)
     summary["seconds"] = {
         "analysis": round(t_analysis, 3),

@@ -57,7 +57,7 @@ tr.ok td:nth-child(3){color:#1a7f37;font-weight:600}tr.fail td:nth-child(3){colo
 dl{display:grid;grid-template-columns:max-content 1fr;gap:1px 8px;margin:3px 0;font-size:12px}dt{color:#666}dd{margin:0}
 .warn{color:#b3261e;font-weight:600}
 pre{white-space:pre-wrap;word-break:break-word;font-size:11px;background:#f2f2f2;padding:4px;margin:2px 0}
-.none{color:#888}
+.none{color:#888}.options img.view{display:block;margin:2px 0 4px;border:1px solid #bbb;max-width:224px;height:auto}
 """
 
 # Sorts the episode table by a header click; cells carry their sort key in data-v.
@@ -194,7 +194,21 @@ def _episode_table(rows: list[dict]) -> str:
     )
 
 
-def _step(s: dict) -> str:
+def _option_text(text: str, urls: dict) -> str:
+    """An option's text with each view marker shown as its thumbnail (a text rollout's: the text as it is)."""
+    if not urls:
+        return esc(text)
+    from ..text.observations import split_at_views
+
+    pieces, refs = split_at_views(text)
+    shown = [esc(pieces[0])]
+    for ref, after in zip(refs, pieces[1:]):
+        name = "view " + "/".join(map(str, ref))
+        shown.append(f'<img class="view" alt="{esc(name)}" title="{esc(name)}" src="{urls[ref]}">{esc(after)}')
+    return "".join(shown)
+
+
+def _step(s: dict, urls: dict) -> str:
     cls = "bad" if s["left_gt"] else ("off" if s["verdict"] in ("off path", "stops off path") else "")
     opts = []
     for o in s["options"]:
@@ -207,7 +221,7 @@ def _step(s: dict) -> str:
         if letter == s["fo_letter"]:
             tags += '<span class="tag fo">filtered</span>'
         chosen = ' class="chosen"' if letter == s["action"] else ""
-        opts.append(f"<li{chosen}><b>{esc(letter)}.</b> {esc(o['text'])}{tags}</li>")
+        opts.append(f"<li{chosen}><b>{esc(letter)}.</b> {_option_text(o['text'], urls)}{tags}</li>")
     warn = ' <span class="warn">≠ action</span>' if s["fo_disagrees"] else ""
     what = "a landmark" if s["match_kind"] == "landmark" else "the instruction"
     match = {True: f" (matches {what})", False: f" (not in {what})", None: ""}[s["imagination_match"]]
@@ -245,11 +259,11 @@ def _samples(s: dict) -> str:
     )
 
 
-def _episode(k: int, r: dict, png: bytes) -> str:
+def _episode(k: int, r: dict, png: bytes, urls: dict) -> str:
     m = " · ".join(f"{lab} {r[key]:.2f}" for key, lab in METRIC_LABELS if key in ("ne", "tl", "spl", "ndtw"))
     verdict = "success" if r["sr"] else "failure"
     lms = f" · landmarks: {esc(', '.join(r['landmarks']))}" if r["landmarks"] else ""
-    chain = "".join(_step(s) for s in r["chain"]) or '<li class="none">no reasoning lines for this episode</li>'
+    chain = "".join(_step(s, urls) for s in r["chain"]) or '<li class="none">no reasoning lines for this episode</li>'
     return (
         f'<section class="episode" id="{anchor(k, r["instr_id"])}"><h3>{esc(r["instr_id"])} · {esc(r["scan"])} · '
         f"{verdict}</h3>"
@@ -261,9 +275,16 @@ def _episode(k: int, r: dict, png: bytes) -> str:
 
 
 def render_page(
-    title: str, inputs: dict, summary: dict, charts: list[tuple[str, bytes, str]], rows: list[dict], maps: list[bytes]
+    title: str,
+    inputs: dict,
+    summary: dict,
+    charts: list[tuple[str, bytes, str]],
+    rows: list[dict],
+    maps: list[bytes],
+    view_urls: dict | None = None,
 ) -> str:
-    """The whole page as one string; charts: (name, png, caption); maps[k] belongs to rows[k]."""
+    """The whole page as one string; charts: (name, png, caption); maps[k] belongs to rows[k]; view_urls: a
+    visual rollout's (scan, viewpoint, view) -> data URL (`report_views`), shown in its options."""
     ins = " · ".join(f"{esc(k)}: <code>{esc(v)}</code>" for k, v in inputs.items())
     figs = "".join(f"<figure>{img(png, name)}<figcaption>{esc(cap)}</figcaption></figure>" for name, png, cap in charts)
     metrics = dict(summary["metrics"], _n=summary["episodes"])
@@ -274,6 +295,6 @@ def render_page(
         f'<section id="summary"><h2>Summary</h2>{_metrics_table(metrics)}{_stats(summary)}'
         f'<div class="charts">{figs}</div></section>'
         f'<section id="episodes"><h2>Episodes ({len(rows)})</h2>{_episode_table(rows)}</section>'
-        + "".join(_episode(k, r, maps[k]) for k, r in enumerate(rows))
+        + "".join(_episode(k, r, maps[k], view_urls or {}) for k, r in enumerate(rows))
         + f"<script>{SORT_JS}</script></body></html>\n"
     )

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from ..errors import NavcotError
 from ..jsonl import atomic_dir
+from ..models.hf_vision import is_vision_model
 from ..navcot_folders import folder_problem
 from ..save_errors import writing
 
@@ -44,6 +45,7 @@ BIAS_SWITCHES = {
     "up_proj": "mlp_bias",
     "down_proj": "mlp_bias",
 }
+VISION_FACTS = ("observations", "image_size", "train_projector", "frozen")  # of a VLM run card's "vision"
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,11 @@ def check(cfg: ExportConfig) -> tuple[Path, dict, dict]:
         raise NavcotError(f"{tdir}: base model '{base}' not found (pass --base-model where it is now)")
     if saved["method"] != "full":
         trained.check_base(base, "--base-model" if cfg.base_model else "the base model")
+    model_dir = tdir if saved["method"] == "full" else Path(base)
+    if is_vision_model(model_dir):  # GGUF and bias families without switches: refused here, nothing loaded
+        from .export_vision import check_vision_export
+
+        check_vision_export(tdir.parent, saved["method"], model_dir, cfg.gguf)
     if cfg.gguf:
         find_converter(cfg.converter)
     return tdir, saved, card
@@ -208,6 +215,20 @@ def model_card(run: Path, saved: dict, card: dict, info: dict) -> str:
         f"{card.get('metrics', {}).get('train_loss_last')}",
         f"- command: `{card.get('command', '')}`",
         "",
+    ]
+    vision = info.get("vision")
+    if vision:  # a VLM: the image settings it trained with, which a rollout must give it again
+        lines[-1:-1] = [
+            f"- vision: trained on `--observations {vision['observations']}` at `--image-size "
+            f"{vision['image_size']}`; frozen: {vision['frozen']}",
+        ]
+        lines += [
+            "Serve it as it is: `vllm serve DIR` (or SGLang); roll out with `navcot rollout --observations "
+            f"{vision['observations']} --image-size {vision['image_size']} --model DIR`, or through the server.",
+            "",
+        ]
+        return "\n".join(lines)
+    lines += [
         "Serve it as it is: `vllm serve DIR`, or `--gguf` for llama.cpp; roll out with",
         "`navcot rollout --backend openai --base-url URL --served-model NAME`.",
         "",
@@ -227,8 +248,54 @@ def convert_gguf(folder: Path, converter: Path, outtype: str, target: Path) -> N
         raise NavcotError(f"{converter}: conversion of {folder} failed: {last}")
 
 
+@dataclass
+class _Built:
+    """The run as one standard model in memory, and what the folder is checked against."""
+
+    model: object
+    processor: object  # a text run's tokenizer, a VLM run's processor: saved beside the weights
+    reference: object  # the run's logits on the probe
+    how: str  # the method's part, in words
+    vision: bool
+
+
+def _how(method: str, config, vision: bool) -> str:
+    """How the method's training reached the standard weights, in words."""
+    if method == "bias":
+        switches = config.get_text_config() if vision else config
+        on = sorted({s for s in BIAS_SWITCHES.values() if getattr(switches, s, False)})
+        return "biases folded in with the " + ("language model's " if vision else "") + "config's " + ", ".join(on)
+    return {"lora": "LoRA merged into the weights", "full": "the finetuned weights copied"}[method]
+
+
+def _build(tdir: Path, saved: dict, base: Path | None, dtype) -> _Built:
+    if is_vision_model(tdir if saved["method"] == "full" else base):
+        from .export_vision import build_vision_model, vision_logits
+
+        model, processor = build_vision_model(tdir, saved, base, dtype)
+        reference, vision = vision_logits(model, processor), True
+    else:
+        model, processor = build_model(tdir, saved, base, dtype)
+        reference, vision = _logits(model, processor, PROBE), False
+    return _Built(model, processor, reference, _how(saved["method"], model.config, vision), vision)
+
+
+def _save_checked(built: _Built, tmp: Path, out: Path, spm_dirs: list, dtype) -> None:
+    """The weights and the tokenizer (or processor) into `tmp`, reloaded from there and checked."""
+    with writing(out):  # a full disk: one line naming the folder
+        built.model.save_pretrained(tmp)
+        built.processor.save_pretrained(tmp)
+    if built.vision:
+        from .export_vision import vision_reload_check
+
+        vision_reload_check(tmp, built.reference, dtype)
+        return
+    _copy_spm(spm_dirs, tmp)
+    _reload_check(tmp, built.reference, built.processor, dtype)
+
+
 def export_run(cfg: ExportConfig) -> dict:
-    """Write cfg.out (weights, tokenizer, model card, optional GGUF); return what was written."""
+    """Write cfg.out (weights, tokenizer or processor, model card, optional GGUF); return what was written."""
     from .. import __version__
 
     tdir, saved, card = check(cfg)
@@ -236,35 +303,23 @@ def export_run(cfg: ExportConfig) -> dict:
     method = saved["method"]
     base = Path(cfg.base_model or saved["base_model"]) if method != "full" else None
     dtype = _torch_dtype(cfg.dtype, base or tdir)
-
-    model, tokenizer = build_model(tdir, saved, base, dtype)
-    reference = _logits(model, tokenizer, PROBE)
-    how = {
-        "lora": "LoRA merged into the weights",
-        "full": "the finetuned weights copied",
-        "bias": "biases folded in with the config's "
-        + ", ".join(
-            sorted({BIAS_SWITCHES[n] for n in BIAS_SWITCHES if getattr(model.config, BIAS_SWITCHES[n], False)})
-        ),
-    }[method]
+    built = _build(tdir, saved, base, dtype)
 
     with atomic_dir(out, overwrite=cfg.overwrite) as tmp:  # swapped in only once it is checked
-        with writing(out):  # a full disk: one line naming the folder
-            model.save_pretrained(tmp)
-            tokenizer.save_pretrained(tmp)
-        _copy_spm([run / "tokenizer", base, saved.get("base_model"), tdir], tmp)
-        _reload_check(tmp, reference, tokenizer, dtype)
+        _save_checked(built, tmp, out, [run / "tokenizer", base, saved.get("base_model"), tdir], dtype)
         info = {
             "run": str(run),
             "method": method,
-            "how": how,
+            "how": built.how,
             "base_model": saved.get("base_model"),
             "train": card.get("data", {}).get("train"),
             "train_sha256": card.get("data", {}).get("train_sha256"),
             "navcot_version": __version__,
-            "model_type": model.config.model_type,
+            "model_type": built.model.config.model_type,
             "dtype": str(dtype).split(".")[-1],
         }
+        if built.vision:  # what a rollout of the folder must show it: the run card's image settings
+            info["vision"] = {k: (card.get("vision") or {}).get(k) for k in VISION_FACTS}
         (tmp / "README.md").write_text(model_card(run, saved, card, info))
         if cfg.gguf:
             gguf = tmp / f"model-{cfg.gguf_type}.gguf"

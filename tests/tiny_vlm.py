@@ -182,3 +182,10 @@ VLM_FAMILIES = {
     "Gemma-3": make_tiny_gemma3,
 }
 END_TO_END = ("Qwen2-VL", "Idefics3")  # the families tests/navigation/test_visual_rollout.py takes through it all
+# what tests/training/test_export_vision.py exports and rolls out to the run's bytes: (family, method, projector)
+EXPORTED = (
+    ("Qwen2-VL", "lora", True),
+    ("Qwen2-VL", "full", False),
+    ("Idefics3", "lora", False),
+    ("Idefics3", "bias", True),
+)

@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from tiny_vlm import END_TO_END, VLM_FAMILIES  # noqa: E402
+from tiny_vlm import END_TO_END, EXPORTED, VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.datasets.synthetic import make_synthetic_world  # noqa: E402
 from navcot_cli.errors import NavcotError  # noqa: E402
@@ -144,7 +144,8 @@ def readme_vision_table() -> dict[str, list[str]]:
 def test_readme_vision_table_says_what_these_tests_show(families):
     """Every family of the table is built above and passes each test of this file (a failing one fails the
     suite); its model_type and image text are the checkpoint's own; trains: the methods
-    tests/training/test_finetune_vision.py runs on every family; end to end: the rollout test's families."""
+    tests/training/test_finetune_vision.py runs on every family; end to end: the rollout test's families; export: the
+    cases tests/training/test_export_vision.py exports and rolls out to the run's bytes."""
     import json
 
     from transformers import AutoProcessor
@@ -157,5 +158,6 @@ def test_readme_vision_table_says_what_these_tests_show(families):
         kind = json.loads((folder / "config.json").read_text())["model_type"]
         shown = image_text(AutoProcessor.from_pretrained(folder), kind)
         trains = ", ".join(VISION_METHODS)  # each one a case of tests/training/test_finetune_vision.py
-        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", trains, "yes" if name in END_TO_END else "-"]
+        exports = ", ".join(m + (" +projector" if p else "") for f, m, p in EXPORTED if f == name) or "-"
+        want[name] = [kind, f"`{shown}`", "yes", "yes", "yes", trains, "yes" if name in END_TO_END else "-", exports]
     assert readme_vision_table() == want

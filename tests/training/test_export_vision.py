@@ -14,7 +14,7 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from tiny_vlm import VLM_FAMILIES  # noqa: E402
+from tiny_vlm import EXPORTED, VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models.peft_methods import MethodConfig  # noqa: E402
@@ -88,15 +88,7 @@ def _config(folder: Path) -> dict:
     return strip(json.loads((folder / "config.json").read_text()))
 
 
-CASES = [
-    ("Qwen2-VL", "lora", True),
-    ("Qwen2-VL", "full", False),
-    ("Idefics3", "lora", False),
-    ("Idefics3", "bias", True),
-]
-
-
-@pytest.mark.parametrize(("family", "method", "train_projector"), CASES)
+@pytest.mark.parametrize(("family", "method", "train_projector"), EXPORTED)
 def test_exported_vlm_rolls_out_to_the_bytes_of_the_run(navcot, world, family, method, train_projector, tmp_path):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 

@@ -33,6 +33,12 @@ def export_cmd(
     README.md (model card: run, method, data hash, navcot version), navcot_export.json and, with
     --gguf, OUT/model-f32.gguf. The export is checked to give the run's logits before it appears.
 
+    A vision-language run (bias, lora, full; --train-projector too) becomes one folder that
+    AutoModelForImageTextToText and AutoProcessor load (the run's processor, chat template included),
+    checked on a prompt with an image; roll it out with `--observations images --model OUT`. --gguf is
+    refused for it (llama.cpp would need the vision tower as a separate mmproj file), and so is bias
+    tuning of a family whose language model has no bias switches (Qwen2-VL, Gemma-3).
+
     Example: navcot export runs/ft --out exported/ft --gguf && python -m llama_cpp.server --model
     exported/ft/model-f32.gguf
     """

@@ -16,6 +16,10 @@ Load, build, check, write: the folder is built beside OUT and renamed into place
 exported weights, reloaded from disk, give the run's own logits on a probe text (to 1e-4), so a
 half-written or silently wrong export never appears. `--gguf` then runs llama.cpp's own
 `convert_hf_to_gguf.py` (found with `--converter`, or $NAVCOT_GGUF_CONVERTER) on the folder.
+
+A vision-language run (its base's config.json has a `vision_config`) takes the same steps through
+`export_vision`: the model an AutoModelForImageTextToText, the processor saved beside it, the check on a
+probe that shows an image; GGUF and bias tuning of a family without bias switches are refused there.
 """
 
 from __future__ import annotations

@@ -100,8 +100,9 @@ def test_exported_vlm_rolls_out_to_the_bytes_of_the_run(navcot, world, family, m
     assert info["vision"]["image_size"] == SIZE and info["vision"]["train_projector"] is train_projector
     assert not (exp / "adapter_config.json").exists() and not list(exp.glob("*.gguf"))
 
-    # a standard checkpoint: the base's config (bias tuning: with the language model's bias switches on)
-    conf, base_conf = _config(exp), _config(base)
+    # a standard checkpoint: the trained model's config, the base's for an adapter (bias tuning: with the
+    # language model's bias switches on)
+    conf, base_conf = _config(exp), _config(run / "model" if method == "full" else base)
     if method == "bias":
         assert conf["text_config"]["attention_bias"] and conf["text_config"]["mlp_bias"]
         for c in (conf, base_conf):

@@ -18,8 +18,9 @@ pytestmark = pytest.mark.synthetic_world
 
 
 def _visual_rollout(tmp: Path, data_dir: Path, graphs, size: int = 32) -> tuple[Path, Path, Path]:
-    """Two val_unseen episodes walked along their ground truth, each option's text a caption and its view
-    marker (as `--observations both` writes it), its views drawn 64x48, and the rollout's run card."""
+    """Two val_unseen episodes walked along their ground truth as `--observations both` records them: each
+    option's text its caption, the prompt holding each move's view marker in the options' order; the views
+    drawn 64x48, and the rollout's run card."""
     from PIL import Image
 
     from navcot_cli.datasets import load_episodes
@@ -31,17 +32,18 @@ def _visual_rollout(tmp: Path, data_dir: Path, graphs, size: int = 32) -> tuple[
         preds.append({"instr_id": ep.instr_id, "trajectory": [[v, 0.0, 0.0] for v in ep.path]})
         for t, vp in enumerate(ep.path):
             opts = [{"letter": "A", "viewpoint": None, "text": "stop"}]
+            prompt = f"Instruction: {ep.instruction} Observation: [A. stop"
             for k, nb in enumerate(graphs[ep.scan].adjacent(vp)):
                 view = 12 + k  # a level view per neighbour
-                text = f"go to <a hall> {view_marker(ep.scan, vp, view)}"
-                opts.append({"letter": chr(66 + k), "viewpoint": nb, "text": text})
+                opts.append({"letter": chr(66 + k), "viewpoint": nb, "text": "go to <a hall>"})
+                prompt += f", {chr(66 + k)}. go to <a hall> {view_marker(ep.scan, vp, view)}"
                 png = views / ep.scan / vp / f"{view}.png"
                 png.parent.mkdir(parents=True, exist_ok=True)
                 Image.new("RGB", (64, 48), (40 * k, 90, 200 - 30 * n)).save(png)
             nxt = ep.path[t + 1] if t + 1 < len(ep.path) else None
             act = next(o["letter"] for o in opts if o["viewpoint"] == nxt)
             parsed = {"imagination": "hall", "filtered_observation": act, "action": act, "status": "ok"}
-            lines.append({"instr_id": ep.instr_id, "step": t, "viewpoint": vp, "options": opts, "prompt": "p",
+            lines.append({"instr_id": ep.instr_id, "step": t, "viewpoint": vp, "options": opts, "prompt": prompt + "].",
                           "raw_output": f"Action: {act}.", "parsed": parsed, "action": act, "action_viewpoint": nxt,
                           "resolution": "parsed"})  # fmt: skip
     pred, reas = tmp / "preds.json", tmp / "preds.json.steps.jsonl"
@@ -65,6 +67,8 @@ def _cards(page: str) -> list[tuple[int, list[str], list[bytes]]]:
 def test_each_option_shows_its_view_at_the_rollout_size(navcot, tmp_path, data_dir, graphs):
     from PIL import Image
 
+    from navcot_cli.text.observations import prompt_views
+
     pred, reas, views = _visual_rollout(tmp_path, data_dir, graphs)
     r = navcot("report", pred, "--reasoning", reas, "--out", tmp_path / "rep", "--data-dir", data_dir, "-q", "--json")
     assert r.code == 0, r.err
@@ -74,7 +78,7 @@ def test_each_option_shows_its_view_at_the_rollout_size(navcot, tmp_path, data_d
     assert len(cards) == len(steps)
     for (n_options, names, pngs), step in zip(cards, steps):
         assert n_options == len(step["options"]) and len(names) == n_options - 1  # every option but stop
-        want = [o["text"].split("<|view:")[1].rstrip("|>") for o in step["options"][1:]]
+        want = ["/".join(map(str, ref)) for ref in prompt_views(step["prompt"])]
         assert names == want
         for name, png in zip(names, pngs):  # the view's own pixels, at --image-size 32 (64x48 -> 32x24)
             got = Image.open(io.BytesIO(png)).convert("RGB")

@@ -42,6 +42,22 @@ def filtered_letter(text: str, letters: list[str]) -> str | None:
     return None
 
 
+def _options_with_views(rec: RolloutStep) -> list[dict]:
+    """The step's options; in a visual rollout each move also names the view its prompt showed for it.
+
+    The rollout writes an option's view as a marker in the prompt only (the option's own text stays the
+    caption or the bare direction), one per move in the options' order, stop having none."""
+    from ..text.observations import prompt_views
+
+    options = [o.to_json() for o in rec.options]
+    moves = [o for o in options if o["viewpoint"] is not None]
+    refs = prompt_views(rec.prompt or "")
+    if refs and len(refs) == len(moves):
+        for o, ref in zip(moves, refs):
+            o["view"] = list(ref)
+    return options
+
+
 def _analyse_step(
     rec: RolloutStep, graph, gt: list[str], gt_set: set[str], goal: str, landmarks: list[str], instruction: str
 ) -> dict:
@@ -73,7 +89,7 @@ def _analyse_step(
     return {
         "step": rec.step,
         "viewpoint": vp,
-        "options": [o.to_json() for o in rec.options],
+        "options": _options_with_views(rec),
         "imagination": imag,
         "filtered_observation": fo,
         "fo_letter": fo_letter,

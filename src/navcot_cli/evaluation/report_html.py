@@ -194,18 +194,13 @@ def _episode_table(rows: list[dict]) -> str:
     )
 
 
-def _option_text(text: str, urls: dict) -> str:
-    """An option's text with each view marker shown as its thumbnail (a text rollout's: the text as it is)."""
-    if not urls:
-        return esc(text)
-    from ..text.observations import split_at_views
-
-    pieces, refs = split_at_views(text)
-    shown = [esc(pieces[0])]
-    for ref, after in zip(refs, pieces[1:]):
-        name = "view " + "/".join(map(str, ref))
-        shown.append(f'<img class="view" alt="{esc(name)}" title="{esc(name)}" src="{urls[ref]}">{esc(after)}')
-    return "".join(shown)
+def _option_text(o: dict, urls: dict) -> str:
+    """An option's text, then the thumbnail of the view the rollout showed for it (a text rollout's: none)."""
+    ref = tuple(o["view"]) if o.get("view") else None
+    if ref is None or ref not in urls:
+        return esc(o["text"])
+    name = "view " + "/".join(map(str, ref))
+    return f'{esc(o["text"])}<img class="view" alt="{esc(name)}" title="{esc(name)}" src="{urls[ref]}">'
 
 
 def _step(s: dict, urls: dict) -> str:
@@ -221,7 +216,7 @@ def _step(s: dict, urls: dict) -> str:
         if letter == s["fo_letter"]:
             tags += '<span class="tag fo">filtered</span>'
         chosen = ' class="chosen"' if letter == s["action"] else ""
-        opts.append(f"<li{chosen}><b>{esc(letter)}.</b> {_option_text(o['text'], urls)}{tags}</li>")
+        opts.append(f"<li{chosen}><b>{esc(letter)}.</b> {_option_text(o, urls)}{tags}</li>")
     warn = ' <span class="warn">≠ action</span>' if s["fo_disagrees"] else ""
     what = "a landmark" if s["match_kind"] == "landmark" else "the instruction"
     match = {True: f" (matches {what})", False: f" (not in {what})", None: ""}[s["imagination_match"]]

@@ -1,9 +1,10 @@
 """The view images of a visual rollout's options, as `navcot report`'s step cards show them.
 
-A rollout with `--observations images|both` writes each option's view into the option's text as a marker,
-`<|view:SCAN/VIEWPOINT/VIEW|>` (`text.observations`), and its run card (`OUT.episodes.jsonl.run.json`) names
+A rollout with `--observations images|both` writes each option's view into its prompt as a marker,
+`<|view:SCAN/VIEWPOINT/VIEW|>` (`text.observations`), one per move in the options' order (the report's step
+analysis pairs them: `report_analysis._options_with_views`), and its run card (`OUT.episodes.jsonl.run.json`) names
 the folder of views and the image size the model was shown (`settings.views`, `settings.image_size`). A text
-rollout's options hold no marker: its report shows no image.
+rollout's prompts hold no marker: its report shows no image.
 
 Each marker becomes an `<img>` whose source is a PNG data URL of the view at the rollout's image size (its
 longer side capped at THUMB_SIDE), so the page stays one file that opens anywhere: relative links to the views
@@ -53,13 +54,12 @@ def _rollout_settings(predictions: Path) -> dict:
 
 def shown_views(rows: list[dict]) -> dict[tuple[str, str, int], int]:
     """Every view the shown steps' options name -> how many times it is shown, in first-seen order."""
-    from ..text.observations import prompt_views
-
     counts: dict[tuple[str, str, int], int] = {}
     for r in rows:
         for s in r["chain"]:
             for o in s["options"]:
-                for ref in prompt_views(o["text"]):
+                if o.get("view"):
+                    ref = tuple(o["view"])
                     counts[ref] = counts.get(ref, 0) + 1
     return counts
 

@@ -169,7 +169,7 @@ def _assert_one_image_per_option(page: str, steps: list) -> None:
                 r'<img class="view" alt="view ([^"]+)"[^>]* src="data:image/png;base64,([^"]+)"', options
             )
             step = by_step[(instr_id, k)]
-            want = [f"{sc}/{vp}/{v}" for o in step.options for sc, vp, v in prompt_views(o.text)]
+            want = [f"{sc}/{vp}/{v}" for sc, vp, v in prompt_views(step.prompt or "")]
             assert [name for name, _ in shown] == want
             assert len(want) == sum(o.viewpoint is not None for o in step.options)  # one per option but stop
             assert options.count("<li") == len(step.options)

@@ -171,7 +171,8 @@ def _assert_one_image_per_option(page: str, steps: list) -> None:
             step = by_step[(instr_id, k)]
             want = [f"{sc}/{vp}/{v}" for sc, vp, v in prompt_views(step.prompt or "")]
             assert [name for name, _ in shown] == want
-            assert len(want) == sum(o.viewpoint is not None for o in step.options)  # one per option but stop
+            moves = sum(o.viewpoint is not None for o in step.options) if step.prompt is not None else 0
+            assert len(want) == moves  # one per option but stop (none for a stop forced at the step limit)
             assert options.count("<li") == len(step.options)
             assert all(max(Image.open(io.BytesIO(base64.b64decode(png))).size) == int(SIZE) for _, png in shown)
             cards += 1

@@ -178,13 +178,19 @@ def _reload_check(folder: Path, reference, tokenizer, dtype) -> None:
     from transformers import AutoModelForCausalLM
 
     loaded, info = AutoModelForCausalLM.from_pretrained(folder, dtype=dtype, output_loading_info=True)
+    check_reloaded(folder, loaded, info, lambda m: _logits(m, tokenizer, PROBE), reference)
+
+
+def check_reloaded(folder: Path, loaded, info: dict, logits_of, reference) -> None:
+    """An export loaded back (`info`: from_pretrained's loading info) holds every tensor, and `logits_of(model)`
+    on the probe is the run's `reference` to 1e-4 (text and VLM exports alike)."""
     lost = sorted(info.get("unexpected_keys") or []) + sorted(info.get("missing_keys") or [])
     if lost:
         raise NavcotError(
             f"{folder}: {loaded.config.model_type} does not load '{lost[0]}' back "
             f"({len(lost)} tensors); this run cannot be exported to a standard model of this family"
         )
-    diff = float((_logits(loaded.eval(), tokenizer, PROBE) - reference).abs().max())
+    diff = float((logits_of(loaded.eval()) - reference).abs().max())
     if diff > 1e-4 * max(1.0, float(reference.abs().max())):
         raise NavcotError(f"{folder}: the exported model's logits differ from the run's by {diff:.3g}")
 

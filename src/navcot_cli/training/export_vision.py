@@ -117,14 +117,7 @@ def vision_reload_check(folder: Path, reference, dtype) -> None:
     run's logits on the image probe."""
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
+    from .export import check_reloaded
+
     loaded, info = AutoModelForImageTextToText.from_pretrained(folder, dtype=dtype, output_loading_info=True)
-    lost = sorted(info.get("unexpected_keys") or []) + sorted(info.get("missing_keys") or [])
-    if lost:
-        raise NavcotError(
-            f"{folder}: {loaded.config.model_type} does not load '{lost[0]}' back "
-            f"({len(lost)} tensors); this run cannot be exported to a standard model of this family"
-        )
-    got = vision_logits(loaded.eval(), AutoProcessor.from_pretrained(folder))
-    diff = float((got - reference).abs().max())
-    if diff > 1e-4 * max(1.0, float(reference.abs().max())):
-        raise NavcotError(f"{folder}: the exported model's logits differ from the run's by {diff:.3g}")
+    check_reloaded(folder, loaded, info, lambda m: vision_logits(m, AutoProcessor.from_pretrained(folder)), reference)

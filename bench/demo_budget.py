@@ -15,7 +15,6 @@ the default grid takes about an hour on two cores.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import shutil
 import time
@@ -23,12 +22,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-def _demo():
-    spec = importlib.util.spec_from_file_location("navcot_demo", REPO / "examples" / "demo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from learnability import load_demo  # noqa: E402  (bench/ is the script's own folder on sys.path)
 
 
 def _ints(text: str) -> list[int]:
@@ -88,7 +82,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ap.add_argument("--out", type=Path, default=Path("runs/demo_budget"))
     ap.add_argument("--json", action="store_true", help="print the rows as JSON instead of a table")
     a = ap.parse_args(argv)
-    demo = _demo()
+    demo = load_demo()
     if demo.find_data() is None:
         raise SystemExit("demo_budget: needs the real R2R data folder ($NAVCOT_DATA or ../shared/data)")
     navcot = demo.Pipeline()

@@ -21,7 +21,6 @@ Usage: python bench/generate_verify.py [--seeds 0,1,2] [--samples 4] [--temperat
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import statistics
 import sys
@@ -30,12 +29,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-
-def _demo():
-    spec = importlib.util.spec_from_file_location("navcot_demo", REPO / "examples" / "demo.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from learnability import load_demo  # noqa: E402  (bench/ is the script's own folder on sys.path)
 
 
 def agent_run(demo, root: Path, seed: int, demo_args: str) -> Path:
@@ -111,7 +105,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "generate-verify")
     ap.add_argument("--demo-args", default="", help="more examples/demo.py arguments, e.g. '--steps 600'")
     a = ap.parse_args()
-    demo, root = _demo(), a.out.resolve()
+    demo, root = load_demo(), a.out.resolve()
     navcot = demo.Pipeline()
     seeds = [int(s) for s in a.seeds.split(",")]
     runs = {s: agent_run(demo, root, s, a.demo_args) for s in seeds}  # every agent, then every verifier

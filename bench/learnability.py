@@ -33,7 +33,8 @@ REPO = Path(__file__).resolve().parents[1]
 _OPTION = re.compile(r"([A-Z])\. (.*?)(?=, [A-Z]\. |$)")
 
 
-def _demo():
+def load_demo():
+    """examples/demo.py as a module (its functions and recipes; the benchmarks that run the demo share this)."""
     spec = importlib.util.spec_from_file_location("navcot_demo", REPO / "examples" / "demo.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -179,7 +180,7 @@ def main(argv: list[str] | None = None) -> dict:
     result: dict = {}
     run = a.run
     if run is None:
-        demo = _demo()
+        demo = load_demo()
         rows = {}
         for seed in [int(s) for s in a.seeds.split(",")]:
             r = demo.main(

@@ -16,14 +16,17 @@ alone, which a model from scratch learns abruptly (the README's "does the chain 
     python bench/learning_curve.py --model runs/x/model --train runs/x/sft_train.jsonl \
         --eval runs/x/sft_val_unseen.jsonl --task cot --recall-only --steps 2500 --batch 64 --every 250
 
-Prints chance (the mean of 1 / options) and one line per probe: step, seconds, last loss, accuracy.
+Prints chance (the mean of 1 / options), one line per probe (step, seconds, last loss, accuracy), and at the
+end the accuracy by options offered and the right letter's place.
 """
 
 from __future__ import annotations
 
 import argparse
 import random
+import re
 import time
+from collections import Counter
 
 
 def main() -> None:
@@ -75,7 +78,8 @@ def main() -> None:
         letters = [tok(" " + L, add_special_tokens=False)["input_ids"][-1] for L in e.letters]
         probes.append((ids, letters, e.letters.index(e.action)))
 
-    def accuracy() -> float:
+    def accuracy(by_position: Counter | None = None) -> float:
+        """Held-out letter accuracy; `by_position` counts [(options, right index, "n" | "ok")] as well."""
         model.eval()
         right = 0
         with torch.no_grad():
@@ -86,15 +90,22 @@ def main() -> None:
                 att = torch.tensor([[1] * len(p[0]) + [0] * (T - len(p[0])) for p in chunk])
                 logits = model(input_ids=ids, attention_mask=att).logits
                 for k, (seq, letters, want) in enumerate(chunk):
-                    row = logits[k, len(seq) - 1, letters]
-                    right += int(row.argmax()) == want
+                    ok = int(logits[k, len(seq) - 1, letters].argmax()) == want
+                    right += ok
+                    if by_position is not None:
+                        by_position[(len(letters), want, "n")] += 1
+                        by_position[(len(letters), want, "ok")] += ok
         model.train()
         return right / len(probes)
 
     # finetune's own optimizer groups and schedule (warm-up 10% here, as the demo trains)
     schedule = FinetuneConfig(model=a.model, out="-", lr=a.lr, warmup_frac=0.1)
     opt = torch.optim.AdamW(_param_groups(model, schedule.weight_decay), lr=a.lr, betas=(0.9, 0.95))
-    print(f"chance {sum(1 / len(e.letters) for e in held) / len(held):.3f}, {len(train)} training records", flush=True)
+    print(
+        f"chance {sum(1 / len(e.letters) for e in held) / len(held):.3f}, direction-only rule "
+        f"{direction_rule_accuracy(train_rows, held):.3f} of the moves, {len(train)} training records",
+        flush=True,
+    )
     t0 = time.time()
     for step in range(a.steps):
         for g in opt.param_groups:
@@ -116,6 +127,46 @@ def main() -> None:
                 f"step {step + 1}  {time.time() - t0:.0f} s  loss {loss.item():.3f}  letter accuracy {accuracy():.3f}",
                 flush=True,
             )
+    print_by_position(accuracy)
+
+
+def print_by_position(accuracy) -> None:
+    """The last probe again, by options offered and the right letter's place: where the letter is lost
+    (README: on the mini backbone, B of four is right 7 times in 39, D of four 44 in 52)."""
+    counts: Counter = Counter()
+    accuracy(counts)
+    for n in sorted({k[0] for k in counts}):
+        cells = [
+            f"{'ABCDEFGH'[w]} {counts[(n, w, 'ok')]}/{counts[(n, w, 'n')]}" for w in range(n) if counts[(n, w, "n")]
+        ]
+        print(f"  {n} options: " + "  ".join(cells))
+    moves = [k for k in counts if k[1] > 0 and k[2] == "n"]
+    right = sum(counts[(n, w, "ok")] for n, w, _ in moves)
+    print(f"  on the moves (not stop): {right / max(1, sum(counts[k] for k in moves)):.3f}")
+
+
+OPTION_DIRECTION = re.compile(r"([A-Z])\. ([a-z ]+?) to <")
+
+
+def direction_rule_accuracy(train_rows, held) -> float:
+    """The shortcut's score on the moves: the letter named from the options' direction words alone (the place most often
+    right in training for that tuple of directions, e.g. ("go back", "turn left", "go forward")), no lookup.
+    A backbone at this level has learnt the world's geometry, not to read the options: on the synthetic
+    world it is 0.70 of the moves, where the mini backbone plateaus (README, "does the chain teach?")."""
+
+    def directions(e):
+        observation = e.prompt[e.prompt.rindex("Observation: [") :].split("]", 1)[0]
+        return ("stop",) + tuple(d for _, d in OPTION_DIRECTION.findall(observation))
+
+    places: dict[tuple, Counter] = {}
+    for e in train_rows:
+        places.setdefault(directions(e), Counter())[e.letters.index(e.action)] += 1
+    moves = [e for e in held if e.action != e.letters[0]]  # "A. stop" is first; stopping is not a direction
+    right = 0
+    for e in moves:
+        seen = places.get(directions(e))
+        right += bool(seen) and seen.most_common(1)[0][0] == e.letters.index(e.action)
+    return right / len(moves)
 
 
 def recall_only(e):

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import random
-import re
 import time
 from collections import Counter
 
@@ -53,6 +52,7 @@ def main() -> None:
 
     from navcot_cli.training.finetune import FinetuneConfig, _param_groups, lr_at
     from navcot_cli.training.sft_data import collate, encode_all, global_batch_indices, load_examples
+    from navcot_cli.training.shortcuts import direction_rule_accuracy
 
     torch.set_flush_denormal(True)
     torch.set_num_threads(a.threads)
@@ -103,7 +103,8 @@ def main() -> None:
     opt = torch.optim.AdamW(_param_groups(model, schedule.weight_decay), lr=a.lr, betas=(0.9, 0.95))
     print(
         f"chance {sum(1 / len(e.letters) for e in held) / len(held):.3f}, direction-only rule "
-        f"{direction_rule_accuracy(train_rows, held):.3f} of the moves, {len(train)} training records",
+        f"{direction_rule_accuracy(train_rows, held)[0]:.3f} of the moves (training.shortcuts), "
+        f"{len(train)} training records",
         flush=True,
     )
     t0 = time.time()
@@ -143,30 +144,6 @@ def print_by_position(accuracy) -> None:
     moves = [k for k in counts if k[1] > 0 and k[2] == "n"]
     right = sum(counts[(n, w, "ok")] for n, w, _ in moves)
     print(f"  on the moves (not stop): {right / max(1, sum(counts[k] for k in moves)):.3f}")
-
-
-OPTION_DIRECTION = re.compile(r"([A-Z])\. ([a-z ]+?) to <")
-
-
-def direction_rule_accuracy(train_rows, held) -> float:
-    """The shortcut's score on the moves: the letter named from the options' direction words alone (the place most often
-    right in training for that tuple of directions, e.g. ("go back", "turn left", "go forward")), no lookup.
-    A backbone at this level has learnt the world's geometry, not to read the options: on the synthetic
-    world it is 0.70 of the moves, where the mini backbone plateaus (README, "does the chain teach?")."""
-
-    def directions(e):
-        observation = e.prompt[e.prompt.rindex("Observation: [") :].split("]", 1)[0]
-        return ("stop",) + tuple(d for _, d in OPTION_DIRECTION.findall(observation))
-
-    places: dict[tuple, Counter] = {}
-    for e in train_rows:
-        places.setdefault(directions(e), Counter())[e.letters.index(e.action)] += 1
-    moves = [e for e in held if e.action != e.letters[0]]  # "A. stop" is first; stopping is not a direction
-    right = 0
-    for e in moves:
-        seen = places.get(directions(e))
-        right += bool(seen) and seen.most_common(1)[0][0] == e.letters.index(e.action)
-    return right / len(moves)
 
 
 def recall_only(e):

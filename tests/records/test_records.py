@@ -185,7 +185,16 @@ def test_schema_says_types_choices_and_nesting():
     assert "forced_stop" in s["properties"]["resolution"]["enum"]
     c = FORMATS["captions"].json_schema()["properties"]["view"]
     assert (c["type"], c["minimum"], c["maximum"]) == ("integer", 0, 35)
-    assert FORMATS["sft"].json_schema()["properties"]["task"]["enum"] == ["cot", "fi", "vif", "ap", "dap", "tfv", "mev"]
+    assert FORMATS["sft"].json_schema()["properties"]["task"]["enum"] == [
+        "cot",
+        "fi",
+        "vif",
+        "vif_all",
+        "ap",
+        "dap",
+        "tfv",
+        "mev",
+    ]
 
 
 def test_unknown_schema_name_fails_at_parse_time(navcot):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ from typer.testing import CliRunner
 from navcot_cli.datasets import load_episodes
 from navcot_cli.datasets.sampling import sample_low_resource
 from navcot_cli.env.geometry import candidates, start_state
+from navcot_cli.env.graph import NavGraphs
 from navcot_cli.errors import NavcotError
 from navcot_cli.text.captions import CaptionStore
 from navcot_cli.text.options import build_options
@@ -387,3 +389,45 @@ def test_verifier_tasks_are_balanced_and_mask_the_label(tmp_path, data_dir):
     # the same file on a rerun (the False option is seeded by the step's id)
     build_sft(data_dir, tmp_path / "again.jsonl", cfg)
     assert (tmp_path / "again.jsonl").read_bytes() == (tmp_path / "sft.jsonl").read_bytes()
+
+
+def test_every_option_filter_records_leave_the_direction_words_nothing_to_say(tmp_path, data_dir):
+    """The synthetic world's cause of "learns the format, not the task": the options' direction words alone
+    name the expert's letter far above chance (a backbone from scratch learns that and stops), and vif_all,
+    the filter step asked of every move option, leaves them at chance, each imagination shown by its option only."""
+    from navcot_cli.training.build_sft import caption_words
+    from navcot_cli.training.sft_data import load_examples
+    from navcot_cli.training.shortcuts import direction_rule_accuracy
+
+    eps = load_episodes(data_dir, "r2r", "train")
+    builder = TeacherForcing(NavGraphs.from_data_dir(data_dir), CaptionStore.open("langnav", data_dir=data_dir))
+    with open(tmp_path / "labels.jsonl", "w") as f:  # the synthetic world's label: the next place's object
+        for e in eps:
+            for st in builder.expert_steps(e):
+                label = "stop" if st.target.is_stop else caption_words(st.target)[-1]
+                f.write(json.dumps({"instr_id": e.instr_id, "step": st.step, "label": label, "scores": {}}) + "\n")
+    cfg = BuildSFTConfig(split="train", quiet=True, labels=tmp_path / "labels.jsonl", tasks=("cot", "vif_all"))
+    build_sft(data_dir, tmp_path / "sft.jsonl", cfg)
+    cot = load_examples(tmp_path / "sft.jsonl", tasks=("cot",))
+    every = load_examples(tmp_path / "sft.jsonl", tasks=("vif_all",))
+
+    rule, chance, moves = direction_rule_accuracy(cot, cot)
+    assert moves > 300 and rule > chance + 0.15, (rule, chance)  # the shortcut: 0.78 vs 0.42 here
+    rule, chance, _ = direction_rule_accuracy(every, every)
+    assert rule <= chance + 0.02, (rule, chance)  # every option a target once: the directions say nothing
+
+    by_step = {}
+    for r in every:
+        by_step.setdefault((r.instr_id, r.step), []).append(r)
+    for c in cot:
+        observation = c.prompt.rsplit("Observation: [", 1)[1].split("]")[0]  # the query's, not the example's
+        options = dict(re.findall(r"([A-Z])\. ([^,\]]+)", observation))
+        moves = list(c.letters[1:])
+        got = by_step.get((c.instr_id, c.step), [])
+        assert sorted(r.id.rsplit("_", 1)[1] for r in got) == moves, c.id  # one per move option (distinct words here)
+        for r in got:
+            letter = r.id.rsplit("_", 1)[1]
+            word = r.prompt.rsplit("Imagination: ", 1)[1].rstrip(". ")
+            assert r.completion == f"Filtered observation: {letter} matches the imagination."
+            assert [L for L in moves if re.search(rf"\b{word}\b", options[L])] == [letter], (r.id, word)
+            assert r.prompt.startswith(c.prompt) and r.action == c.action

@@ -165,6 +165,11 @@ def print_build_sft_stats(o: SimpleNamespace, stats: dict) -> None:
             f"imagination labels of the {il['steps']} moves: {describe(il)}; entropy "
             f"{il['entropy_bits']} bits, top 5 {100 * il['top5_share']:.0f}% ({top})"
         )
+    for task, rule in stats.get("direction_rule", {}).items():
+        Console(stderr=err).print(
+            f"{task}: the options' direction words alone name {100 * rule['rule']:.0f}% of the {rule['moves']} moves' "
+            f"letters (chance {100 * rule['chance']:.0f}%; a backbone that reads no option gets that far)"
+        )
     if "prompt_tokens" in stats:
         pt = stats["prompt_tokens"]
         Console(stderr=err).print(

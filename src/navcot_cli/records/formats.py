@@ -22,7 +22,7 @@ from typing import Any, Literal
 from .base import Bad, Record, spec
 
 N_VIEWS = 36
-SFT_TASKS = ("cot", "fi", "vif", "ap", "dap", "tfv", "mev")  # build-sft's tasks; --tasks takes these
+SFT_TASKS = ("cot", "fi", "vif", "vif_all", "ap", "dap", "tfv", "mev")  # build-sft's tasks; --tasks takes these
 RESOLUTIONS = ("parsed", "constrained", "scored", "similarity", "forced_stop", "fallback_stop")
 
 
@@ -139,8 +139,8 @@ class SFTSample(Record):
     instr_id: str = spec("instruction id")
     step: int = spec("expert step", min=0)
     task: Literal[SFT_TASKS] = spec(  # type: ignore[valid-type]
-        "cot: full chain; fi/vif/ap: its three sub-tasks; dap: direct action prediction; "
-        "tfv/mev: DV-VLN's true-false and masked-entity verification"
+        "cot: full chain; fi/vif/ap: its three sub-tasks; vif_all: the filter step for every move option; "
+        "dap: direct action prediction; tfv/mev: DV-VLN's true-false and masked-entity verification"
     )
     prompt: str = spec("the model's input", nonempty=True)
     completion: str = spec("the target text", nonempty=True)

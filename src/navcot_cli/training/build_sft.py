@@ -11,6 +11,12 @@ also carries the letters its prompt offers and the target's letter, so nobody pa
   cot  prompt -> "Imagination: <label>. Filtered observation: C matches the imagination. Action: C."
   fi   prompt -> "Imagination: <label>."                                   (future imagination)
   vif  prompt + "Imagination: <label>. " -> "Filtered observation: C matches the imagination."
+  vif_all  the filter step asked of every move option, not only the expert's: prompt + "Imagination: <w>. " ->
+       "Filtered observation: <its letter> ...", w the label for the expert's option and, for another, the last
+       word of its caption that no other option shows (ids ..._vif_all_<letter>; `action` stays the expert's).
+       Every option is a target once, so the options' direction words say nothing of the letter: on the
+       synthetic world they alone name the expert's letter on 71% of the moves, a shortcut a backbone from
+       scratch takes instead of reading the options (README, "does the chain teach?")
   ap   prompt + "Imagination: <label>. Filtered observation: C ... . " -> "Action: C."
   dap  DAP prompt (examples answer "Action: B.") -> "Action: C."
   tfv  DV-VLN's True-False Verification (`text.verify_prompts`): the expert's option as the candidate -> "True.",
@@ -46,8 +52,10 @@ from ..text.observations import DEFAULT_IMAGE_SIZE, check_observations
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, dap_template, filtered_text
 from .sft_views import checked_views, with_views
+from .shortcuts import direction_key, direction_rule_accuracy
 
-LABEL_TASKS = {"cot", "fi", "vif", "ap", "mev"}
+LABEL_TASKS = {"cot", "fi", "vif", "vif_all", "ap", "mev"}
+LETTER_TASKS = ("cot", "vif", "vif_all", "ap", "dap")  # a letter in the target: the direction shortcut is measured
 
 
 @dataclass(frozen=True)
@@ -149,6 +157,11 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
         if task in ("tfv", "mev"):
             yield from verifier_samples(ep, st, task, label)
             continue
+        if task == "vif_all":
+            if base is None:
+                base = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template=template)
+            yield from every_option_filter_samples(ep, st, label, base)
+            continue
         if task == "dap":
             prompt = build_step_prompt(
                 ep.instruction, st.options, st.history, step=st.step, template=dap_template(template)
@@ -170,6 +183,36 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
         yield SFTSample(
             f"{ep.instr_id}_{st.step}_{task}", ep.instr_id, st.step, task, prompt, completion, letters, letter
         )
+
+
+CAPTION_FILLERS = frozenset(("a", "an", "the", "with", "and", "of", "in", "on", "at", "to", "by", "its", "is", "are"))
+
+
+def every_option_filter_samples(ep: Episode, st: ExpertStep, label: str | None, base: str) -> Iterator[SFTSample]:
+    """The step's filter sample for each move option: its letter given an imagination that only it shows."""
+    letters = tuple(o.letter for o in st.options)
+    moves = [o for o in st.options if not o.is_stop]
+    for option in moves:
+        if option is st.target:
+            word = label
+        else:
+            others = {w for o in moves if o is not option for w in caption_words(o)}
+            word = next((w for w in reversed(caption_words(option)) if w not in others), None)
+        if not word:
+            continue  # nothing of its own to imagine (or no caption: an image-only observation)
+        prompt = f"{base}{cot_target(word, option.letter).split(' Filtered observation:')[0]} "
+        sid = f"{ep.instr_id}_{st.step}_vif_all_{option.letter}"
+        yield SFTSample(
+            sid, ep.instr_id, st.step, "vif_all", prompt, filtered_text(option.letter), letters, st.target.letter
+        )
+
+
+def caption_words(option: Option) -> list[str]:
+    """The words of an option's caption in order, less articles and prepositions ("a garage with a table" ->
+    garage, table)."""
+    import re
+
+    return [w for w in re.findall(r"[a-z]+", (option.caption or "").lower()) if w not in CAPTION_FILLERS]
 
 
 def verifier_samples(ep: Episode, st: ExpertStep, task: str, label: str | None) -> Iterator[SFTSample]:
@@ -285,6 +328,7 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
     chars: dict[str, list[int]] = {t: [] for t in cfg.tasks}
     prompts_for_tokens: list[str] = []
     step_labels: list[str] = []  # the imagination label of every step but the stop (the collapse check)
+    direction_keys: dict[str, list] = {t: [] for t in cfg.tasks if t in LETTER_TASKS}  # the shortcut check
     n_steps = 0
     import jsonlines
     from rich.console import Console
@@ -317,6 +361,8 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
                     lines.write(rec.to_json())
                     counts[rec.task] += 1
                     chars[rec.task].append(len(rec.prompt))
+                    if rec.task in direction_keys:
+                        direction_keys[rec.task].append(direction_key(rec))
                     if cfg.tokenizer is not None:
                         prompts_for_tokens.append(rec.prompt)
             bar.advance(task_bar)
@@ -335,6 +381,9 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
         from ..text.imagination import imagination_distribution
 
         stats["imagination_labels"] = imagination_distribution(step_labels)
+    stats["direction_rule"] = {
+        t: dict(zip(("rule", "chance", "moves"), direction_rule_accuracy(k, k))) for t, k in direction_keys.items() if k
+    }
     if tokenizer is not None:
         stats["prompt_tokens"] = _length_stats(count_tokens(tokenizer, prompts_for_tokens))
     if not is_stdio(out):  # the prompt settings finetune records; standard output has no beside

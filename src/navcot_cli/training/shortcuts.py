@@ -19,8 +19,8 @@ TARGET_LETTER = re.compile(r"(?:Filtered observation|Action): ([A-Z])\b")
 
 
 def option_directions(prompt: str) -> tuple[str, ...]:
-    """The direction phrases of the prompt's (last) Observation list, stop first."""
-    observation = prompt[prompt.rindex("Observation: [") :].split("]", 1)[0]
+    """The direction phrases of the prompt's (last) Observation list, stop first (a prompt without one: none)."""
+    observation = prompt[prompt.rfind("Observation: [") :].split("]", 1)[0]
     return ("stop",) + tuple(d for _, d in OPTION_DIRECTION.findall(observation))
 
 

@@ -52,7 +52,7 @@ def main() -> None:
 
     from navcot_cli.training.finetune import FinetuneConfig, _param_groups, lr_at
     from navcot_cli.training.sft_data import collate, encode_all, global_batch_indices, load_examples
-    from navcot_cli.training.shortcuts import direction_rule_accuracy
+    from navcot_cli.training.shortcuts import direction_key, direction_rule_accuracy
 
     torch.set_flush_denormal(True)
     torch.set_num_threads(a.threads)
@@ -103,7 +103,8 @@ def main() -> None:
     opt = torch.optim.AdamW(_param_groups(model, schedule.weight_decay), lr=a.lr, betas=(0.9, 0.95))
     print(
         f"chance {sum(1 / len(e.letters) for e in held) / len(held):.3f}, direction-only rule "
-        f"{direction_rule_accuracy(train_rows, held)[0]:.3f} of the moves (training.shortcuts), "
+        f"{direction_rule_accuracy(map(direction_key, train_rows), map(direction_key, held))[0]:.3f} of the moves "
+        "(training.shortcuts), "
         f"{len(train)} training records",
         flush=True,
     )

@@ -397,7 +397,7 @@ def test_every_option_filter_records_leave_the_direction_words_nothing_to_say(tm
     the filter step asked of every move option, leaves them at chance, each imagination shown by its option only."""
     from navcot_cli.training.build_sft import caption_words
     from navcot_cli.training.sft_data import load_examples
-    from navcot_cli.training.shortcuts import direction_rule_accuracy
+    from navcot_cli.training.shortcuts import direction_key, direction_rule_accuracy
 
     eps = load_episodes(data_dir, "r2r", "train")
     builder = TeacherForcing(NavGraphs.from_data_dir(data_dir), CaptionStore.open("langnav", data_dir=data_dir))
@@ -411,9 +411,10 @@ def test_every_option_filter_records_leave_the_direction_words_nothing_to_say(tm
     cot = load_examples(tmp_path / "sft.jsonl", tasks=("cot",))
     every = load_examples(tmp_path / "sft.jsonl", tasks=("vif_all",))
 
-    rule, chance, moves = direction_rule_accuracy(cot, cot)
+    cot_keys, every_keys = [direction_key(r) for r in cot], [direction_key(r) for r in every]
+    rule, chance, moves = direction_rule_accuracy(cot_keys, cot_keys)
     assert moves > 300 and rule > chance + 0.15, (rule, chance)  # the shortcut: 0.78 vs 0.42 here
-    rule, chance, _ = direction_rule_accuracy(every, every)
+    rule, chance, _ = direction_rule_accuracy(every_keys, every_keys)
     assert rule <= chance + 0.02, (rule, chance)  # every option a target once: the directions say nothing
 
     by_step = {}

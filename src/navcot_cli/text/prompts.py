@@ -7,6 +7,7 @@ API (used by build-sft and rollout)::
         field text (see options.history_text); step: 0-based step (picks the in-context
         example: NavCoT shows a first-step example at step 0, a later-step one after).
     cot_target(label, letter) -> "Imagination: open door. Filtered observation: C matches the imagination. Action: C."
+    imagination_text(label) -> "Imagination: open door."   (the chain's first part; fi's target)
     dap_target(letter) -> "Action: C."
     TEMPLATES: names -> Template
 
@@ -134,9 +135,13 @@ def filtered_text(letter: str) -> str:
     return f"Filtered observation: {letter} matches the imagination."
 
 
-def cot_target(label: str, letter: str) -> str:
+def imagination_text(label: str) -> str:
     label = " ".join(label.split()).rstrip(".")  # one line, no doubled full stop
-    return f"Imagination: {label}. {filtered_text(letter)} Action: {letter}."
+    return f"Imagination: {label}."
+
+
+def cot_target(label: str, letter: str) -> str:
+    return f"{imagination_text(label)} {filtered_text(letter)} Action: {letter}."
 
 
 def dap_target(letter: str) -> str:

@@ -35,6 +35,7 @@ Output '-' is standard output (then no `--hf-dataset`).
 
 from __future__ import annotations
 
+import re
 import statistics
 import time
 from collections.abc import Iterable, Iterator
@@ -46,11 +47,20 @@ from ..env.expert import walk_expert_path
 from ..env.geometry import AgentState, Candidate, candidates
 from ..errors import NavcotError, where
 from ..jsonl import atomic_dir, write_json
+from ..labelling.landmark_vocabulary import STOPWORDS
 from ..records import SFT_TASKS, ImaginationLabel, SFTSample, display, is_stdio, open_output, read_records
 from ..text.captions import CaptionStore
 from ..text.observations import DEFAULT_IMAGE_SIZE, check_observations
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
-from ..text.prompts import TEMPLATES, build_step_prompt, cot_target, dap_target, dap_template, filtered_text
+from ..text.prompts import (
+    TEMPLATES,
+    build_step_prompt,
+    cot_target,
+    dap_target,
+    dap_template,
+    filtered_text,
+    imagination_text,
+)
 from .sft_views import checked_views, with_views
 from .shortcuts import direction_key, direction_rule_accuracy
 
@@ -170,8 +180,7 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
         else:
             if base is None:
                 base = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template=template)
-            full = cot_target(label, letter)
-            imag = full.split(" Filtered observation:")[0]  # "Imagination: <label>."
+            full, imag = cot_target(label, letter), imagination_text(label)
             if task == "cot":
                 prompt, completion = base, full
             elif task == "fi":
@@ -185,33 +194,29 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
         )
 
 
-CAPTION_FILLERS = frozenset(("a", "an", "the", "with", "and", "of", "in", "on", "at", "to", "by", "its", "is", "are"))
+CAPTION_FILLERS = STOPWORDS | {"its", "is", "are"}  # the landmark extractor's, and a caption's verbs
 
 
 def every_option_filter_samples(ep: Episode, st: ExpertStep, label: str | None, base: str) -> Iterator[SFTSample]:
     """The step's filter sample for each move option: its letter given an imagination that only it shows."""
     letters = tuple(o.letter for o in st.options)
-    moves = [o for o in st.options if not o.is_stop]
-    for option in moves:
+    words = {o.letter: caption_words(o) for o in st.options if not o.is_stop}  # the move options'
+    for option in (o for o in st.options if not o.is_stop):
         if option is st.target:
             word = label
         else:
-            others = {w for o in moves if o is not option for w in caption_words(o)}
-            word = next((w for w in reversed(caption_words(option)) if w not in others), None)
+            others = {w for other, ws in words.items() if other != option.letter for w in ws}
+            word = next((w for w in reversed(words[option.letter]) if w not in others), None)
         if not word:
             continue  # nothing of its own to imagine (or no caption: an image-only observation)
-        prompt = f"{base}{cot_target(word, option.letter).split(' Filtered observation:')[0]} "
         sid = f"{ep.instr_id}_{st.step}_vif_all_{option.letter}"
-        yield SFTSample(
-            sid, ep.instr_id, st.step, "vif_all", prompt, filtered_text(option.letter), letters, st.target.letter
-        )
+        prompt, completion = f"{base}{imagination_text(word)} ", filtered_text(option.letter)
+        yield SFTSample(sid, ep.instr_id, st.step, "vif_all", prompt, completion, letters, st.target.letter)
 
 
 def caption_words(option: Option) -> list[str]:
     """The words of an option's caption in order, less articles and prepositions ("a garage with a table" ->
     garage, table)."""
-    import re
-
     return [w for w in re.findall(r"[a-z]+", (option.caption or "").lower()) if w not in CAPTION_FILLERS]
 
 

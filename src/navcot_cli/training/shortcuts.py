@@ -35,19 +35,17 @@ def direction_key(sample) -> tuple[tuple[str, ...], int, int]:
     return option_directions(sample.prompt), target_place(sample), len(sample.letters)
 
 
-def direction_rule_accuracy(train: Iterable, held: Iterable) -> tuple[float, float, int]:
+def direction_rule_accuracy(train: Iterable[tuple], held: Iterable[tuple]) -> tuple[float, float, int]:
     """(rule accuracy, chance, moves) on `held`'s moves (targets other than stop), the rule fitted on `train`'s.
 
-    Samples are `records.SFTSample`s (prompt, completion, letters, action), or their `direction_key`s;
-    chance is the mean of 1 / (moves offered). Fit and score on the same samples for the in-sample figure
-    build-sft reports."""
-    key = lambda s: s if isinstance(s, tuple) else direction_key(s)  # noqa: E731
+    Both are `direction_key`s of `records.SFTSample`s; chance is the mean of 1 / (moves offered). Fit and
+    score on the same keys for the in-sample figure build-sft reports."""
     places: dict[tuple[str, ...], Counter] = {}
-    for directions, place, _ in map(key, train):
+    for directions, place, _ in train:
         if place:  # the moves only: stopping is not a direction
             places.setdefault(directions, Counter())[place] += 1
     right, chance, moves = 0, 0.0, 0
-    for directions, place, n_letters in map(key, held):
+    for directions, place, n_letters in held:
         if place == 0:
             continue
         seen = places.get(directions)

@@ -52,7 +52,7 @@ def cell(demo, navcot, run: Path, steps: int, seed: int, batch: int, lr: float) 
         return json.loads(done.read_text())
     shutil.rmtree(out, ignore_errors=True)  # a kill inside the cell: redo it whole
     t0 = len(navcot.log)
-    demo.finetune(navcot, run, "cot", steps, batch, lr, out / "finetune", seed=seed)
+    navcot(*demo.finetune_command(run, "cot", steps, batch, lr, out / "finetune", seed=seed))
     train = navcot.log[-1]
     preds = out / "predictions.json"
     demo.rollout(navcot, run, run / "data", "cot", out / "finetune", preds, out / "reasoning.jsonl")

@@ -136,15 +136,23 @@ def decided_accuracy(run: Path, adapter: Path, sft: Path, mode: str) -> dict:
 
 
 def rollout_step_accuracy(run: Path, reasoning: Path) -> dict:
-    """Per step index: the agent's action is the expert's, over the steps taken while still on the expert path."""
+    """Per step index: the agent's action is the expert's, over the steps taken while still on the expert path;
+    for a CoT agent also its imagination against the step's label (`stop` at the last), which tells a wrong
+    imagination from a wrong lookup of the right one."""
     from navcot_cli.datasets import load_episodes
+    from navcot_cli.records import ImaginationLabel, read_records
 
     eps = {e.instr_id: e for e in load_episodes(run / "data", "r2r", "val_unseen")}
+    labels = {
+        (r.instr_id, r.step): r.label or "stop"
+        for _, r in read_records(run / "labels_val_unseen.jsonl", ImaginationLabel)
+    }
     steps: dict[str, list[dict]] = {}
     for line in reasoning.read_text().splitlines():
         s = json.loads(line)
         steps.setdefault(s["instr_id"], []).append(s)
     right: dict[int, list[int]] = {}
+    imagined: list[int] = []
     for iid, ss in steps.items():
         path = eps[iid].path
         for s in sorted(ss, key=lambda s: s["step"]):
@@ -153,10 +161,13 @@ def rollout_step_accuracy(run: Path, reasoning: Path) -> dict:
                 break
             want = path[t + 1] if t + 1 < len(path) else None
             right.setdefault(t, []).append(int(s["action_viewpoint"] == want))
+            if (s.get("parsed") or {}).get("imagination") is not None:
+                imagined.append(int(s["parsed"]["imagination"] == labels.get((iid, t))))
     total = [x for v in right.values() for x in v]
     return {
         "on_path_steps": len(total),
         "accuracy": statistics.fmean(total) if total else 0.0,
+        "imagination": statistics.fmean(imagined) if imagined else None,
         "by_step": {t: round(statistics.fmean(v), 3) for t, v in sorted(right.items())},
     }
 
@@ -229,6 +240,8 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{100 * x['rollout']['accuracy']:19.1f}"
                 f"{100 * x['shuffled_options']:18.1f}{100 * x['wrong_instruction']:19.1f}"
             )
+            if x["rollout"]["imagination"] is not None:
+                print(f"      imagination right on the expert path: {100 * x['rollout']['imagination']:.1f}%")
             print(f"      rollout accuracy by step: {x['rollout']['by_step']}")
     out = (a.runs_dir if a.run is None else run) / "learnability.json"
     out.parent.mkdir(parents=True, exist_ok=True)

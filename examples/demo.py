@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -61,7 +62,7 @@ SYNTHETIC = dict(
     train_paths=3000,
     val_paths=50,
     steps=1000,
-    dap_steps=300,  # DAP is the comparison row; at 1,000 (bench/learnability.py) the demo takes 12 minutes
+    dap_steps=1000,  # CoT's budget: the two finetunes run side by side, one core each
     batch=64,
     lr=3e-3,
     size="mini-conv",
@@ -155,6 +156,36 @@ class Pipeline:
             sys.exit(f"demo: step failed (exit {r.returncode}): {shown}")
         print(f"  ({dt:.1f} s)", flush=True)
         return r.stdout if capture else ""
+
+    def together(self, *commands: tuple) -> None:
+        """Run `commands` at once, one thread each, and print each one's output when it ends. Two finetunes
+        of this size use one core each about as well as two (the losses are the same to the last digit at one
+        thread or two), so on 2 cores the pair takes about as long as the longer one alone."""
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        t0 = time.perf_counter()
+        running = {}
+        for args in commands:
+            shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
+            print(f"\n$ {shown} &", flush=True)
+            cmd = [sys.executable, "-m", "navcot_cli", *map(str, args)]
+            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+            running[p.pid] = (p, shown)
+        failed = None
+        while running:
+            pid, status, usage = os.wait4(-1, 0)  # whichever ends first, with its own CPU time
+            if pid not in running:
+                continue
+            p, shown = running.pop(pid)
+            p.returncode = os.waitstatus_to_exitcode(status)
+            dt = time.perf_counter() - t0
+            cpu = usage.ru_utime + usage.ru_stime
+            self.log.append(
+                {"command": shown, "seconds": round(dt, 1), "cpu_seconds": round(cpu, 1), "exit": p.returncode}
+            )
+            print(f"\n$ {shown}\n{p.stdout.read()}  ({dt:.1f} s, beside the others)", flush=True)
+            failed = failed or (p.returncode != 0 and (p.returncode, shown))
+        if failed:
+            sys.exit(f"demo: step failed (exit {failed[0]}): {failed[1]}")
 
 
 def agent_row(name: str, scores: dict, predictions: Path, reasoning: Path | None = None) -> dict:
@@ -263,8 +294,7 @@ def init_model(navcot: Pipeline, run: Path, size: str, dap: bool, seed: int = 0)
     navcot("init-model", *sft, "--out", run / "model", "--size", size, "--bench-steps", 0, "--seed", seed)
 
 
-def finetune(
-    navcot: Pipeline,
+def finetune_command(
     run: Path,
     task: str,
     steps: int,
@@ -273,11 +303,11 @@ def finetune(
     out: Path,
     seed: int = 0,
     schedule: tuple = ("--warmup-frac", 0.1),
-) -> None:
-    """One full finetune of the backbone on one task's SFT file (cot: sft_*.jsonl, dap: sft_dap_*.jsonl);
-    `schedule`: more finetune flags (warm-up, clipping, weight decay)."""
+) -> tuple:
+    """The command of one full finetune of the backbone on one task's SFT file (cot: sft_*.jsonl, dap:
+    sft_dap_*.jsonl); `schedule`: more finetune flags (warm-up, clipping, weight decay)."""
     prefix = "sft" if task == "cot" else "sft_dap"
-    navcot(
+    return (
         "finetune",
         "--model",
         run / "model",
@@ -433,9 +463,12 @@ def main(argv: list[str] | None = None) -> Path:
     # 2. One embedded backbone, finetuned twice: NavCoT's chain of thought, and direct action (DAP).
     init_model(navcot, run, a.size, dap, a.seed)
     schedule = ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
-    finetune(navcot, run, "cot", a.steps, a.batch, a.lr, run / "finetune", a.seed, schedule)
+    finetunes = [finetune_command(run, "cot", a.steps, a.batch, a.lr, run / "finetune", a.seed, schedule)]
     if dap:
-        finetune(navcot, run, "dap", a.dap_steps, a.batch, a.lr, run / "finetune_dap", a.seed, schedule)
+        finetunes.append(
+            finetune_command(run, "dap", a.dap_steps, a.batch, a.lr, run / "finetune_dap", a.seed, schedule)
+        )
+    navcot.together(*finetunes)
 
     # 3. The same val_unseen episodes for every agent: two rollouts, two baselines.
     agents = [("navcot CoT (trained agent)", run / "predictions.json", run / "reasoning.jsonl")]

@@ -124,13 +124,15 @@ def rollout_path(family: str) -> str:
 
 
 def test_mini_conv_is_an_lfm2_hybrid_whose_rollout_decodes_as_generate(tmp_path):
-    """init-model's mini-conv: mini's sizes in transformers' LFM2 family, convolutions of kernel 12 before the
-    attention; the rollout backend serves it with transformers' generate (our loop knows attention layers only)."""
+    """init-model's mini-conv: mini's sizes in transformers' LFM2 family, two convolutions of kernel 12, then two
+    attention layers (the imagination is two hops: the history's landmark, then the one after it in the
+    instruction); the rollout backend serves it with transformers' generate (our loop knows attention only)."""
     from navcot_cli.models.tiny import SIZES, make_tiny_llama
 
     lm = get_backend("hf", model_path=make_tiny_llama(tmp_path / "m", TEXTS, **SIZES["mini-conv"]), device="cpu")
     c = lm.model.config
-    assert c.model_type == "lfm2" and c.layer_types == ["conv", "conv", "full_attention"] and c.conv_L_cache == 12
+    assert c.model_type == "lfm2" and c.conv_L_cache == 12
+    assert c.layer_types == ["conv", "conv", "full_attention", "full_attention"]
     assert (c.hidden_size, c.intermediate_size, c.num_attention_heads) == (64, 128, 2)
     assert "conv layers" in lm.why_slow
     assert [g.text for g in lm.generate(PROMPTS, 6)] == _reference(lm, PROMPTS, 6)

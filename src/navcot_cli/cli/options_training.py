@@ -128,7 +128,7 @@ BackboneSize = Annotated[
         "--size",
         help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments) | mini (tiny's body, whole-word "
         "pieces: learns to read options on a CPU) | mini-conv (mini as an LFM2 hybrid, two convolution layers "
-        "before attention: learns which option shows a word; the synthetic demo's).",
+        "then two attention layers: learns which option shows a word; the synthetic demo's).",
     ),
 ]
 BenchSteps = Annotated[int, typer.Option("--bench-steps", min=0, help="Timed training steps for tokens/s (0: skip).")]

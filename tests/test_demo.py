@@ -137,16 +137,17 @@ def test_stops_itself_counts_only_stops_the_agent_chose(tmp_path):
 # demo's own recipe on the synthetic world, gives a CoT agent that clears the learnability bar on the same
 # unseen episodes as the random walk, reads the options, and does not write one imagination at every step.
 #
-# Calibrated on seed 0, the seed this test runs (README, "The synthetic world: does the chain teach?"): CoT SR 63.33
-# against the random walk's 17.33 on the same 150 episodes, nDTW 39.5 points above it; teacher-forced on the 48
-# held-out records the demo evaluates, action 0.92 and imagination 1.00 (seeds 1 and 2: SR 30.00 and 52.67, the
-# lookup forms later there). The margins are for other CPUs' rounding. Before this round's fixes (the options
-# last in the query, the mini-conv backbone) the same demo's CoT agent got SR 27.33, and a round earlier 10.3.
-# DAP (300 steps here: SR 29.33, nDTW 41.56) keeps last round's bar over the walk. About ten minutes on 2 cores.
+# Calibrated on seed 1, the seed this test runs (README, "The synthetic world: does the chain teach?"): CoT SR 72.67
+# against the random walk's 17.33 on the same 150 episodes, nDTW 47.4 points above it; teacher-forced on the 48
+# held-out records the demo evaluates, action 0.90 and imagination 1.00. The margins are for other CPUs' rounding.
+# Seed 1 is the seed where each fix of the chain showed: with NavCoT's field order and a Llama backbone the agent
+# got SR 28.67; with the options last and one attention layer after the convolutions, 30.00 and imagination 0.85
+# (its imagination needs two hops of attention: the history's landmark, then the one after it in the
+# instruction). DAP at CoT's budget keeps last round's bar over the walk. About ten minutes on 2 cores.
 @pytest.mark.slow
 def test_synthetic_demo_cot_agent_clears_the_learnability_bar(tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
-    run = _demo_module().main(["--synthetic", "--runs-dir", str(tmp_path)])
+    run = _demo_module().main(["--synthetic", "--seed", "1", "--runs-dir", str(tmp_path)])
     rows = {r["agent"]: r for r in json.loads((run / "comparison.json").read_text())}
     walk, cot, dap = rows["random walk (5 moves)"], rows["navcot CoT (trained agent)"], rows["same backbone, DAP"]
     assert cot["episodes"] == dap["episodes"] == walk["episodes"] == 150
@@ -159,4 +160,4 @@ def test_synthetic_demo_cot_agent_clears_the_learnability_bar(tmp_path, monkeypa
     imaginations = cot["imaginations"]
     assert not imaginations["collapsed"] and imaginations["distinct"] >= 10 and imaginations["top_share"] < 0.35
     metrics = json.loads((run / "finetune" / "run_card.json").read_text())["metrics"]
-    assert metrics["action_acc"] >= 0.7 and metrics["imagination_acc"] >= 0.75, metrics
+    assert metrics["action_acc"] >= 0.75 and metrics["imagination_acc"] >= 0.9, metrics

@@ -57,7 +57,8 @@ DEFAULTS = dict(
 # doors by heart before the rule), NavCoT's query without its one-shot example (which the backbone cannot
 # read, and which cost it most of its imagination) and with the options last (with the history between them
 # and the answer, the backbone does not learn which option shows the imagined word), the mini-conv backbone
-# (convolutions carry each option's letter to its words), clip 1, no decay.
+# (convolutions carry each option's letter to its words; two attention layers after them make the
+# imagination's two hops: the history's landmark, then the next one in the instruction), clip 1, no decay.
 SYNTHETIC = dict(
     train_paths=3000,
     val_paths=50,

@@ -20,11 +20,13 @@ Usage: python examples/demo.py [--synthetic] [--quick] [--train-paths N] [--step
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shlex
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -164,27 +166,28 @@ class Pipeline:
         thread or two), so on 2 cores the pair takes about as long as the longer one alone."""
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         t0 = time.perf_counter()
-        running = {}
-        for args in commands:
-            shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
-            print(f"\n$ {shown} &", flush=True)
-            cmd = [sys.executable, "-m", "navcot_cli", *map(str, args)]
-            p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-            running[p.pid] = (p, shown)
         failed = None
-        while running:
-            pid, status, usage = os.wait4(-1, 0)  # whichever ends first, with its own CPU time
-            if pid not in running:
-                continue
-            p, shown = running.pop(pid)
-            p.returncode = os.waitstatus_to_exitcode(status)
-            dt = time.perf_counter() - t0
-            cpu = usage.ru_utime + usage.ru_stime
-            self.log.append(
-                {"command": shown, "seconds": round(dt, 1), "cpu_seconds": round(cpu, 1), "exit": p.returncode}
-            )
-            print(f"\n$ {shown}\n{p.stdout.read()}  ({dt:.1f} s, beside the others)", flush=True)
-            failed = failed or (p.returncode != 0 and (p.returncode, shown))
+        with contextlib.ExitStack() as stack:
+            running = {}
+            for args in commands:
+                shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
+                print(f"\n$ {shown} &", flush=True)
+                log = stack.enter_context(tempfile.TemporaryFile("w+"))  # a full pipe would block the child
+                cmd = [sys.executable, "-m", "navcot_cli", *map(str, args)]
+                p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
+                running[p.pid] = (p, shown, log)
+            while running:
+                pid, status, usage = os.wait4(-1, 0)  # whichever ends first, with its own CPU time
+                if pid not in running:
+                    continue
+                p, shown, log = running.pop(pid)
+                p.returncode = os.waitstatus_to_exitcode(status)
+                dt = time.perf_counter() - t0
+                cpu = round(usage.ru_utime + usage.ru_stime, 1)
+                self.log.append({"command": shown, "seconds": round(dt, 1), "cpu_seconds": cpu, "exit": p.returncode})
+                log.seek(0)
+                print(f"\n$ {shown}\n{log.read()}  ({dt:.1f} s, beside the others)", flush=True)
+                failed = failed or (p.returncode != 0 and (p.returncode, shown))
         if failed:
             sys.exit(f"demo: step failed (exit {failed[0]}): {failed[1]}")
 

@@ -161,3 +161,17 @@ def test_synthetic_demo_cot_agent_clears_the_learnability_bar(tmp_path, monkeypa
     assert not imaginations["collapsed"] and imaginations["distinct"] >= 10 and imaginations["top_share"] < 0.35
     metrics = json.loads((run / "finetune" / "run_card.json").read_text())["metrics"]
     assert metrics["action_acc"] >= 0.75 and metrics["imagination_acc"] >= 0.9, metrics
+
+
+def test_commands_run_together_each_logged_and_a_failure_ends_the_demo(monkeypatch, capsys):
+    # The demo's two finetunes run side by side: each command's exit and time are logged, its output printed
+    # whole when it ends, and one that fails stops the demo naming it (after the other has finished).
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
+    pipeline = _demo_module().Pipeline()
+    pipeline.together(("--help",), ("score", "--help"))
+    assert sorted(e["command"] for e in pipeline.log) == ["navcot --help", "navcot score --help"]
+    assert all(e["exit"] == 0 and e["seconds"] > 0 for e in pipeline.log)
+    assert "Usage" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no-such-command"):
+        pipeline.together(("--help",), ("no-such-command",))
+    assert [e["exit"] != 0 for e in pipeline.log[2:]].count(True) == 1 and len(pipeline.log) == 4

@@ -135,18 +135,16 @@ def decided_accuracy(run: Path, adapter: Path, sft: Path, mode: str) -> dict:
     return out
 
 
-def rollout_step_accuracy(run: Path, reasoning: Path) -> dict:
+def rollout_step_accuracy(run: Path, reasoning: Path, imagines: bool = False) -> dict:
     """Per step index: the agent's action is the expert's, over the steps taken while still on the expert path;
-    for a CoT agent also its imagination against the step's label (`stop` at the last), which tells a wrong
-    imagination from a wrong lookup of the right one."""
+    for an agent that `imagines` (CoT) also its imagination against the step's label (`stop` at the last; a
+    missing one counts as wrong), which tells a wrong imagination from a wrong lookup of the right one."""
     from navcot_cli.datasets import load_episodes
     from navcot_cli.records import ImaginationLabel, read_records
+    from navcot_cli.text.imagination import words
 
     eps = {e.instr_id: e for e in load_episodes(run / "data", "r2r", "val_unseen")}
-    labels = {
-        (r.instr_id, r.step): r.label or "stop"
-        for _, r in read_records(run / "labels_val_unseen.jsonl", ImaginationLabel)
-    }
+    labels = {(r.instr_id, r.step): r.label for _, r in read_records(run / "labels_val_unseen.jsonl", ImaginationLabel)}
     steps: dict[str, list[dict]] = {}
     for line in reasoning.read_text().splitlines():
         s = json.loads(line)
@@ -161,8 +159,10 @@ def rollout_step_accuracy(run: Path, reasoning: Path) -> dict:
                 break
             want = path[t + 1] if t + 1 < len(path) else None
             right.setdefault(t, []).append(int(s["action_viewpoint"] == want))
-            if (s.get("parsed") or {}).get("imagination") is not None:
-                imagined.append(int(s["parsed"]["imagination"] == labels.get((iid, t))))
+            label = labels.get((iid, t))
+            if imagines and label is not None:  # no label (no landmark to name): nothing to score it against
+                imagination = (s.get("parsed") or {}).get("imagination") or ""
+                imagined.append(int(words(imagination) == words(label) != ""))
     total = [x for v in right.values() for x in v]
     return {
         "on_path_steps": len(total),
@@ -179,7 +179,8 @@ def ablations(run: Path) -> dict:
         ("dap", run / "finetune_dap", run / "sft_dap_val_unseen.jsonl", run / "reasoning_dap.jsonl", "dap"),
     ):
         if adapter.exists():
-            out[name] = {**decided_accuracy(run, adapter, sft, mode), "rollout": rollout_step_accuracy(run, reasoning)}
+            rollout = rollout_step_accuracy(run, reasoning, imagines=name == "cot")
+            out[name] = {**decided_accuracy(run, adapter, sft, mode), "rollout": rollout}
     return out
 
 

@@ -161,35 +161,52 @@ class Pipeline:
         return r.stdout if capture else ""
 
     def together(self, *commands: tuple) -> None:
-        """Run `commands` at once, one thread each, and print each one's output when it ends. Two finetunes
-        of this size use one core each about as well as two (the losses are the same to the last digit at one
-        thread or two), so on 2 cores the pair takes about as long as the longer one alone."""
+        """Run `commands` at once, one thread each, and print each one's output when it ends. At the demo's
+        sizes a finetune runs nearly as fast on one thread as on two, with the same losses to the last digit
+        (measured), so on 2 cores the pair takes about as long as the longer one alone. Each logged `seconds`
+        counts from the common start: the pair's wall time is the larger, not the sum."""
+        if len(commands) == 1:
+            self(*commands[0])
+            return
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         t0 = time.perf_counter()
-        failed = None
+        failed = []
+        running: dict[int, tuple] = {}
+
+        def stop_the_rest():  # on an interrupt or error here: no finetune left holding a core
+            for p, _, _ in running.values():
+                p.kill()
+                p.wait()
+
         with contextlib.ExitStack() as stack:
-            running = {}
+            stack.callback(stop_the_rest)
             for args in commands:
                 shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
                 print(f"\n$ {shown} &", flush=True)
-                log = stack.enter_context(tempfile.TemporaryFile("w+"))  # a full pipe would block the child
+                log = stack.enter_context(tempfile.TemporaryFile("w+b"))  # a full pipe would block the child
                 cmd = [sys.executable, "-m", "navcot_cli", *map(str, args)]
-                p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
+                p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
                 running[p.pid] = (p, shown, log)
             while running:
-                pid, status, usage = os.wait4(-1, 0)  # whichever ends first, with its own CPU time
-                if pid not in running:
-                    continue
-                p, shown, log = running.pop(pid)
-                p.returncode = os.waitstatus_to_exitcode(status)
-                dt = time.perf_counter() - t0
-                cpu = round(usage.ru_utime + usage.ru_stime, 1)
-                self.log.append({"command": shown, "seconds": round(dt, 1), "cpu_seconds": cpu, "exit": p.returncode})
-                log.seek(0)
-                print(f"\n$ {shown}\n{log.read()}  ({dt:.1f} s, beside the others)", flush=True)
-                failed = failed or (p.returncode != 0 and (p.returncode, shown))
+                time.sleep(0.2)
+                for pid in list(running):
+                    # our own children only, each with its own CPU time (waiting on any child would reap others')
+                    done, status, usage = os.wait4(pid, os.WNOHANG)
+                    if done == 0:
+                        continue
+                    p, shown, log = running.pop(pid)
+                    p.returncode = os.waitstatus_to_exitcode(status)
+                    dt = time.perf_counter() - t0
+                    cpu = round(usage.ru_utime + usage.ru_stime, 1)
+                    entry = {"command": shown, "seconds": round(dt, 1), "cpu_seconds": cpu, "exit": p.returncode}
+                    self.log.append(entry)
+                    log.seek(0)
+                    out = log.read().decode(errors="replace")
+                    print(f"\n$ {shown}\n{out}  ({dt:.1f} s, beside the others)", flush=True)
+                    if p.returncode != 0:
+                        failed.append(f"(exit {p.returncode}) {shown}")
         if failed:
-            sys.exit(f"demo: step failed (exit {failed[0]}): {failed[1]}")
+            sys.exit("demo: step failed: " + "; ".join(failed))
 
 
 def agent_row(name: str, scores: dict, predictions: Path, reasoning: Path | None = None) -> dict:

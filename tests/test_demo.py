@@ -8,6 +8,8 @@ import importlib.util
 import json
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -175,3 +177,7 @@ def test_commands_run_together_each_logged_and_a_failure_ends_the_demo(monkeypat
     with pytest.raises(SystemExit, match="no-such-command"):
         pipeline.together(("--help",), ("no-such-command",))
     assert [e["exit"] != 0 for e in pipeline.log[2:]].count(True) == 1 and len(pipeline.log) == 4
+    # a child it did not start keeps its own exit status (the wait is on its own children only)
+    other = subprocess.Popen([sys.executable, "-c", "import sys; sys.exit(3)"])
+    pipeline.together(("--help",), ("score", "--help"))
+    assert other.wait() == 3

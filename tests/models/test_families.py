@@ -124,7 +124,7 @@ def rollout_path(family: str) -> str:
 
 
 def test_mini_conv_is_an_lfm2_hybrid_whose_rollout_decodes_as_generate(tmp_path):
-    """init-model's mini-conv: mini's sizes in transformers' LFM2 family, two convolutions of kernel 12, then two
+    """init-model's mini-conv: mini's width in transformers' LFM2 family, two convolutions of kernel 12, then two
     attention layers (the imagination is two hops: the history's landmark, then the one after it in the
     instruction); the rollout backend serves it with transformers' generate (our loop knows attention only)."""
     from navcot_cli.models.tiny import SIZES, make_tiny_llama

@@ -127,7 +127,7 @@ BackboneSize = Annotated[
     typer.Option(
         "--size",
         help="tiny (~0.1 M params, tests) | small (~1.3 M, CPU experiments) | mini (tiny's body, whole-word "
-        "pieces: learns to read options on a CPU) | mini-conv (mini as an LFM2 hybrid, two convolution layers "
+        "pieces: learns to read options on a CPU) | mini-conv (mini's width as an LFM2 hybrid, two convolution layers "
         "then two attention layers: learns which option shows a word; the synthetic demo's).",
     ),
 ]

@@ -19,15 +19,15 @@ Sizes (`SIZES`; parameter counts with the default vocabulary, embeddings include
   that many in minutes. Two heads of 32, not four of 16: a head matches one of ~20 object words to another,
   and at 16 dimensions it could not (README: imagination 40% right on unseen scans with four heads, 71%
   with two, at 1,500 steps x 32).
-- mini-conv: mini's width in transformers' LFM2 family, two gated convolution layers of kernel 12, then
-  two attention layers (~0.28 M). Saying the letter of the option that shows the imagined word needs each
-  word to know its option's letter, 10-11 tokens back in `C. turn left to <a bedroom with a lamp>`; a
-  kernel of 12 carries it there in one layer, where attention layers from scratch take ~100 k examples
-  to learn it (README: the recall alone reaches 81% after 16 k examples, mini 56% after 64 k). The
-  imagination takes two hops of attention: fetch the history's last landmark, then find it in the
-  instruction and read the one after it. With one attention layer the agent guessed a landmark the
-  options show instead (README: seed 1's imagination right on 80% of its steps on the expert path with
-  one, 100% with two; SR 30.00 and 72.67).
+- mini-conv: mini's width in transformers' LFM2 family, two gated convolution layers of kernel 12, then two
+  attention layers (~0.28 M on the synthetic world's corpus). Saying the letter of the option that shows the
+  imagined word needs each word to know its option's letter, 10-11 tokens back in `C. turn left to <a
+  bedroom with a lamp>`; a kernel of 12 carries it there in one layer, where attention layers from scratch
+  take ~100 k examples to learn it (README: the recall alone reaches 81% after 16 k examples, mini 56% after
+  64 k). The imagination takes two hops of attention: fetch the history's last landmark, then find it in the
+  instruction and read the one after it. With one attention layer the agent guessed a landmark the options
+  show instead (README: seed 1's imagination right on 80% of its steps on the expert path with one, 100%
+  with two; SR 30.00 and 72.67).
 
 Byte fallback means any string encodes (no <unk> surprises on unseen captions).
 Special tokens: <s> (bos), </s> (eos), <pad> (pad; a real LLaMA tokenizer has none,

@@ -258,3 +258,59 @@ def test_a_work_file_resumes_only_under_its_verifier(world, backend, other_tiny,
     assert _run(world, out, backend, other, **kw) == whole  # the same verifier resumes
     with pytest.raises(NavcotError, match="needs --select verify"):
         _run(world, tmp_path / "vote.json", backend, other, **SAMPLED)
+
+
+class _AskedVerifier:
+    """The agent's backend, keeping the TFV and MEV prompts it is asked (what the verifier reads)."""
+
+    def __init__(self, inner):
+        self.inner, self.asked = inner, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def answer_logprobs(self, prompts, answers):
+        self.asked += prompts
+        return self.inner.answer_logprobs(prompts, answers)
+
+    def generate(self, prompts, *a, **kw):
+        self.asked += prompts
+        return self.inner.generate(prompts, *a, **kw)
+
+
+@pytest.mark.parametrize("template, history_first", [("navcot", False), ("navcot-observation-last", True)])
+def test_the_verifier_reads_the_query_in_the_agents_field_order(
+    world, backend, tmp_path, landmarks, template, history_first
+):
+    # build-sft writes tfv/mev records in the order of its --template; the rollout's verifier prompts must match
+    judge = _AskedVerifier(backend)
+    _run(
+        world,
+        tmp_path / "o.json",
+        backend,
+        verifier=judge,
+        **SAMPLED,
+        select="verify",
+        landmarks=landmarks,
+        template=template,
+    )
+    assert judge.asked and any("what is [MASK]?" in p for p in judge.asked)  # TFV and MEV both asked
+    for p in judge.asked:
+        assert (p.index(" History: ") < p.index(" Observation: [")) == history_first, p
+
+
+def test_a_verifier_trained_in_the_other_field_order_is_refused(tmp_path):
+    from navcot_cli.navigation.rollout import check_verifier_training
+
+    def card(template):
+        run = tmp_path / template
+        run.mkdir()
+        prompt = {"template": template, "style": "navcot", "history": "last", "released_start_bug": False}
+        (run / "run_card.json").write_text(json.dumps({"prompt": {**prompt, "tasks": ["tfv", "mev"]}}))
+        return run
+
+    cfg = RolloutConfig(**{**SMALL, **SAMPLED}, select="verify", template="navcot-observation-last")
+    check_verifier_training(cfg, adapter=card("navcot-observation-last"))  # the same order: accepted
+    check_verifier_training(cfg, adapter=card("dap-observation-last"))  # another example, the same order
+    with pytest.raises(NavcotError, match="field 'prompt.template'.*orders its fields otherwise"):
+        check_verifier_training(cfg, adapter=card("navcot-no-example"))

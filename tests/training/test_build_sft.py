@@ -391,6 +391,24 @@ def test_verifier_tasks_are_balanced_and_mask_the_label(tmp_path, data_dir):
     assert (tmp_path / "again.jsonl").read_bytes() == (tmp_path / "sft.jsonl").read_bytes()
 
 
+def test_verifier_records_follow_the_templates_field_order(tmp_path, data_dir):
+    """With --template navcot-observation-last the tfv/mev queries put History before Observation, as the cot
+    records beside them do (and as the rollout's verifier asks them)."""
+    eps = _episodes(data_dir)
+    labels = _word_labels(tmp_path / "labels.jsonl", eps)
+    for template, history_first in (("navcot", False), ("navcot-observation-last", True)):
+        cfg = BuildSFTConfig(
+            split="val_seen", n_paths=N_PATHS, seed=0, quiet=True, labels=labels, tasks=("cot", "tfv", "mev"),
+            template=template,
+        )  # fmt: skip
+        build_sft(data_dir, tmp_path / f"{template}.jsonl", cfg)
+        recs = _read(tmp_path / f"{template}.jsonl")
+        assert {r["task"] for r in recs} == {"cot", "tfv", "mev"}
+        for r in recs:
+            query = r["prompt"][r["prompt"].rindex("Input: Instruction: ") :]
+            assert (query.index(" History: ") < query.index(" Observation: [")) == history_first, r["id"]
+
+
 def test_every_option_filter_records_leave_the_direction_words_nothing_to_say(tmp_path, data_dir):
     """The synthetic world's cause of "learns the format, not the task": the options' direction words alone
     name the expert's letter far above chance (a backbone from scratch learns that and stops), and vif_all,

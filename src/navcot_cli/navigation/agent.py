@@ -110,10 +110,12 @@ def step_batch(
         return 0
     if cfg.sampled:
         from ..text.options import history_text
+        from ..text.prompts import TEMPLATES
         from .sampled import decide_sampled
 
         names = [(r.ep.instr_id, len(r.steps)) for r in asked]
-        contexts = [(r.ep.instruction, history_text(r.chosen, cfg.history)) for r in asked]
+        last = TEMPLATES[builder.cfg.template].observation_last
+        contexts = [(r.ep.instruction, history_text(r.chosen, cfg.history), last) for r in asked]
         ds = decide_sampled(backend, prompts, opts_l, names, cfg, contexts, builder.landmarks, verifier)
     else:
         ds = decide(backend, prompts, opts_l, cfg.mode, cfg.max_new_tokens, similarity)

@@ -183,9 +183,10 @@ VERIFIER_TASKS = ("tfv", "mev")
 
 def check_verifier_training(cfg: RolloutConfig, model_path=None, adapter=None) -> None:
     """Refuse a verifier (--verifier-model/--verifier-adapter) whose finetune run card says it learnt neither
-    TFV nor MEV, or learnt them on other options or history (the verifier prompts hold both; the template is
-    the agent's alone). A model with no run card (a base) is not checked."""
-    from ..text.prompts import prompt_mismatch, prompt_settings
+    TFV nor MEV, or learnt them on other options or history (the verifier prompts hold both), or with its query's
+    fields in another order (`*-observation-last`); the template's example is the agent's alone. A model with
+    no run card (a base) is not checked."""
+    from ..text.prompts import TEMPLATES, prompt_mismatch, prompt_settings
 
     found = trained_prompt_settings(adapter, model_path)
     if found is None:
@@ -197,8 +198,16 @@ def check_verifier_training(cfg: RolloutConfig, model_path=None, adapter=None) -
             f"{card}: field 'prompt.tasks': the verifier was trained on {', '.join(tasks)}, neither tfv nor mev; "
             "give --verifier-model/--verifier-adapter a run of build-sft --tasks tfv,mev (or leave them out)"
         )
+    used = prompt_settings(cfg.resolved())
+    order = {t: TEMPLATES[t].observation_last for t in (trained.get("template"), used["template"]) if t in TEMPLATES}
+    if len(set(order.values())) > 1:  # the verifier prompts keep the agent template's field order
+        raise NavcotError(
+            f"{card}: field 'prompt.template': the verifier was trained with --template {trained['template']}, "
+            f"whose query orders its fields otherwise than --template {used['template']} here; "
+            "give rollout a verifier built with the agent's field order"
+        )
     shown = {k: v for k, v in trained.items() if k != "template"}
-    hint = prompt_mismatch(shown, prompt_settings(cfg.resolved()), tuple(tasks))
+    hint = prompt_mismatch(shown, used, tuple(tasks))
     if hint:
         raise NavcotError(
             f"{card}: field 'prompt': the verifier was trained on other prompts ({hint}); "

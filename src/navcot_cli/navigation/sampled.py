@@ -46,7 +46,8 @@ def decide_sampled(
 ) -> list[Decision]:
     """One Decision per prompt, chosen among cfg.samples sampled chains (see the module docstring).
 
-    contexts[i] = (instruction, history) of prompt i, for the verifier prompts; landmarks: instr_id -> list;
+    contexts[i] = (instruction, history, observation_last) of prompt i, for the verifier prompts (the last: the
+    CoT template's field order); landmarks: instr_id -> list;
     verifier: the backend TFV and MEV ask (None: `backend`)."""
     judge = backend if verifier is None else verifier
     k = cfg.samples
@@ -105,11 +106,11 @@ def _true_share(logp_true: float, logp_false: float) -> float:
 
 def verifier_checks(backend, options, actions, samples, context, name, landmarks) -> dict[str, Check]:
     """TFV (and MEV, when the episode has landmarks) for each distinct candidate letter."""
-    instruction, history = context
+    instruction, history, observation_last = context
     distinct = list(dict.fromkeys(actions))
     by_letter = {o.letter: o for o in options}
     tfv = backend.answer_logprobs(
-        [tfv_prompt(instruction, options, history, by_letter[a]) for a in distinct],
+        [tfv_prompt(instruction, options, history, by_letter[a], observation_last) for a in distinct],
         [tfv_target(True), tfv_target(False)],
     )
     p_true = [_true_share(t, f) for t, f in tfv]
@@ -118,7 +119,9 @@ def verifier_checks(backend, options, actions, samples, context, name, landmarks
     answers: list[str | None] = [None] * len(distinct)
     if masked is not None:
         gens = backend.generate(
-            [mev_prompt(masked, options, history, by_letter[a]) for a in distinct], MEV_NEW_TOKENS, stop=["\n"]
+            [mev_prompt(masked, options, history, by_letter[a], observation_last) for a in distinct],
+            MEV_NEW_TOKENS,
+            stop=["\n"],
         )
         answers = [g.text for g in gens]
     return {

@@ -2,10 +2,10 @@
 
 API (used by build-sft's tfv/mev tasks and by rollout's --select verify)::
 
-    tfv_prompt(instruction, options, history, candidate) -> str    the model answers "True." or "False."
+    tfv_prompt(instruction, options, history, candidate, observation_last=False) -> str    "True." or "False."
     tfv_target(is_right) -> "True." | "False."
     mask_entity(instruction, entity) -> instruction with the first whole-word match replaced by [MASK], or None
-    mev_prompt(masked_instruction, options, history, candidate) -> str    the model answers the masked entity
+    mev_prompt(masked_instruction, options, history, candidate, observation_last=False) -> str    the masked entity
     mev_target(entity) -> "<entity>."
     choose_masked_entity(landmarks, imaginations) -> the landmark to mask at this step, or None
 
@@ -34,14 +34,17 @@ MASK = "[MASK]"
 TRUE, FALSE = "True", "False"
 
 
-def _context(instruction: str, options: Sequence[Option], history: str) -> str:
-    return step_input(instruction, observation_text(options), history)
+def _context(instruction: str, options: Sequence[Option], history: str, observation_last: bool) -> str:
+    """The CoT query's Input line, in the field order of the template the model was trained with."""
+    return step_input(instruction, observation_text(options), history, observation_last)
 
 
-def tfv_prompt(instruction: str, options: Sequence[Option], history: str, candidate: Option) -> str:
+def tfv_prompt(
+    instruction: str, options: Sequence[Option], history: str, candidate: Option, observation_last: bool = False
+) -> str:
     """Does taking `candidate` follow the instruction? The model's next word is True or False."""
     return (
-        f"{_context(instruction, options, history)} Candidate: {candidate.line()}.\n"
+        f"{_context(instruction, options, history, observation_last)} Candidate: {candidate.line()}.\n"
         "Question: does taking the candidate follow the instruction? Answer True or False.\nOutput: "
     )
 
@@ -62,10 +65,12 @@ def mask_entity(instruction: str, entity: str) -> str | None:
     return instruction[: m.start()] + MASK + instruction[m.end() :]
 
 
-def mev_prompt(masked_instruction: str, options: Sequence[Option], history: str, candidate: Option) -> str:
+def mev_prompt(
+    masked_instruction: str, options: Sequence[Option], history: str, candidate: Option, observation_last: bool = False
+) -> str:
     """Name the masked landmark, assuming `candidate` is taken; the model's text is the landmark."""
     return (
-        f"{_context(masked_instruction, options, history)} Candidate: {candidate.line()}.\n"
+        f"{_context(masked_instruction, options, history, observation_last)} Candidate: {candidate.line()}.\n"
         f"Question: taking the candidate, what is {MASK}?\nOutput: "
     )
 

@@ -165,7 +165,7 @@ def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template
     base = None
     for task in tasks:
         if task in ("tfv", "mev"):
-            yield from verifier_samples(ep, st, task, label)
+            yield from verifier_samples(ep, st, task, label, TEMPLATES[template].observation_last)
             continue
         if task == "vif_all":
             if base is None:
@@ -220,8 +220,11 @@ def caption_words(option: Option) -> list[str]:
     return [w for w in re.findall(r"[a-z]+", (option.caption or "").lower()) if w not in CAPTION_FILLERS]
 
 
-def verifier_samples(ep: Episode, st: ExpertStep, task: str, label: str | None) -> Iterator[SFTSample]:
-    """The step's TFV pair (True for the expert's option, False for another) or its MEV sample."""
+def verifier_samples(
+    ep: Episode, st: ExpertStep, task: str, label: str | None, observation_last: bool = False
+) -> Iterator[SFTSample]:
+    """The step's TFV pair (True for the expert's option, False for another) or its MEV sample; their query's
+    fields in the order of the CoT template beside them (`observation_last`)."""
     import random
 
     from ..text.verify_prompts import mask_entity, mev_prompt, mev_target, tfv_prompt, tfv_target
@@ -234,12 +237,12 @@ def verifier_samples(ep: Episode, st: ExpertStep, task: str, label: str | None) 
             return
         wrong = random.Random(sid).choice(others)  # seeded by the step's id: the same file on every run
         for cand, right, suffix in ((st.target, True, ""), (wrong, False, "_false")):
-            prompt = tfv_prompt(ep.instruction, st.options, st.history, cand)
+            prompt = tfv_prompt(ep.instruction, st.options, st.history, cand, observation_last)
             yield SFTSample(sid + suffix, ep.instr_id, st.step, task, prompt, tfv_target(right), letters, letter)
         return
     masked = mask_entity(ep.instruction, label) if label and label != "stop" else None
     if masked is not None:
-        prompt = mev_prompt(masked, st.options, st.history, st.target)
+        prompt = mev_prompt(masked, st.options, st.history, st.target, observation_last)
         yield SFTSample(sid, ep.instr_id, st.step, task, prompt, mev_target(label), letters, letter)
 
 

@@ -42,15 +42,20 @@ def load_demo():
 
 
 # ------------------------------------------------------------------ prompt surgery for the controls
+def _instruction_span(prompt: str) -> tuple[int, int]:
+    """Where the query's instruction starts and ends, for either order of the fields that follow it."""
+    k = prompt.rindex("Input: Instruction: ") + len("Input: Instruction: ")
+    q = prompt[k:]
+    return k, k + min(i for i in (q.find(" Observation: ["), q.find(" History: ")) if i >= 0)
+
+
 def _split_query(prompt: str) -> tuple[str, str, str, str]:
     """(everything before the query's options, instruction, options text, everything after them), for
     either order of the query's fields (Observation before History, or after it: *-observation-last)."""
-    k = prompt.rindex("Input: Instruction: ") + len("Input: Instruction: ")
-    q = prompt[k:]
-    instruction = q[: min(i for i in (q.find(" Observation: ["), q.find(" History: ")) if i >= 0)]
-    start = k + q.index("Observation: [") + len("Observation: [")
+    k, instruction_end = _instruction_span(prompt)
+    start = prompt.index("Observation: [", k) + len("Observation: [")
     end = prompt.index("].", start)
-    return prompt[:start], instruction, prompt[start:end], prompt[end:]
+    return prompt[:start], prompt[k:instruction_end], prompt[start:end], prompt[end:]
 
 
 def shuffled_options(prompt: str, rng: random.Random) -> str:
@@ -68,8 +73,8 @@ def shuffled_options(prompt: str, rng: random.Random) -> str:
 
 
 def other_instruction(prompt: str, instruction: str) -> str:
-    k = prompt.rindex("Input: Instruction: ") + len("Input: Instruction: ")
-    return prompt[:k] + instruction + prompt[k + len(_split_query(prompt)[1]) :]
+    k, end = _instruction_span(prompt)
+    return prompt[:k] + instruction + prompt[end:]
 
 
 # ------------------------------------------------------------------ measures

@@ -136,15 +136,17 @@ class Pipeline:
     def __init__(self):
         self.log: list[dict] = []
 
-    def __call__(self, *args, capture: bool = False) -> str:
+    @staticmethod
+    def _command(args: tuple) -> tuple[str, list[str]]:
+        """(the command as printed and logged, the argv that runs it with this Python)."""
         shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
+        return shown, [sys.executable, "-m", "navcot_cli", *map(str, args)]
+
+    def __call__(self, *args, capture: bool = False) -> str:
+        shown, cmd = self._command(args)
         print(f"\n$ {shown}", flush=True)
         t0, c0 = time.perf_counter(), _children_cpu()
-        r = subprocess.run(
-            [sys.executable, "-m", "navcot_cli", *map(str, args)],
-            stdout=subprocess.PIPE if capture else None,
-            text=True,
-        )
+        r = subprocess.run(cmd, stdout=subprocess.PIPE if capture else None, text=True)
         dt = time.perf_counter() - t0
         # CPU seconds as well as wall: on a shared machine the wall time says more about the neighbours.
         self.log.append(
@@ -181,10 +183,9 @@ class Pipeline:
         with contextlib.ExitStack() as stack:
             stack.callback(stop_the_rest)
             for args in commands:
-                shown = "navcot " + " ".join(shlex.quote(str(a)) for a in args)
+                shown, cmd = self._command(args)
                 print(f"\n$ {shown} &", flush=True)
                 log = stack.enter_context(tempfile.TemporaryFile("w+b"))  # a full pipe would block the child
-                cmd = [sys.executable, "-m", "navcot_cli", *map(str, args)]
                 p = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
                 running[p.pid] = (p, shown, log)
             while running:

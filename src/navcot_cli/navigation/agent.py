@@ -114,7 +114,7 @@ def step_batch(
         from .sampled import decide_sampled
 
         names = [(r.ep.instr_id, len(r.steps)) for r in asked]
-        last = TEMPLATES[builder.cfg.template].observation_last
+        last = TEMPLATES[cfg.template].observation_last
         contexts = [(r.ep.instruction, history_text(r.chosen, cfg.history), last) for r in asked]
         ds = decide_sampled(backend, prompts, opts_l, names, cfg, contexts, builder.landmarks, verifier)
     else:

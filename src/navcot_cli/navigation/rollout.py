@@ -199,8 +199,9 @@ def check_verifier_training(cfg: RolloutConfig, model_path=None, adapter=None) -
             "give --verifier-model/--verifier-adapter a run of build-sft --tasks tfv,mev (or leave them out)"
         )
     used = prompt_settings(cfg.resolved())
-    order = {t: TEMPLATES[t].observation_last for t in (trained.get("template"), used["template"]) if t in TEMPLATES}
-    if len(set(order.values())) > 1:  # the verifier prompts keep the agent template's field order
+    trained_template = TEMPLATES.get(trained.get("template"))
+    if trained_template and trained_template.observation_last != TEMPLATES[used["template"]].observation_last:
+        # the verifier prompts keep the agent template's field order
         raise NavcotError(
             f"{card}: field 'prompt.template': the verifier was trained with --template {trained['template']}, "
             f"whose query orders its fields otherwise than --template {used['template']} here; "

@@ -3,7 +3,7 @@
 Each cell is exactly the demo's CoT pipeline (examples/demo.py: the same slice of R2R, labels, SFT files,
 `init-model --size small`, full finetune at the demo's lr and batch, one-thread rollout), scored on the
 same val_unseen episodes as the random walk. The defaults of `make demo` were chosen from this table
-(README, "What `make demo` can learn on a CPU").
+(docs/results/demo-budget-real-r2r.md).
 
     python bench/demo_budget.py                      # 300/1,000/3,000 paths x 300/1,000/3,000 steps
     python bench/demo_budget.py --paths 1000 --steps 600 --seeds 0,1,2

@@ -11,8 +11,8 @@ the demo says so. The slice is written as a data folder of its own (`data/`: the
 connectivity and captions linked in, R2R split files with only the sliced paths), so every agent
 is scored on exactly the same episodes.
 
-The defaults are the measured ones (README, "What `make demo` can learn on a CPU";
-`bench/demo_budget.py` reruns the sweep): the best budget that keeps the demo under 8 minutes on 2 cores.
+The defaults are the measured ones (docs/results/demo-budget-real-r2r.md; `bench/demo_budget.py` reruns
+the sweep): the best budget that keeps the demo under 8 minutes on 2 cores.
 
 Usage: python examples/demo.py [--synthetic] [--quick] [--train-paths N] [--steps N] [--dap-steps N] ...
 """
@@ -36,7 +36,7 @@ MAX_MOVES = 15  # R2R's step limit: an episode with this many moves was stopped 
 # The measured defaults: the budget of the best cell of `python bench/demo_budget.py` (README) that keeps the
 # demo under 8 minutes on 2 cores (3,000 paths x 1,000 steps), trained with the recipe the synthetic world
 # found (NavCoT's query without its one-shot example, clip 1, no decay, 5% warm-up): on this slice it gives
-# SR 13.00 / 9.67 on seeds 0 / 1 where the sweep's recipe gave 8.67 / 6.67 (README, "What make demo can learn").
+# SR 13.00 / 9.67 on seeds 0 / 1 where the sweep's recipe gave 8.67 / 6.67 (docs/results/demo-budget-real-r2r.md).
 # --quick is the CI smoke run on the synthetic world.
 DEFAULTS = dict(
     train_paths=3000,
@@ -60,13 +60,15 @@ DEFAULTS = dict(
 # read, and which cost it most of its imagination) and with the options last (with the history between them
 # and the answer, the backbone does not learn which option shows the imagined word), the mini-conv backbone
 # (convolutions carry each option's letter to its words; two attention layers after them make the
-# imagination's two hops: the history's landmark, then the next one in the instruction), clip 1, no decay.
+# imagination's two hops: the history's landmark, then the next one in the instruction), clip 1, no decay, and
+# 2,000 steps x 32 rather than 1,000 x 64: the lookup of the option that shows the imagined word forms after a
+# plateau on the options' direction words, whose length the CPU's rounding decides (bench/spread.py).
 SYNTHETIC = dict(
     train_paths=3000,
     val_paths=50,
-    steps=1000,
-    dap_steps=1000,  # CoT's budget: the two finetunes run side by side, one core each
-    batch=64,
+    steps=2000,  # x 32: the examples of 1,000 x 64, twice the optimizer steps (the lookup forms after a plateau)
+    dap_steps=2000,  # CoT's budget: the two finetunes run side by side, one core each
+    batch=32,
     lr=3e-3,
     size="mini-conv",
     scans=1000,
@@ -105,7 +107,13 @@ def slice_real(src: Path, dst: Path, train_paths: int, val_paths: int) -> str:
 
 
 def make_data_folder(
-    navcot: Pipeline, data: Path, synthetic: bool, train_paths: int, val_paths: int, scans: tuple[int, int] = (6, 2)
+    navcot: Pipeline,
+    data: Path,
+    synthetic: bool,
+    train_paths: int,
+    val_paths: int,
+    scans: tuple[int, int] = (6, 2),
+    world_seed: int = 0,
 ) -> str:
     """The demo's data folder: a slice of the real R2R when it is found, else the synthetic world (said so)."""
     src = None if synthetic else find_data()
@@ -115,11 +123,11 @@ def make_data_folder(
     print(f"demo: {why}: using a SYNTHETIC world that navcot generates", flush=True)
     navcot(
         "data", "synthetic", "--out", data, "--scans", scans[0], "--unseen-scans", scans[1],
-        "--train-paths", train_paths, "--val-paths", val_paths,
+        "--train-paths", train_paths, "--val-paths", val_paths, "--seed", world_seed,
     )  # fmt: skip
     return (
-        f"synthetic world (navcot data synthetic): {scans[0] - scans[1]} train scans, {scans[1]} unseen, "
-        f"{train_paths} train paths, {val_paths} val_unseen paths"
+        f"synthetic world (navcot data synthetic --seed {world_seed}): {scans[0] - scans[1]} train scans, "
+        f"{scans[1]} unseen, {train_paths} train paths, {val_paths} val_unseen paths"
     )
 
 
@@ -358,6 +366,20 @@ def finetune_command(
     )
 
 
+def rollout_command(
+    run: Path, data: Path, task: str, adapter: Path, out: Path, reasoning: Path, template: str = "navcot"
+) -> tuple:
+    """The finetuned agent on the val_unseen slice, one thread (the numbers do not depend on the machine's cores);
+    `template`: the CoT template its SFT files were built with (a DAP rollout reads the DAP one that goes with it)."""
+    from navcot_cli.text.prompts import dap_template
+
+    mode = ["--template", template] if task == "cot" else ["--mode", "dap", "--template", dap_template(template)]
+    return (
+        "rollout", "--split", "val_unseen", "--data-dir", data, *mode, "--model", run / "model",
+        "--adapter", adapter, "--out", out, "--reasoning", reasoning, "--threads", 1, "--quiet",
+    )  # fmt: skip
+
+
 def rollout(
     navcot: Pipeline,
     run: Path,
@@ -368,30 +390,7 @@ def rollout(
     reasoning: Path,
     template: str = "navcot",
 ) -> None:
-    """The finetuned agent on the val_unseen slice, one thread (the numbers do not depend on the machine's cores);
-    `template`: the CoT template its SFT files were built with (a DAP rollout reads the DAP one that goes with it)."""
-    from navcot_cli.text.prompts import dap_template
-
-    mode = ["--template", template] if task == "cot" else ["--mode", "dap", "--template", dap_template(template)]
-    navcot(
-        "rollout",
-        "--split",
-        "val_unseen",
-        "--data-dir",
-        data,
-        *mode,
-        "--model",
-        run / "model",
-        "--adapter",
-        adapter,
-        "--out",
-        out,
-        "--reasoning",
-        reasoning,
-        "--threads",
-        1,
-        "--quiet",
-    )
+    navcot(*rollout_command(run, data, task, adapter, out, reasoning, template))
 
 
 def baselines(navcot: Pipeline, run: Path, data: Path) -> list[tuple[str, Path]]:
@@ -408,7 +407,8 @@ def score(navcot: Pipeline, name: str, predictions: Path, data: Path, reasoning:
     return agent_row(name, scores, predictions, reasoning)
 
 
-def main(argv: list[str] | None = None) -> Path:
+def recipe_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The demo's arguments, each one not given filled from the recipe it runs (QUICK, SYNTHETIC or DEFAULTS)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs-dir", type=Path, default=Path("runs"))
     ap.add_argument("--synthetic", action="store_true", help="use the synthetic world even if real data is found")
@@ -464,18 +464,27 @@ def main(argv: list[str] | None = None) -> Path:
             f"--{flag}", type=float, help=f"finetune {what} (default {DEFAULTS[key]}, --synthetic {SYNTHETIC[key]})"
         )
     ap.add_argument("--seed", type=int, default=0, help="seed of the backbone's weights and of finetuning (default 0)")
+    ap.add_argument(
+        "--world-seed", type=int, default=0, help="the synthetic world's seed (data synthetic --seed; default 0)"
+    )
     a = ap.parse_args(argv)
     synthetic = a.synthetic or find_data() is None
     for k, v in (QUICK if a.quick else SYNTHETIC if synthetic else DEFAULTS).items():
         if getattr(a, k) is None:
             setattr(a, k, v)
+    return a
 
+
+def main(argv: list[str] | None = None) -> Path:
+    a = recipe_args(argv)
     t_start = time.perf_counter()
     run = a.runs_dir / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     data = run / "data"
     run.mkdir(parents=True)
     navcot = Pipeline()
-    what = make_data_folder(navcot, data, a.synthetic, a.train_paths, a.val_paths, (a.scans, a.unseen_scans))
+    what = make_data_folder(
+        navcot, data, a.synthetic, a.train_paths, a.val_paths, (a.scans, a.unseen_scans), a.world_seed
+    )
     print(f"demo: {what}\ndemo: run folder {run}", flush=True)
 
     # 1. Data: landmarks, imagination labels, and the SFT files of both tasks.
@@ -530,6 +539,7 @@ def main(argv: list[str] | None = None) -> Path:
             "lr",
             "size",
             "seed",
+            "world_seed",
             "scans",
             "unseen_scans",
             "template",

@@ -15,6 +15,8 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# the slow learnability test's bars: inside the spread of bench/spread.py's runs (README, "The synthetic world")
+WALK_MARGIN_SR, WALK_MARGIN_NDTW, ACTION_BAR = 30, 25, 0.8
 
 
 def _demo_module():
@@ -135,34 +137,61 @@ def test_stops_itself_counts_only_stops_the_agent_chose(tmp_path):
     assert demo.agent_row("walk", scores, preds)["stop_rate"] == 200 / 3
 
 
-# The training chain teaches (issue: "learns the format, not the task"): `make demo DEMO_ARGS=--synthetic`, the
-# demo's own recipe on the synthetic world, gives a CoT agent that clears the learnability bar on the same
-# unseen episodes as the random walk, reads the options, and does not write one imagination at every step.
+def _bench_module(name: str):
+    sys.path.insert(0, str(REPO / "bench"))  # a bench imports its neighbours by name, as when run as a script
+    try:
+        spec = importlib.util.spec_from_file_location(f"navcot_bench_{name}", REPO / "bench" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+    finally:
+        sys.path.remove(str(REPO / "bench"))
+
+
+# The training chain teaches (issue: "learning that holds on any machine"): the demo's `--synthetic` recipe,
+# run as `bench/spread.py` runs each of its rows (world 0, init seed 1, this CPU's own kernels, one thread), gives
+# a CoT agent far above the random walk on the same unseen episodes, that imagines the instruction's next
+# landmark and does not write one imagination at every step.
 #
-# Calibrated on seed 1, the seed this test runs (README, "The synthetic world: does the chain teach?"): CoT SR 72.67
-# against the random walk's 17.33 on the same 150 episodes, nDTW 47.4 points above it; teacher-forced on the 48
-# held-out records the demo evaluates, action 0.90 and imagination 1.00. The margins are for other CPUs' rounding.
-# Seed 1 is the seed where each fix of the chain showed: with NavCoT's field order and a Llama backbone the agent
-# got SR 28.67; with the options last and one attention layer after the convolutions, 30.00 and imagination 0.85
-# (its imagination needs two hops of attention: the history's landmark, then the one after it in the
-# instruction). DAP at CoT's budget keeps last round's bar over the walk. About ten minutes on 2 cores.
+# The bars sit inside the spread measured over init seeds, world seeds and CPU kernel settings (README, "The
+# synthetic world"), with room for rounding: a run whose lookup (the option that shows the imagined landmark)
+# never formed still imagines right (teacher-forced 1.00) but names the letter the options' direction words
+# suggest (action 0.79, SR 32.67 on an AMD EPYC with AVX-512: the last recipe, 1,000 x 64, on this same run).
+# CoT alone (no DAP, no report): about 8 minutes on 2 cores.
 @pytest.mark.slow
-def test_synthetic_demo_cot_agent_clears_the_learnability_bar(tmp_path, monkeypatch):
+def test_synthetic_recipe_cot_agent_clears_the_walk_with_a_margin(tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(REPO / "src"), os.environ.get("PYTHONPATH", "")]))
-    run = _demo_module().main(["--synthetic", "--seed", "1", "--runs-dir", str(tmp_path)])
-    rows = {r["agent"]: r for r in json.loads((run / "comparison.json").read_text())}
-    walk, cot, dap = rows["random walk (5 moves)"], rows["navcot CoT (trained agent)"], rows["same backbone, DAP"]
-    assert cot["episodes"] == dap["episodes"] == walk["episodes"] == 150
-    # the learnability bar: SR >= 60 and 30 points above the walk, with a margin for other CPUs' rounding
-    assert cot["sr"] >= 50 and cot["sr"] >= walk["sr"] + 30, (cot["sr"], walk["sr"])
-    assert cot["ndtw"] >= walk["ndtw"] + 25, (cot["ndtw"], walk["ndtw"])
-    assert dap["sr"] >= walk["sr"] + 4 and dap["ndtw"] >= walk["ndtw"] + 3, (dap["sr"], dap["ndtw"])
-    for name, agent in (("cot", cot), ("dap", dap)):
-        assert agent["stop_rate"] >= 90, name  # it ends its episodes itself, not at the move limit
+    spread = _bench_module("spread")
+    out = spread.main(
+        ["--seeds", "1", "--worlds", "0", "--settings", "native", "--dap-seeds", "", "--runs-dir", str(tmp_path)]
+    )
+    (cot,) = out["rows"]
+    walk = out["walks"]["world-0"]
+    assert cot["episodes"] == walk["episodes"] == 150
+    assert cot["sr"] >= walk["sr"] + WALK_MARGIN_SR, (cot["sr"], walk["sr"])
+    assert cot["ndtw"] >= walk["ndtw"] + WALK_MARGIN_NDTW, (cot["ndtw"], walk["ndtw"])
+    assert cot["stop_rate"] >= 90  # it ends its episodes itself, not at the move limit
+    assert cot["imagination_acc"] >= 0.9 and cot["action_acc"] >= ACTION_BAR, cot
     imaginations = cot["imaginations"]
     assert not imaginations["collapsed"] and imaginations["distinct"] >= 10 and imaginations["top_share"] < 0.35
-    metrics = json.loads((run / "finetune" / "run_card.json").read_text())["metrics"]
-    assert metrics["action_acc"] >= 0.75 and metrics["imagination_acc"] >= 0.9, metrics
+
+
+def test_spread_finds_where_the_lookup_formed_and_summarises_the_runs():
+    spread = _bench_module("spread")
+    plateau = [{"loss": 0.03}] * 100
+    assert spread.formed_at(plateau, 0.02) is None
+    # the first step whose 50-step mean is under 0.02: 17 steps of 0 after the plateau (0.03 x 33 / 50 = 0.0198)
+    assert spread.formed_at(plateau + [{"loss": 0.0}] * 100, 0.02) == 100 + 17
+    row = dict(task="cot", world="world-0", seed=0, sr=70.0, formed_at=900)
+    rows = [row, {**row, "seed": 1, "sr": 40.0, "formed_at": None}, {**row, "task": "dap", "sr": 45.0}]
+    s = spread.summary(rows, {"world-0": {"sr": 17.0}}, (60.0, 30.0))
+    assert (s["runs"], s["sr_min"], s["sr_max"], s["clear_the_bar"], s["formed_lookup"]) == (2, 40.0, 70.0, 1, 1)
+    assert s["dap_runs"] == 1 and s["dap_below_cot"] == 1  # seed 0's DAP (45) is below its CoT (70)
+
+
+def test_spread_refuses_an_unknown_setting():
+    with pytest.raises(SystemExit, match="unknown --settings avx9"):
+        _bench_module("spread").main(["--settings", "avx9"])
 
 
 def test_commands_run_together_each_logged_and_a_failure_ends_the_demo(monkeypatch, capsys):

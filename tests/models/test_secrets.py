@@ -189,3 +189,76 @@ def test_rollout_the_key_appears_nowhere(synth_world, tmp_path, status):
         assert r.returncode == 0, r.stderr
         assert "[API key removed]" in (tmp_path / "run" / "steps.jsonl").read_text()
         assert (tmp_path / "run" / "preds.json.episodes.jsonl.run.json").exists()
+
+
+class _Recorder(BaseHTTPRequestHandler):
+    """Another origin: records the Authorization header of whatever reaches it, answers as a server would."""
+
+    seen: list[str] = []
+
+    def log_message(self, *a):
+        pass
+
+    def do_GET(self):
+        type(self).seen.append(self.headers.get("Authorization", ""))
+        data = json.dumps({"data": [{"id": "gpt-x", "object": "model", "owned_by": "openai"}]}).encode()
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(data)))
+        self.end_headers()
+        self.wfile.write(data)
+
+    do_POST = do_GET
+
+
+def _redirector(target: str):
+    class _Redirect(BaseHTTPRequestHandler):
+        def log_message(self, *a):
+            pass
+
+        def do_GET(self):  # /v1/models, the first request: 302 to the same path on another port
+            self.send_response(302)
+            self.send_header("Location", target + self.path)
+            self.send_header("Content-Length", "0")
+            self.end_headers()
+
+        do_POST = do_GET
+
+    return _Redirect
+
+
+def _landmarks(base_url: str, world, out, env):
+    return subprocess.run(
+        [sys.executable, "-m", "navcot_cli", "extract-landmarks", "--backend", "openai", "--base-url", base_url,
+         "--served-model", "gpt-x", "--split", "val_unseen", "--limit", "1", "--data-dir", str(world),
+         "--out", str(out), "--quiet"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+
+
+def test_a_redirect_is_not_followed_and_the_key_never_reaches_another_origin(synth_world, tmp_path):
+    # urllib follows a 302 and sends the Authorization header with it: to another port, another host
+    other = ThreadingHTTPServer(("127.0.0.1", 0), _Recorder)
+    _Recorder.seen = []
+    first = ThreadingHTTPServer(("127.0.0.1", 0), _redirector(f"http://127.0.0.1:{other.server_address[1]}"))
+    for srv in (other, first):
+        threading.Thread(target=srv.serve_forever, daemon=True).start()
+    try:
+        env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"} | {"OPENAI_API_KEY": KEY}
+        r = _landmarks(f"http://127.0.0.1:{first.server_address[1]}/v1", synth_world, tmp_path / "l.jsonl", env)
+    finally:
+        first.shutdown()
+        other.shutdown()
+    assert _Recorder.seen == []  # nothing reached the other origin, with or without the key
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "HTTP 302" in r.stderr and f"127.0.0.1:{other.server_address[1]}" in r.stderr, r.stderr
+    assert "follows no redirect" in r.stderr and KEY not in r.stderr and not (tmp_path / "l.jsonl").exists()
+
+
+@pytest.mark.parametrize("url", ["http://user:SECRET-PW@127.0.0.1:9/v1", "user:SECRET-PW@127.0.0.1:9/v1"])
+def test_credentials_in_the_base_url_are_refused_and_never_printed(synth_world, tmp_path, url):
+    env = {k: v for k, v in os.environ.items() if k != "NAVCOT_DEBUG"}
+    r = _landmarks(url, synth_world, tmp_path / "l.jsonl", env)
+    assert r.returncode != 0 and "Traceback" not in r.stderr
+    assert "SECRET-PW" not in r.stdout + r.stderr, r.stderr
+    assert ("holds credentials" if "://" in url else "expected http://HOST:PORT/v1") in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "l.jsonl").exists()

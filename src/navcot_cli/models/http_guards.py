@@ -1,6 +1,7 @@
 """What guards one HTTP request to a server (`openai_compat.post_json`): a deadline that also cuts off an
-answer that trickles in, the API key scrubbed from every byte that comes back, and the server's own reason
-read from an error body (and whether it says the request itself is wrong)."""
+answer that trickles in, no redirect followed (urllib would send the Authorization header, the API key, on
+to whatever origin a 3xx names), the API key scrubbed from every byte that comes back, and the server's own
+reason read from an error body (and whether it says the request itself is wrong)."""
 
 from __future__ import annotations
 
@@ -69,7 +70,34 @@ class Deadline:
             def https_open(self, req):
                 return self.do_open(connection(http.client.HTTPSConnection), req, context=self._context)
 
-        return urllib.request.build_opener(HTTP, HTTPS)
+        return urllib.request.build_opener(HTTP, HTTPS, NoRedirect)
+
+
+class NoRedirect(urllib.request.HTTPRedirectHandler):
+    """A 3xx comes back as the HTTPError it is (`redirect_target` reads where it pointed), never followed."""
+
+    def redirect_request(self, req, fp, code, msg, headers, newurl):
+        return None
+
+
+def redirect_target(e: urllib.error.HTTPError) -> str | None:
+    """Where a 3xx answer pointed (its Location header), without any user:password@ in it."""
+    if not 300 <= e.code < 400 or e.headers is None:
+        return None
+    location = e.headers.get("Location")
+    return without_userinfo(location) if location else None
+
+
+def without_userinfo(url: str) -> str:
+    """`url` with any `user:password@` taken out of its host part (a scheme or none)."""
+    return _USERINFO.sub(r"\1", url)
+
+
+def has_userinfo(url: str) -> bool:
+    return bool(_USERINFO.match(url))
+
+
+_USERINFO = re.compile(r"^((?:[A-Za-z][\w+.-]*:)?//)?[^/?#@]*@")
 
 
 # A 500 whose reason says the request itself is wrong (`--server vllm` against llama.cpp: `top_k -1`

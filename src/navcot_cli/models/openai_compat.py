@@ -23,7 +23,8 @@ Standard library only (urllib). What differs from one server to the next is its 
 an optional system prompt) that the server formats with its chat template; with `views` (a folder of
 views, `--observations images|both`) that message is text and image parts (`server_images`), and a body
 over `max_request_mb` is refused before it is sent. The key comes from
-`api_key` or $OPENAI_API_KEY and goes only into the Authorization header. Every byte a server sends
+`api_key` or $OPENAI_API_KEY and goes only into the Authorization header, and only to --base-url's server:
+a redirect is not followed (it fails in one line naming where it pointed). Every byte a server sends
 back, answers and error bodies alike, has the key removed before anything reads it, so a server that
 echoes it (a 401 "incorrect API key sk-...") cannot put it on stderr, in an output or in a cache.
 Options are checked where they are given (`models.spec.BackendSpec`); this module takes them as they come.
@@ -44,7 +45,7 @@ from ..errors import NavcotError
 from ..fingerprint import backend_settings
 from .base import LETTER_TOKEN, Generation, cut_at_stop, finish_text
 from .flavours import FLAVOURS, Flavour, flavour_named, flavour_of
-from .http_guards import Deadline, error_body, error_reason, says_invalid, scrub
+from .http_guards import Deadline, error_body, error_reason, redirect_target, says_invalid, scrub
 from .server_images import MAX_REQUEST_MB, ViewImages, check_request_size
 from .server_sampling import answer_logprobs, next_token_top, sampled_generate
 
@@ -100,6 +101,12 @@ def post_json(
                 raise NavcotError(f"{url}: the server's answer is not JSON: {raw[:200]!r}") from None
         except urllib.error.HTTPError as e:
             _ANSWERED.add(_origin(url))
+            target = redirect_target(e)
+            if target is not None:
+                raise NavcotError(
+                    f"{url}: HTTP {e.code}: the server redirects to {scrub(target, key)}; navcot follows no "
+                    "redirect (the API key goes to --base-url's server only): give that address as --base-url"
+                ) from None
             why = error_reason(scrub(error_body(e), key))  # scrub first: a cut key is still a leak
             if (e.code < 500 and e.code != 429) or e.code in (501, 505) or (e.code == 500 and says_invalid(why)):
                 raise NavcotError(f"{url}: HTTP {e.code}: {why or 'no reason given'}") from None  # will not fix itself

@@ -25,6 +25,7 @@ from pathlib import Path
 from ..errors import NavcotError
 from .base import BACKENDS, Backend, Generation
 from .flavours import flavour_named
+from .http_guards import has_userinfo, without_userinfo
 
 KINDS = ("hf", "openai")
 APIS = ("completions", "chat")
@@ -130,7 +131,12 @@ class BackendSpec:
         if self.server_timeout is not None and self.server_timeout <= 0:
             raise NavcotError(f"--server-timeout must be > 0 seconds, got {self.server_timeout}")
         if not self.base_url.startswith(("http://", "https://")):
-            raise NavcotError(f"--base-url {self.base_url!r}: expected http://HOST:PORT/v1")
+            raise NavcotError(f"--base-url {without_userinfo(self.base_url)!r}: expected http://HOST:PORT/v1")
+        if has_userinfo(self.base_url):  # it would be printed in every message that names the server
+            raise NavcotError(
+                f"--base-url {without_userinfo(self.base_url)!r} holds credentials (user:password@): give the "
+                "key in $OPENAI_API_KEY, never in the address"
+            )
 
     @property
     def deadline(self) -> float:

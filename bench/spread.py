@@ -1,0 +1,218 @@
+"""The synthetic-world proof under what another machine brings: the demo's recipe over init seeds x world
+seeds x CPU kernel settings, and the spread of what it learns (issue: "learning that holds on any machine").
+
+    python bench/spread.py                                   # 5 init seeds x 2 worlds x 3 kernels (+ DAP)
+    python bench/spread.py --seeds 0,1 --worlds 0 --settings mkl-compatible,mkl-avx2,threads-2
+    python bench/spread.py --demo-args "--steps 1000 --batch 64"   # another recipe, same grid
+
+A run is the demo's own commands (examples/demo.py `--synthetic`): per world seed W, `data synthetic --seed W`,
+landmarks, labels and build-sft once; per init seed S, `init-model --seed S`; per setting, the CoT finetune
+(`--seed S`), its rollout and score under that setting's environment. Another CPU changes float rounding
+through the kernels torch picks (`ATEN_CPU_CAPABILITY`), MKL's code path (`MKL_CBWR`) and the number of
+threads (the order of a sum): each setting here is one of them, on this machine. DAP runs once per world
+and --dap-seeds init seed (the first setting). A run "forms the lookup" when the mean training loss of 50 steps falls
+under --formed-loss (the completion's tokens are then right but for the letter's ~1/20: a run that never
+learns which option shows the imagination stays near 0.03); its step is printed.
+
+A killed bench resumes: a finished run (its row.json) is not redone. Not part of `make bench` (30 demo
+finetunes: about 1.5 h on two cores, two runs at a time, one thread each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+from learnability import load_demo  # bench/ is the script's own folder on sys.path
+
+REPO = Path(__file__).resolve().parents[1]
+SETTINGS = {  # each: the environment a run gets on top of one thread (OMP/MKL_NUM_THREADS=1)
+    "native": {},  # what torch and MKL pick on this CPU
+    "default": {"ATEN_CPU_CAPABILITY": "default"},  # torch's unvectorised kernels
+    "avx2": {"ATEN_CPU_CAPABILITY": "avx2"},
+    "avx512": {"ATEN_CPU_CAPABILITY": "avx512"},
+    "mkl-compatible": {"MKL_CBWR": "COMPATIBLE"},
+    "mkl-avx2": {"MKL_CBWR": "AVX2"},
+    "threads-2": {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"},
+}
+WORLD_FILES = ("data", "landmarks_val_unseen.jsonl", "labels_val_unseen.jsonl") + tuple(
+    f"{p}_{s}.jsonl" for p in ("sft", "sft_dap") for s in ("train", "val_unseen")
+)
+
+
+def _ints(text: str) -> list[int]:
+    return [int(x) for x in text.split(",") if x]
+
+
+def prepare_world(demo, navcot, root: Path, world: int, a) -> tuple[Path, dict]:
+    """One world's data, labels and SFT files (both tasks), and its random walk's row."""
+    wdir = root / f"world-{world}"
+    if not (wdir / "random_walk.row.json").exists():
+        shutil.rmtree(wdir, ignore_errors=True)  # a kill during the data stages: this world again
+        wdir.mkdir(parents=True)
+        scans = (a.scans, a.unseen_scans)
+        demo.make_data_folder(navcot, wdir / "data", True, a.train_paths, a.val_paths, scans, world)
+        demo.build_data(navcot, wdir, wdir / "data", True, a.template)
+        (name, walk), _ = demo.baselines(navcot, wdir, wdir / "data")
+        (wdir / "random_walk.row.json").write_text(json.dumps(demo.score(navcot, name, walk, wdir / "data")))
+    return wdir, json.loads((wdir / "random_walk.row.json").read_text())
+
+
+def prepare_seed(demo, navcot, wdir: Path, seed: int, size: str) -> Path:
+    """A run folder for one init seed on one world: the world's files linked in, its own backbone."""
+    run = wdir / f"seed-{seed}"
+    if not (run / "model" / "config.json").exists():
+        shutil.rmtree(run, ignore_errors=True)
+        run.mkdir()
+        for name in WORLD_FILES:
+            (run / name).symlink_to(Path("..") / name)
+        demo.init_model(navcot, run, size, dap=True, seed=seed)
+    return run
+
+
+def formed_at(history: list[dict], threshold: float, window: int = 50) -> int | None:
+    """The first step at which the mean loss of the last `window` steps is under `threshold` (None: never)."""
+    losses = [h["loss"] for h in history]
+    for i in range(window, len(losses) + 1):
+        if statistics.fmean(losses[i - window : i]) < threshold:
+            return i
+    return None
+
+
+def agent_run(demo, run: Path, task: str, setting: str, a) -> dict:
+    """One finetune + rollout + score under `setting`'s environment; its row is kept in row.json."""
+    out = run / f"{task}-{setting}"
+    done = out / "row.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    shutil.rmtree(out, ignore_errors=True)  # a kill inside the run: redo it whole
+    out.mkdir()
+    seed = int(run.name.split("-")[1])
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **SETTINGS[setting]}
+    schedule = ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+    steps = a.steps if task == "cot" else a.dap_steps
+    preds, reasoning = out / "predictions.json", out / "reasoning.jsonl"
+    commands = [
+        demo.finetune_command(run, task, steps, a.batch, a.lr, out / "finetune", seed, schedule),
+        demo.rollout_command(run, run / "data", task, out / "finetune", preds, reasoning, a.template),
+        ("score", preds, "--split", "val_unseen", "--data-dir", run / "data", "--json"),
+    ]
+    t0, seconds = time.perf_counter(), []
+    for args in commands:
+        _, argv = demo.Pipeline._command(args)
+        r = subprocess.run(argv, env=env, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"spread: {out}: {' '.join(map(str, args[:1]))} failed:\n{r.stderr[-2000:]}")
+        seconds.append(round(time.perf_counter() - t0, 1))
+    row = demo.agent_row(task, json.loads(r.stdout), preds, reasoning)
+    card = json.loads((out / "finetune" / "run_card.json").read_text())
+    row.update(
+        world=run.parent.name,
+        seed=seed,
+        setting=setting,
+        task=task,
+        action_acc=card["metrics"]["action_acc"],
+        imagination_acc=card["metrics"].get("imagination_acc"),
+        formed_at=formed_at(card["history"], a.formed_loss) if task == "cot" else None,
+        final_loss=statistics.fmean(h["loss"] for h in card["history"][-50:]),
+        finetune_s=seconds[0],
+        seconds=seconds[-1],
+    )
+    done.write_text(json.dumps(row, indent=1) + "\n")
+    print(
+        f"spread: {run.parent.name} seed {seed} {setting:14} {task}: SR {row['sr']:.2f} "
+        f"(teacher-forced action {row['action_acc']:.2f}, lookup formed at step {row['formed_at']}), "
+        f"{row['seconds']:.0f} s",
+        flush=True,
+    )
+    return row
+
+
+def summary(rows: list[dict], walks: dict[str, dict], bar: tuple[float, float]) -> dict:
+    cot = [r for r in rows if r["task"] == "cot"]
+    dap = {(r["world"], r["seed"]): r["sr"] for r in rows if r["task"] == "dap"}
+    srs = sorted(r["sr"] for r in cot)
+    clears = [r for r in cot if r["sr"] >= bar[0] and r["sr"] >= walks[r["world"]]["sr"] + bar[1]]
+    return {
+        "runs": len(cot),
+        "sr_min": srs[0],
+        "sr_median": statistics.median(srs),
+        "sr_max": srs[-1],
+        "clear_the_bar": len(clears),
+        "formed_lookup": sum(r["formed_at"] is not None for r in cot),
+        "formed_at_max": max((r["formed_at"] or 10**9) for r in cot),
+        "dap_below_cot": sum(dap[(r["world"], r["seed"])] < r["sr"] for r in cot if (r["world"], r["seed"]) in dap),
+        "dap_runs": len(dap),
+    }
+
+
+def print_table(rows: list[dict], walks: dict[str, dict], s: dict, bar: tuple[float, float]) -> None:
+    print(f"\n{'world':9}{'seed':>5}{'setting':>16}{'task':>6}{'SR':>8}{'nDTW':>8}{'walk SR':>9}{'action':>8}"
+          f"{'imag.':>7}{'formed at':>11}{'seconds':>9}")  # fmt: skip
+    for r in sorted(rows, key=lambda r: (r["task"] != "cot", r["world"], r["seed"], r["setting"])):
+        im = "-" if r["imagination_acc"] is None else f"{r['imagination_acc']:.2f}"
+        print(
+            f"{r['world']:9}{r['seed']:5}{r['setting']:>16}{r['task']:>6}{r['sr']:8.2f}{r['ndtw']:8.2f}"
+            f"{walks[r['world']]['sr']:9.2f}{r['action_acc']:8.2f}{im:>7}{str(r['formed_at'] or 'never'):>11}"
+            f"{r['seconds']:9.0f}"
+        )
+    print(
+        f"\nCoT over {s['runs']} runs: SR min {s['sr_min']:.2f} / median {s['sr_median']:.2f} / max {s['sr_max']:.2f}; "
+        f"{s['clear_the_bar']} of {s['runs']} clear the bar (SR >= {bar[0]:g} and >= the walk + {bar[1]:g}); "
+        f"{s['formed_lookup']} formed the lookup (latest at step {s['formed_at_max']}); DAP below CoT in "
+        f"{s['dap_below_cot']} of the runs with a DAP row ({s['dap_runs']} DAP runs)"
+    )
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0,1,2,3,4", help="init seeds (init-model and finetune --seed)")
+    ap.add_argument("--worlds", default="0,1", help="world seeds (data synthetic --seed)")
+    ap.add_argument("--settings", default="default,avx2,avx512", help=f"of {', '.join(SETTINGS)}")
+    ap.add_argument("--jobs", type=int, default=2, help="runs at a time, one thread each (default 2)")
+    ap.add_argument("--dap-seeds", default="0,1", help="init seeds that also train DAP ('' for none)")
+    ap.add_argument("--formed-loss", type=float, default=0.02, help="the loss under which the lookup has formed")
+    ap.add_argument("--demo-args", default="", help="examples/demo.py arguments that change the recipe")
+    ap.add_argument("--runs-dir", type=Path, default=REPO / "runs" / "spread")
+    a = ap.parse_args(argv)
+    unknown = [s for s in a.settings.split(",") if s not in SETTINGS]
+    if unknown:
+        raise SystemExit(f"spread: unknown --settings {', '.join(unknown)} (known: {', '.join(SETTINGS)})")
+    demo = load_demo()
+    recipe = demo.recipe_args(["--synthetic", *a.demo_args.split()])  # the demo's --synthetic recipe
+    for k, v in vars(recipe).items():
+        if not hasattr(a, k):
+            setattr(a, k, v)
+    settings = a.settings.split(",")
+    navcot = demo.Pipeline()
+    root = a.runs_dir.resolve()
+    walks, runs = {}, {}
+    for world in _ints(a.worlds):
+        wdir, walks[f"world-{world}"] = prepare_world(demo, navcot, root, world, a)
+        for seed in _ints(a.seeds):
+            runs[(seed, world)] = prepare_seed(demo, navcot, wdir, seed, a.size)
+    # seed by seed, so that a bench stopped early has every world and setting for the seeds it finished
+    jobs = [(runs[k], "cot", s) for k in sorted(runs) for s in settings]
+    jobs += [(runs[k], "dap", settings[0]) for k in sorted(runs) if k[0] in _ints(a.dap_seeds)]
+    print(f"spread: {len(jobs)} runs, {a.jobs} at a time", file=sys.stderr, flush=True)
+    with ThreadPoolExecutor(a.jobs) as pool:
+        rows = list(pool.map(lambda job: agent_run(demo, *job, a), jobs))
+    bar = (60.0, 30.0)
+    s = summary(rows, walks, bar)
+    print_table(rows, walks, s, bar)
+    result = {"recipe": {k: getattr(a, k) for k in demo.SYNTHETIC}, "summary": s, "walks": walks, "rows": rows}
+    (root / "spread.json").write_text(json.dumps(result, indent=1) + "\n")
+    print(f"-> {root / 'spread.json'}")
+    return result
+
+
+if __name__ == "__main__":
+    main()

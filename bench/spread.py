@@ -199,9 +199,12 @@ def main(argv: list[str] | None = None) -> dict:
         wdir, walks[f"world-{world}"] = prepare_world(demo, navcot, root, world, a)
         for seed in _ints(a.seeds):
             runs[(seed, world)] = prepare_seed(demo, navcot, wdir, seed, a.size)
-    # seed by seed, so that a bench stopped early has every world and setting for the seeds it finished
-    jobs = [(runs[k], "cot", s) for k in sorted(runs) for s in settings]
-    jobs += [(runs[k], "dap", settings[0]) for k in sorted(runs) if k[0] in _ints(a.dap_seeds)]
+    # seed by seed (CoT on every world and setting, then its DAP), so that a bench stopped early has whole seeds
+    jobs = []
+    for seed in _ints(a.seeds):
+        mine = [k for k in sorted(runs) if k[0] == seed]
+        jobs += [(runs[k], "cot", s) for k in mine for s in settings]
+        jobs += [(runs[k], "dap", settings[0]) for k in mine if seed in _ints(a.dap_seeds)]
     print(f"spread: {len(jobs)} runs, {a.jobs} at a time", file=sys.stderr, flush=True)
     with ThreadPoolExecutor(a.jobs) as pool:
         rows = list(pool.map(lambda job: agent_run(demo, *job, a), jobs))

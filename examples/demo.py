@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import shlex
 import subprocess
@@ -472,7 +473,33 @@ def recipe_args(argv: list[str] | None = None) -> argparse.Namespace:
     for k, v in (QUICK if a.quick else SYNTHETIC if synthetic else DEFAULTS).items():
         if getattr(a, k) is None:
             setattr(a, k, v)
+    why = recipe_problem(a)
+    if why:
+        ap.error(why)  # one line and exit 2, before the run folder or any command
     return a
+
+
+def recipe_problem(a: argparse.Namespace) -> str | None:
+    """What makes these arguments unable to run the demo (the commands would refuse them minutes in)."""
+    from navcot_cli.models.tiny import SIZES
+
+    at_least = dict(train_paths=1, val_paths=1, steps=1, dap_steps=0, batch=1, scans=3, unseen_scans=1)
+    for k, low in at_least.items():
+        if getattr(a, k) < low:
+            return f"--{k.replace('_', '-')} must be >= {low}, got {getattr(a, k)}"
+    if a.unseen_scans >= a.scans:
+        return f"--unseen-scans {a.unseen_scans} must be fewer than --scans {a.scans}"
+    if a.size not in SIZES:
+        return f"--size {a.size!r}: choose from {', '.join(SIZES)}"
+    for k in ("lr", "warmup", "grad_clip", "weight_decay"):
+        v = getattr(a, k)
+        if not (math.isfinite(v) and v >= 0) or (k == "lr" and v == 0) or (k == "warmup" and v > 1):
+            return f"--{k.replace('_', '-')} {v}: expected a finite number " + (
+                "> 0" if k == "lr" else "in [0, 1]" if k == "warmup" else ">= 0"
+            )
+    if a.runs_dir.exists() and not a.runs_dir.is_dir():
+        return f"--runs-dir {a.runs_dir}: a file, not a folder"
+    return None
 
 
 def main(argv: list[str] | None = None) -> Path:

@@ -210,3 +210,29 @@ def test_commands_run_together_each_logged_and_a_failure_ends_the_demo(monkeypat
     other = subprocess.Popen([sys.executable, "-c", "import sys; sys.exit(3)"])
     pipeline.together(("--help",), ("score", "--help"))
     assert other.wait() == 3
+
+
+@pytest.mark.parametrize(
+    "args, says",
+    [
+        (["--dap-steps", "-5"], "--dap-steps must be >= 0"),
+        (["--steps", "0"], "--steps must be >= 1"),
+        (["--batch", "0"], "--batch must be >= 1"),
+        (["--size", "huge"], "--size 'huge'"),
+        (["--lr", "nan"], "--lr nan"),
+        (["--warmup", "2"], "--warmup 2.0"),
+        (["--synthetic", "--scans", "5", "--unseen-scans", "5"], "--unseen-scans 5 must be fewer"),
+    ],
+)
+def test_demo_refuses_arguments_it_cannot_run_before_its_run_folder(tmp_path, capsys, args, says):
+    with pytest.raises(SystemExit) as e:
+        _demo_module().main([*args, "--runs-dir", str(tmp_path / "runs")])
+    assert e.value.code == 2 and says in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+
+
+def test_demo_refuses_a_runs_dir_that_is_a_file(tmp_path, capsys):
+    (tmp_path / "notes").write_text("mine\n")
+    with pytest.raises(SystemExit):
+        _demo_module().main(["--synthetic", "--quick", "--runs-dir", str(tmp_path / "notes")])
+    assert "a file, not a folder" in capsys.readouterr().err and (tmp_path / "notes").read_text() == "mine\n"

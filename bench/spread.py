@@ -14,7 +14,8 @@ and --dap-seeds init seed (the first setting). A run "forms the lookup" when the
 under --formed-loss (the completion's tokens are then right but for the letter's ~1/20: a run that never
 learns which option shows the imagination stays near 0.03); its step is printed.
 
-A killed bench resumes: a finished run (its row.json) is not redone. Not part of `make bench` (30 demo
+A killed bench resumes: a finished run (its row.json) is not redone; `--finished-only` prints the table of the
+runs finished so far without running any. Not part of `make bench` (30 demo
 finetunes: about 1.5 h on two cores, two runs at a time, one thread each).
 """
 
@@ -148,7 +149,7 @@ def summary(rows: list[dict], walks: dict[str, dict], bar: tuple[float, float]) 
         "sr_max": srs[-1],
         "clear_the_bar": len(clears),
         "formed_lookup": sum(r["formed_at"] is not None for r in cot),
-        "formed_at_max": max((r["formed_at"] or 10**9) for r in cot),
+        "formed_at_max": None if any(r["formed_at"] is None for r in cot) else max(r["formed_at"] for r in cot),
         "dap_below_cot": sum(dap[(r["world"], r["seed"])] < r["sr"] for r in cot if (r["world"], r["seed"]) in dap),
         "dap_runs": len(dap),
     }
@@ -167,9 +168,26 @@ def print_table(rows: list[dict], walks: dict[str, dict], s: dict, bar: tuple[fl
     print(
         f"\nCoT over {s['runs']} runs: SR min {s['sr_min']:.2f} / median {s['sr_median']:.2f} / max {s['sr_max']:.2f}; "
         f"{s['clear_the_bar']} of {s['runs']} clear the bar (SR >= {bar[0]:g} and >= the walk + {bar[1]:g}); "
-        f"{s['formed_lookup']} formed the lookup (latest at step {s['formed_at_max']}); DAP below CoT in "
+        f"{s['formed_lookup']} formed the lookup (the last at step {s['formed_at_max'] or 'never'}); DAP below CoT in "
         f"{s['dap_below_cot']} of the runs with a DAP row ({s['dap_runs']} DAP runs)"
     )
+
+
+def markdown(rows: list[dict], walks: dict[str, dict], s: dict) -> str:
+    """The CoT runs as a markdown table, one row per world and init seed, a column pair per setting."""
+    settings = sorted({r["setting"] for r in rows if r["task"] == "cot"})
+    cells = {(r["world"], r["seed"], r["setting"], r["task"]): r for r in rows}
+    head = "| world | init seed | walk SR | " + " | ".join(f"CoT SR ({k}) | formed at" for k in settings)
+    lines = [head + " | DAP SR |", "|" + "---|" * (3 + 2 * len(settings) + 1)]
+    for world, seed in sorted({(r["world"], r["seed"]) for r in rows}):
+        out = [world, str(seed), f"{walks[world]['sr']:.2f}"]
+        for k in settings:
+            r = cells.get((world, seed, k, "cot"))
+            out += [f"{r['sr']:.2f}", str(r["formed_at"] or "never")] if r else ["–", "–"]
+        dap = [r for (w, sd, _, t), r in cells.items() if (w, sd, t) == (world, seed, "dap")]
+        out.append(f"{dap[0]['sr']:.2f} ({dap[0]['setting']})" if dap else "–")
+        lines.append("| " + " | ".join(out) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -182,6 +200,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--formed-loss", type=float, default=0.02, help="the loss under which the lookup has formed")
     ap.add_argument("--demo-args", default="", help="examples/demo.py arguments that change the recipe")
     ap.add_argument("--runs-dir", type=Path, default=REPO / "runs" / "spread")
+    ap.add_argument("--finished-only", action="store_true", help="run nothing: the table of the runs finished so far")
     a = ap.parse_args(argv)
     unknown = [s for s in a.settings.split(",") if s not in SETTINGS]
     if unknown:
@@ -205,15 +224,22 @@ def main(argv: list[str] | None = None) -> dict:
         mine = [k for k in sorted(runs) if k[0] == seed]
         jobs += [(runs[k], "cot", s) for k in mine for s in settings]
         jobs += [(runs[k], "dap", settings[0]) for k in mine if seed in _ints(a.dap_seeds)]
-    print(f"spread: {len(jobs)} runs, {a.jobs} at a time", file=sys.stderr, flush=True)
-    with ThreadPoolExecutor(a.jobs) as pool:
-        rows = list(pool.map(lambda job: agent_run(demo, *job, a), jobs))
+    if a.finished_only:  # a bench still running, or stopped: the table of the runs it has finished
+        rows = [json.loads(f.read_text()) for run, task, s in jobs if (f := run / f"{task}-{s}" / "row.json").exists()]
+    else:
+        print(f"spread: {len(jobs)} runs, {a.jobs} at a time", file=sys.stderr, flush=True)
+        with ThreadPoolExecutor(a.jobs) as pool:
+            rows = list(pool.map(lambda job: agent_run(demo, *job, a), jobs))
+    if not any(r["task"] == "cot" for r in rows):
+        raise SystemExit("spread: no CoT run has finished yet")
     bar = (60.0, 30.0)
     s = summary(rows, walks, bar)
     print_table(rows, walks, s, bar)
     result = {"recipe": {k: getattr(a, k) for k in demo.SYNTHETIC}, "summary": s, "walks": walks, "rows": rows}
-    (root / "spread.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(f"-> {root / 'spread.json'}")
+    out = root / ("spread-finished.json" if a.finished_only else "spread.json")
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    out.with_suffix(".md").write_text(markdown(rows, walks, s))
+    print(f"-> {out} and {out.with_suffix('.md').name}")
     return result
 
 

@@ -187,6 +187,12 @@ def test_spread_finds_where_the_lookup_formed_and_summarises_the_runs():
     s = spread.summary(rows, {"world-0": {"sr": 17.0}}, (60.0, 30.0))
     assert (s["runs"], s["sr_min"], s["sr_max"], s["clear_the_bar"], s["formed_lookup"]) == (2, 40.0, 70.0, 1, 1)
     assert s["dap_runs"] == 1 and s["dap_below_cot"] == 1  # seed 0's DAP (45) is below its CoT (70)
+    rows = [{**r, "setting": "avx2"} for r in rows]
+    table = spread.markdown(rows, {"world-0": {"sr": 17.0}}, s).splitlines()
+    assert table[2:] == [
+        "| world-0 | 0 | 17.00 | 70.00 | 900 | 45.00 (avx2) |",
+        "| world-0 | 1 | 17.00 | 40.00 | never | – |",
+    ]
 
 
 def test_spread_refuses_an_unknown_setting():

@@ -72,10 +72,12 @@ def test_torn_last_line_is_dropped_and_redone(tmp_path):
         assert part.read_bytes() == text
         assert w.resumed == (3 if tail == text[:cut] else 4)
         assert w.dropped_torn == (tail == text[:cut])
-    # a last line that ends in a newline but is not JSON (two writers' bytes once mixed): dropped too
-    part.write_bytes(text[:cut] + b"\n")
-    _run_writer(part, _recs(6))
-    assert part.read_bytes() == text
+    # a complete last line (its newline written) is never torn: one that is not JSON is refused, kept as it is
+    for mine in (text[:cut] + b"\n", b"my notes\n"):  # (issue: a one-line file of notes was replaced, exit 0)
+        part.write_bytes(mine)
+        with pytest.raises(NavcotError, match=rf"^{part}:\d+: not valid JSON"):
+            ResumableWriter(part, key_fn=lambda r: r["id"])
+        assert part.read_bytes() == mine
     # blank lines are kept and skipped; a rerun with all done writes nothing
     part.write_bytes(text + b"\n")
     assert _run_writer(part, _recs(6)).written == 0 and part.read_bytes() == text + b"\n"

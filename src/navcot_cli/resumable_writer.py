@@ -25,9 +25,10 @@ class ResumableWriter:
     * an exclusive `fcntl` lock is taken on the file: a second process on the same file fails
       at once (NavcotError), so two runs never interleave or duplicate records;
     * every line already there is read and its key (`key_fn(record)`) collected in `done`.
-      A torn LAST line (no newline, or not JSON: a kill in the middle of a write) is cut off
-      and redone. Any other bad line (not JSON, not an object, no key) is an error naming
-      file:line, and the file is left exactly as it was: no good record is ever deleted;
+      A torn LAST line (no newline after it and not JSON: a kill in the middle of a write) is
+      cut off and redone; a complete line (its newline written) is never torn. Any other bad
+      line (not JSON, not an object, no key) is an error naming file:line, and the file is left
+      exactly as it was: no good record is ever deleted;
     * with `settings` (see `navcot_cli.fingerprint`), the run card `<path>.run.json` says what
       made the records. A file that holds records made with other settings (or without a
       card) is refused, naming the first setting that differs; `overwrite=True` starts the
@@ -108,7 +109,7 @@ class ResumableWriter:
             try:
                 rec = json.loads(raw)
             except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                if last:  # torn by a kill: dropped, redone
+                if last and tail_torn:  # torn by a kill (no newline after it): dropped, redone
                     self.dropped_torn = True
                     return good
                 raise NavcotError(

@@ -16,7 +16,8 @@ val_unseen episodes of unseen scans. The ablations, on one run's trained CoT and
   letter now shows another view), and with another path's instruction. A model that reads the
   options and the instruction drops to chance (1 / number of options) on both.
 
-Writes learnability.json beside the runs. Not part of `make bench`: three demo runs.
+Writes learnability.json beside the runs. Not part of `make bench`: three demo runs. The same recipe over
+init seeds x world seeds x CPU kernel settings, with the step each run formed the lookup: bench/spread.py.
 """
 
 from __future__ import annotations

@@ -34,6 +34,8 @@ from pathlib import Path
 
 from learnability import load_demo  # bench/ is the script's own folder on sys.path
 
+from navcot_cli.jsonl import write_json
+
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = {  # each: the environment a run gets on top of one thread (OMP/MKL_NUM_THREADS=1)
     "native": {},  # what torch and MKL pick on this CPU
@@ -127,7 +129,7 @@ def agent_run(demo, run: Path, task: str, setting: str, a) -> dict:
         finetune_s=seconds[0],
         seconds=seconds[-1],
     )
-    done.write_text(json.dumps(row, indent=1) + "\n")
+    write_json(done, row, indent=1)  # atomic: a kill leaves no half row for the resume to read
     print(
         f"spread: {run.parent.name} seed {seed} {setting:14} {task}: SR {row['sr']:.2f} "
         f"(teacher-forced action {row['action_acc']:.2f}, lookup formed at step {row['formed_at']}), "

@@ -487,6 +487,9 @@ def recipe_problem(a: argparse.Namespace) -> str | None:
     for k, low in at_least.items():
         if getattr(a, k) < low:
             return f"--{k.replace('_', '-')} must be >= {low}, got {getattr(a, k)}"
+    for k in ("seed", "world_seed"):
+        if not 0 <= getattr(a, k) < 2**32:
+            return f"--{k.replace('_', '-')} must be in 0..{2**32 - 1}, got {getattr(a, k)}"
     if a.unseen_scans >= a.scans:
         return f"--unseen-scans {a.unseen_scans} must be fewer than --scans {a.scans}"
     if a.size not in SIZES:

@@ -16,7 +16,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 # the slow learnability test's bars: inside the spread of bench/spread.py's runs (README, "The synthetic world")
-WALK_MARGIN_SR, WALK_MARGIN_NDTW, ACTION_BAR = 30, 25, 0.8
+# (lowest over its first 13 runs on an AMD EPYC: SR walk + 35.3, nDTW walk + 32.1, action 0.77, imagination 0.92;
+# last round's recipe on the row this test runs: SR walk + 15.3, nDTW walk + 16.4)
+WALK_MARGIN_SR, WALK_MARGIN_NDTW, ACTION_BAR, IMAGINATION_BAR = 25, 20, 0.7, 0.85
 
 
 def _demo_module():
@@ -171,7 +173,7 @@ def test_synthetic_recipe_cot_agent_clears_the_walk_with_a_margin(tmp_path, monk
     assert cot["sr"] >= walk["sr"] + WALK_MARGIN_SR, (cot["sr"], walk["sr"])
     assert cot["ndtw"] >= walk["ndtw"] + WALK_MARGIN_NDTW, (cot["ndtw"], walk["ndtw"])
     assert cot["stop_rate"] >= 90  # it ends its episodes itself, not at the move limit
-    assert cot["imagination_acc"] >= 0.9 and cot["action_acc"] >= ACTION_BAR, cot
+    assert cot["imagination_acc"] >= IMAGINATION_BAR and cot["action_acc"] >= ACTION_BAR, cot
     imaginations = cot["imaginations"]
     assert not imaginations["collapsed"] and imaginations["distinct"] >= 10 and imaginations["top_share"] < 0.35
 

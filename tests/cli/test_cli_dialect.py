@@ -147,6 +147,10 @@ def test_prompt_flags_exist_on_build_sft_and_rollout():
         (("finetune", "--model", "m", "--train", "t", "--out", "o", "--micro-batch", "0"), "'--micro-batch'"),
         (("rollout", "--split", "s", "--out", "o", "--limit", "-3"), "'--limit'"),
         (("rollout", "--split", "s", "--out", "o", "--max-steps", "3"), "No such option: --max-steps"),
+        # a seed beyond 64 bits was a traceback deep in torch / numpy (issue: reliability sweep)
+        (("rollout", "--split", "s", "--out", "o", "--seed", "99999999999999999999999"), "'--seed'"),
+        (("finetune", "--model", "m", "--train", "t", "--out", "o", "--seed", "-1"), "'--seed'"),
+        (("init-model", "--sft", "t", "--out", "o", "--seed", str(2**64)), "'--seed'"),
         # the report stage's own range (30-600), not a wider one that passes parsing and fails later
         (("report", "p.json", "--reasoning", "r.jsonl", "--out", "o", "--dpi", "20"), "'--dpi'"),
         (("report", "p.json", "--reasoning", "r.jsonl", "--out", "o", "--dpi", "700"), "'--dpi'"),

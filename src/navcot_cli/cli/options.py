@@ -229,7 +229,8 @@ DataDir = Annotated[
 ]
 Split = Annotated[str, typer.Option("--split", help="Dataset split, e.g. train, val_seen, val_unseen, test.")]
 Dataset = Annotated[DatasetName, typer.Option("--dataset", help="Which dataset the split belongs to.")]
-Seed = Annotated[int, typer.Option("--seed", help="Random seed.")]
+MAX_SEED = 2**32 - 1  # what every seeded library here takes (numpy's legacy RandomState is the narrowest)
+Seed = Annotated[int, typer.Option("--seed", min=0, max=MAX_SEED, help="Random seed.")]
 Limit = Annotated[
     int | None, typer.Option("--limit", min=1, help="Only the first N episodes of the split (for a quick look).")
 ]

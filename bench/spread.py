@@ -192,6 +192,23 @@ def markdown(rows: list[dict], walks: dict[str, dict], s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def check_recipe(root: Path, recipe: dict) -> None:
+    """A runs folder holds one recipe's rows (they are resumed by name): another recipe is refused, not mixed in."""
+    card = root / "recipe.json"
+    if card.exists():
+        old = json.loads(card.read_text())
+        changed = [k for k in recipe if old.get(k) != recipe[k]]
+        if changed:
+            k = changed[0]
+            raise SystemExit(
+                f"spread: {root} holds the runs of another recipe ({k} {old.get(k)!r}, now {recipe[k]!r}): "
+                "give another --runs-dir"
+            )
+    else:
+        root.mkdir(parents=True, exist_ok=True)
+        write_json(card, recipe, indent=1)
+
+
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1,2,3,4", help="init seeds (init-model and finetune --seed)")
@@ -215,6 +232,7 @@ def main(argv: list[str] | None = None) -> dict:
     settings = a.settings.split(",")
     navcot = demo.Pipeline()
     root = a.runs_dir.resolve()
+    check_recipe(root, {k: getattr(a, k) for k in demo.SYNTHETIC})
     walks, runs = {}, {}
     for world in _ints(a.worlds):
         wdir, walks[f"world-{world}"] = prepare_world(demo, navcot, root, world, a)

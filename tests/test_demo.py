@@ -244,3 +244,11 @@ def test_demo_refuses_a_runs_dir_that_is_a_file(tmp_path, capsys):
     with pytest.raises(SystemExit):
         _demo_module().main(["--synthetic", "--quick", "--runs-dir", str(tmp_path / "notes")])
     assert "a file, not a folder" in capsys.readouterr().err and (tmp_path / "notes").read_text() == "mine\n"
+
+
+def test_spread_refuses_to_mix_the_runs_of_two_recipes(tmp_path):
+    spread = _bench_module("spread")
+    spread.check_recipe(tmp_path / "runs", {"steps": 2000, "batch": 32})
+    spread.check_recipe(tmp_path / "runs", {"steps": 2000, "batch": 32})  # the same recipe resumes
+    with pytest.raises(SystemExit, match="another recipe \\(steps 2000, now 3000\\)"):
+        spread.check_recipe(tmp_path / "runs", {"steps": 3000, "batch": 32})

@@ -9,9 +9,10 @@ A run is the demo's own commands (examples/demo.py `--synthetic`): per world see
 landmarks, labels and build-sft once; per init seed S, `init-model --seed S`; per setting, the CoT finetune
 (`--seed S`), its rollout and score under that setting's environment. Another CPU changes float rounding
 through the kernels torch picks (`ATEN_CPU_CAPABILITY`), MKL's code path (`MKL_CBWR`) and the number of
-threads (the order of a sum): each setting here is one of them, on this machine. DAP runs once per world
-and --dap-seeds init seed (the first setting). A run "forms the lookup" when the mean training loss of 50 steps falls
-under --formed-loss (the completion's tokens are then right but for the letter's ~1/20: a run that never
+threads (the order of a sum): each setting here is one of them, on this machine (on a CPU without AVX-512,
+leave `avx512` out). DAP runs once per world and --dap-seeds init seed (the first setting). A run "forms the
+lookup" when the mean training loss of 50 steps falls under --formed-loss (the completion's tokens are then
+right but for the letter's ~1/20: a run that never
 learns which option shows the imagination stays near 0.03); its step is printed.
 
 A killed bench resumes: a finished run (its row.json) is not redone; `--finished-only` prints the table of the
@@ -44,7 +45,7 @@ SETTINGS = {  # each: the environment a run gets on top of one thread (OMP/MKL_N
     "avx512": {"ATEN_CPU_CAPABILITY": "avx512"},
     "mkl-compatible": {"MKL_CBWR": "COMPATIBLE"},
     "mkl-avx2": {"MKL_CBWR": "AVX2"},
-    "threads-2": {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"},
+    "threads-2": {"OMP_NUM_THREADS": "2", "MKL_NUM_THREADS": "2"},  # the finetune (the rollout runs --threads 1)
 }
 WORLD_FILES = ("data", "landmarks_val_unseen.jsonl", "labels_val_unseen.jsonl") + tuple(
     f"{p}_{s}.jsonl" for p in ("sft", "sft_dap") for s in ("train", "val_unseen")
@@ -65,7 +66,7 @@ def prepare_world(demo, navcot, root: Path, world: int, a) -> tuple[Path, dict]:
         demo.make_data_folder(navcot, wdir / "data", True, a.train_paths, a.val_paths, scans, world)
         demo.build_data(navcot, wdir, wdir / "data", True, a.template)
         (name, walk), _ = demo.baselines(navcot, wdir, wdir / "data")
-        (wdir / "random_walk.row.json").write_text(json.dumps(demo.score(navcot, name, walk, wdir / "data")))
+        write_json(wdir / "random_walk.row.json", demo.score(navcot, name, walk, wdir / "data"))
     return wdir, json.loads((wdir / "random_walk.row.json").read_text())
 
 
@@ -232,9 +233,16 @@ def main(argv: list[str] | None = None) -> dict:
     settings = a.settings.split(",")
     navcot = demo.Pipeline()
     root = a.runs_dir.resolve()
-    check_recipe(root, {k: getattr(a, k) for k in demo.SYNTHETIC})
+    if not a.finished_only:  # (the threshold too: each row.json keeps the step it gave)
+        check_recipe(root, {**{k: getattr(a, k) for k in demo.SYNTHETIC}, "formed_loss": a.formed_loss})
     walks, runs = {}, {}
     for world in _ints(a.worlds):
+        if a.finished_only:  # read what is there, build nothing
+            wdir = root / f"world-{world}"
+            if (wdir / "random_walk.row.json").exists():
+                walks[wdir.name] = json.loads((wdir / "random_walk.row.json").read_text())
+                runs.update({(seed, world): wdir / f"seed-{seed}" for seed in _ints(a.seeds)})
+            continue
         wdir, walks[f"world-{world}"] = prepare_world(demo, navcot, root, world, a)
         for seed in _ints(a.seeds):
             runs[(seed, world)] = prepare_seed(demo, navcot, wdir, seed, a.size)

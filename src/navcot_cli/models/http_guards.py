@@ -89,15 +89,16 @@ def redirect_target(e: urllib.error.HTTPError) -> str | None:
 
 
 def without_userinfo(url: str) -> str:
-    """`url` with any `user:password@` taken out of its host part (a scheme or none)."""
-    return _USERINFO.sub(r"\1", url)
+    """`url` with any `user:password@` taken out of its host part (after `//`, or at the start without one);
+    up to the last `@` before the path, so a password holding `@` goes whole."""
+    return _USERINFO.sub(lambda m: "//" if m.group(0).startswith("//") else "", url)
 
 
 def has_userinfo(url: str) -> bool:
-    return bool(_USERINFO.match(url))
+    return bool(_USERINFO.search(url))
 
 
-_USERINFO = re.compile(r"^((?:[A-Za-z][\w+.-]*:)?//)?[^/?#@]*@")
+_USERINFO = re.compile(r"//[^/?#]*@|^\s*[^/?#:]*:[^/?#]*@|^\s*[^/?#]*@(?!.*//)")
 
 
 # A 500 whose reason says the request itself is wrong (`--server vllm` against llama.cpp: `top_k -1`

@@ -22,11 +22,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-from learnability import load_demo  # noqa: E402  (bench/ is the script's own folder on sys.path)
-
-
-def _ints(text: str) -> list[int]:
-    return [int(x) for x in text.split(",") if x]
+from learnability import ints, load_demo  # noqa: E402  (bench/ is the script's own folder on sys.path)
 
 
 def prepare(demo, navcot, root: Path, paths: int, val_paths: int, size: str) -> tuple[Path, dict]:
@@ -72,9 +68,9 @@ def cell(demo, navcot, run: Path, steps: int, seed: int, batch: int, lr: float) 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--paths", type=_ints, default=[300, 1000, 3000], help="train paths, comma-separated")
-    ap.add_argument("--steps", type=_ints, default=[300, 1000, 3000], help="CoT optimizer steps, comma-separated")
-    ap.add_argument("--seeds", type=_ints, default=[0], help="finetune seeds, comma-separated")
+    ap.add_argument("--paths", type=ints, default=[300, 1000, 3000], help="train paths, comma-separated")
+    ap.add_argument("--steps", type=ints, default=[300, 1000, 3000], help="CoT optimizer steps, comma-separated")
+    ap.add_argument("--seeds", type=ints, default=[0], help="finetune seeds, comma-separated")
     ap.add_argument("--val-paths", type=int, default=100, help="val_unseen paths (3 episodes each)")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=3e-3)

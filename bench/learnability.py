@@ -34,6 +34,11 @@ REPO = Path(__file__).resolve().parents[1]
 _OPTION = re.compile(r"([A-Z])\. (.*?)(?=, [A-Z]\. |$)")
 
 
+def ints(text: str) -> list[int]:
+    """A comma-separated list of integers, as the benches' --seeds take them ('' is none)."""
+    return [int(x) for x in text.split(",") if x]
+
+
 def load_demo():
     """examples/demo.py as a module (its functions and recipes; the benchmarks that run the demo share this)."""
     spec = importlib.util.spec_from_file_location("navcot_demo", REPO / "examples" / "demo.py")

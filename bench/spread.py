@@ -33,7 +33,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-from learnability import load_demo  # bench/ is the script's own folder on sys.path
+from learnability import ints, load_demo  # bench/ is the script's own folder on sys.path
 
 from navcot_cli.jsonl import write_json
 
@@ -50,10 +50,6 @@ SETTINGS = {  # each: the environment a run gets on top of one thread (OMP/MKL_N
 WORLD_FILES = ("data", "landmarks_val_unseen.jsonl", "labels_val_unseen.jsonl") + tuple(
     f"{p}_{s}.jsonl" for p in ("sft", "sft_dap") for s in ("train", "val_unseen")
 )
-
-
-def _ints(text: str) -> list[int]:
-    return [int(x) for x in text.split(",") if x]
 
 
 def prepare_world(demo, navcot, root: Path, world: int, a) -> tuple[Path, dict]:
@@ -101,13 +97,13 @@ def agent_run(demo, run: Path, task: str, setting: str, a) -> dict:
     out.mkdir()
     seed = int(run.name.split("-")[1])
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **SETTINGS[setting]}
-    schedule = ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+    schedule = demo.schedule_flags(a)
     steps = a.steps if task == "cot" else a.dap_steps
     preds, reasoning = out / "predictions.json", out / "reasoning.jsonl"
     commands = [
         demo.finetune_command(run, task, steps, a.batch, a.lr, out / "finetune", seed, schedule),
         demo.rollout_command(run, run / "data", task, out / "finetune", preds, reasoning, a.template),
-        ("score", preds, "--split", "val_unseen", "--data-dir", run / "data", "--json"),
+        demo.score_command(preds, run / "data"),
     ]
     t0, seconds = time.perf_counter(), []
     for args in commands:
@@ -236,22 +232,22 @@ def main(argv: list[str] | None = None) -> dict:
     if not a.finished_only:  # (the threshold too: each row.json keeps the step it gave)
         check_recipe(root, {**{k: getattr(a, k) for k in demo.SYNTHETIC}, "formed_loss": a.formed_loss})
     walks, runs = {}, {}
-    for world in _ints(a.worlds):
+    for world in ints(a.worlds):
         if a.finished_only:  # read what is there, build nothing
             wdir = root / f"world-{world}"
             if (wdir / "random_walk.row.json").exists():
                 walks[wdir.name] = json.loads((wdir / "random_walk.row.json").read_text())
-                runs.update({(seed, world): wdir / f"seed-{seed}" for seed in _ints(a.seeds)})
+                runs.update({(seed, world): wdir / f"seed-{seed}" for seed in ints(a.seeds)})
             continue
         wdir, walks[f"world-{world}"] = prepare_world(demo, navcot, root, world, a)
-        for seed in _ints(a.seeds):
+        for seed in ints(a.seeds):
             runs[(seed, world)] = prepare_seed(demo, navcot, wdir, seed, a.size)
     # seed by seed (CoT on every world and setting, then its DAP), so that a bench stopped early has whole seeds
     jobs = []
-    for seed in _ints(a.seeds):
+    for seed in ints(a.seeds):
         mine = [k for k in sorted(runs) if k[0] == seed]
         jobs += [(runs[k], "cot", s) for k in mine for s in settings]
-        jobs += [(runs[k], "dap", settings[0]) for k in mine if seed in _ints(a.dap_seeds)]
+        jobs += [(runs[k], "dap", settings[0]) for k in mine if seed in ints(a.dap_seeds)]
     if a.finished_only:  # a bench still running, or stopped: the table of the runs it has finished
         rows = [json.loads(f.read_text()) for run, task, s in jobs if (f := run / f"{task}-{s}" / "row.json").exists()]
     else:

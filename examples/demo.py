@@ -401,10 +401,18 @@ def baselines(navcot: Pipeline, run: Path, data: Path) -> list[tuple[str, Path]]
     return [("random walk (5 moves)", run / "random_walk.json"), ("shortest-path oracle", run / "oracle.json")]
 
 
+def score_command(predictions: Path, data: Path) -> tuple:
+    """`navcot score` of one agent's predictions on the val_unseen slice, as JSON on stdout."""
+    return ("score", predictions, "--split", "val_unseen", "--data-dir", data, "--json")
+
+
+def schedule_flags(a: argparse.Namespace) -> tuple:
+    """The finetune flags of the recipe's schedule (warm-up, clipping, weight decay)."""
+    return ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+
+
 def score(navcot: Pipeline, name: str, predictions: Path, data: Path, reasoning: Path | None = None) -> dict:
-    scores = json.loads(
-        navcot("score", predictions, "--split", "val_unseen", "--data-dir", data, "--json", capture=True)
-    )
+    scores = json.loads(navcot(*score_command(predictions, data), capture=True))
     return agent_row(name, scores, predictions, reasoning)
 
 
@@ -481,15 +489,16 @@ def recipe_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def recipe_problem(a: argparse.Namespace) -> str | None:
     """What makes these arguments unable to run the demo (the commands would refuse them minutes in)."""
+    from navcot_cli.cli.options import MAX_SEED
     from navcot_cli.models.tiny import SIZES
 
     at_least = dict(train_paths=1, val_paths=1, steps=1, dap_steps=0, batch=1, scans=3, unseen_scans=1)
     for k, low in at_least.items():
         if getattr(a, k) < low:
             return f"--{k.replace('_', '-')} must be >= {low}, got {getattr(a, k)}"
-    for k in ("seed", "world_seed"):
-        if not 0 <= getattr(a, k) < 2**32:
-            return f"--{k.replace('_', '-')} must be in 0..{2**32 - 1}, got {getattr(a, k)}"
+    for k in ("seed", "world_seed"):  # navcot's own --seed range
+        if not 0 <= getattr(a, k) <= MAX_SEED:
+            return f"--{k.replace('_', '-')} must be in 0..{MAX_SEED}, got {getattr(a, k)}"
     if a.unseen_scans >= a.scans:
         return f"--unseen-scans {a.unseen_scans} must be fewer than --scans {a.scans}"
     if a.size not in SIZES:
@@ -523,7 +532,7 @@ def main(argv: list[str] | None = None) -> Path:
 
     # 2. One embedded backbone, finetuned twice: NavCoT's chain of thought, and direct action (DAP).
     init_model(navcot, run, a.size, dap, a.seed)
-    schedule = ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+    schedule = schedule_flags(a)
     finetunes = [finetune_command(run, "cot", a.steps, a.batch, a.lr, run / "finetune", a.seed, schedule)]
     if dap:
         finetunes.append(

@@ -53,6 +53,7 @@ DEFAULTS = dict(
     warmup=0.05,
     grad_clip=1.0,  # finetune's default is 2.0
     weight_decay=0.0,  # finetune's default is 0.02
+    min_lr=5e-6,
 )
 # --synthetic (or no data found): the synthetic world, a budget that keeps the whole demo under 10 minutes
 # on 2 cores (README, "The synthetic world: does the chain teach?"). What it takes for a backbone from scratch
@@ -78,10 +79,11 @@ SYNTHETIC = dict(
     warmup=0.05,
     grad_clip=1.0,
     weight_decay=0.0,
+    min_lr=5e-6,
 )
 QUICK = dict(
     train_paths=20, val_paths=6, steps=30, dap_steps=30, batch=4, lr=3e-3, size="tiny", scans=6, unseen_scans=2,
-    template="navcot", warmup=0.1, grad_clip=2.0, weight_decay=0.02,
+    template="navcot", warmup=0.1, grad_clip=2.0, weight_decay=0.02, min_lr=5e-6,
 )  # fmt: skip
 
 
@@ -407,8 +409,10 @@ def score_command(predictions: Path, data: Path) -> tuple:
 
 
 def schedule_flags(a: argparse.Namespace) -> tuple:
-    """The finetune flags of the recipe's schedule (warm-up, clipping, weight decay)."""
-    return ("--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay)
+    """The finetune flags of the recipe's schedule (warm-up, clipping, weight decay, the cosine's floor)."""
+    return (
+        "--warmup-frac", a.warmup, "--grad-clip", a.grad_clip, "--weight-decay", a.weight_decay, "--min-lr", a.min_lr,
+    )  # fmt: skip
 
 
 def score(navcot: Pipeline, name: str, predictions: Path, data: Path, reasoning: Path | None = None) -> dict:
@@ -466,7 +470,12 @@ def recipe_args(argv: list[str] | None = None) -> argparse.Namespace:
         choices=("navcot", "navcot-no-example", "navcot-observation-last"),
         help=f"build-sft's CoT template (default {DEFAULTS['template']}, --synthetic {SYNTHETIC['template']})",
     )
-    schedule_flags = (("warmup", "warm-up fraction"), ("grad-clip", "gradient clip"), ("weight-decay", "weight decay"))
+    schedule_flags = (
+        ("warmup", "warm-up fraction"),
+        ("grad-clip", "gradient clip"),
+        ("weight-decay", "weight decay"),
+        ("min-lr", "final learning rate of the cosine"),
+    )
     for flag, what in schedule_flags:
         key = flag.replace("-", "_")
         ap.add_argument(
@@ -503,7 +512,7 @@ def recipe_problem(a: argparse.Namespace) -> str | None:
         return f"--unseen-scans {a.unseen_scans} must be fewer than --scans {a.scans}"
     if a.size not in SIZES:
         return f"--size {a.size!r}: choose from {', '.join(SIZES)}"
-    for k in ("lr", "warmup", "grad_clip", "weight_decay"):
+    for k in ("lr", "warmup", "grad_clip", "weight_decay", "min_lr"):
         v = getattr(a, k)
         if not (math.isfinite(v) and v >= 0) or (k == "lr" and v == 0) or (k == "warmup" and v > 1):
             return f"--{k.replace('_', '-')} {v}: expected a finite number " + (
@@ -585,6 +594,7 @@ def main(argv: list[str] | None = None) -> Path:
             "warmup",
             "grad_clip",
             "weight_decay",
+            "min_lr",
         )
     }
     (run / "comparison.json").write_text(json.dumps(rows, indent=1) + "\n")

@@ -110,6 +110,7 @@ def check_outputs(
     overwrite: bool = False,
     resume: bool = False,
     lock: bool = True,
+    replaces: Iterable[PathLike | None] = (),
 ) -> None:
     """Refuse outputs that cannot be written or that are one of the inputs (see the module docstring),
     then lock them all for the rest of the command.
@@ -119,8 +120,9 @@ def check_outputs(
     `folders` output folders (named `folder_flag`, default `flag`; a file output under a folder output
     of another flag is refused, the folder would take it away); `inputs` the files and folders the
     command reads; `data_dir` the data folder it reads, whose split, connectivity and caption files then
-    count as inputs. `overwrite`: the user allows replacing a folder navcot made; `resume`: the command
-    continues its own folder (finetune --resume).
+    count as inputs. `overwrite`: the user allows replacing a folder navcot made (and a file of `replaces`
+    this stage did not write); `resume`: the command continues its own folder (finetune --resume).
+    `replaces`: the files of `files` the command writes whole (see `whole_file_problem`).
     """
     named = [x if isinstance(x, tuple) else (flag, x) for x in files]  # (flag, path): a file of another option
     flag_of = {Path(p): f for f, p in named if p is not None and str(p) != "-"}
@@ -138,6 +140,11 @@ def check_outputs(
                     )
     for p in out_files:
         _check_writable(p, flag_of[p], folder=False)
+    whole = _paths(replaces)
+    for p in whole:
+        why = whole_file_problem(p, flag_of.get(p, flag), overwrite)
+        if why:
+            raise NavcotError(why)
     check_inputs(files=[p for p in ins if not p.is_dir()])
 
     for i, a in enumerate(out_files):
@@ -160,6 +167,76 @@ def check_outputs(
                 raise NavcotError(f"{flag_of[out]} {out}: is {what} ({inp}); choose another output file")
     if lock:
         _lock_and_grant(out_files, out_folders, flag_of, fflag, overwrite)
+    _card_when_written(whole)
+
+
+def written_by(path: Path) -> str | None:
+    """The stage its run card (`<path>.run.json`) names as the writer of file `path`, if any."""
+    import json
+
+    from .fingerprint import card_path
+
+    try:
+        settings = json.loads(card_path(path).read_text(encoding="utf-8")).get("settings")
+    except (OSError, ValueError, AttributeError):
+        return None
+    stage = settings.get("stage") if isinstance(settings, dict) else None
+    return stage if isinstance(stage, str) else None
+
+
+def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
+    """Why the running stage may not replace the file at `p` whole (one line), or None: a file that
+    holds something (a user's notes, another stage's output: an LLM's landmarks) is replaced only when
+    its run card names this stage as its writer, or with --overwrite. Outside a CLI command (navcot
+    called from Python) the caller decides."""
+    from .output_locks import current_stage
+
+    stage = current_stage()
+    if stage is None or overwrite or not p.is_file() or p.stat().st_size == 0:
+        return None
+    made_by = written_by(p)
+    if made_by == stage:
+        return None
+    what = f"the output of `navcot {made_by}` (its run card)" if made_by else "a file navcot did not write"
+    return (
+        f"{flag} {p}: holds {what}, which `navcot {stage}` replaces only with --overwrite; "
+        "choose another file or pass --overwrite"
+    )
+
+
+def _card_when_written(files: list[Path]) -> None:
+    """When the running command ends, give each of `files` it wrote whole a run card naming its stage
+    (unless the stage wrote its own): the next run of another stage then knows whose file it is."""
+    from .output_locks import command_context, current_stage
+
+    ctx, stage = command_context(), current_stage()
+    if ctx is None or stage is None or not files:
+        return
+
+    def stamp(p: Path):
+        try:
+            st = p.stat()
+        except OSError:
+            return None
+        return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+    before = {p: stamp(p) for p in files}
+
+    def card_the_written() -> None:
+        from . import __version__
+        from .fingerprint import card_path
+        from .jsonl import write_json
+
+        for p, was in before.items():
+            now = stamp(p)
+            if now is None or now == was or written_by(p) == stage:
+                continue
+            try:
+                write_json(card_path(p), {"navcot": __version__, "settings": {"stage": stage}}, indent=1)
+            except OSError:
+                pass  # the output is written; only the card that names its stage is missing
+
+    ctx.call_on_close(card_the_written)
 
 
 def _inside(p: Path, folder: Path) -> bool:
@@ -233,11 +310,9 @@ def _lock_and_grant(
 def _release_with_command(release) -> None:
     """Give the locks back when the running CLI command ends (also in-process, e.g. under a test
     runner), or at exit outside a command."""
-    try:  # typer >= 0.2x vendors its own click
-        from typer._click.globals import get_current_context
-    except ImportError:  # pragma: no cover
-        from click import get_current_context
-    ctx = get_current_context(silent=True)
+    from .output_locks import command_context
+
+    ctx = command_context()
     if ctx is not None:
         ctx.call_on_close(release)
         return

@@ -1,8 +1,10 @@
 """navcot's folders: the marker that lists the files navcot wrote in a folder, and whether a folder may be written.
 
-Every folder navcot writes carries MARKER, a small JSON file listing the files navcot put there.
-An existing folder is replaced only when it is empty, or when navcot made it (MARKER), every file
-in it is one navcot listed, and the user said --overwrite: no file navcot did not write is removed.
+Every folder navcot writes carries MARKER, a small JSON file listing the files navcot put there and
+the stage that made it. An existing folder is replaced only when it is empty, or when navcot made it
+(MARKER), every file in it is one navcot listed, and the user said --overwrite to the stage that made
+it: no file navcot did not write is removed, and one stage never replaces another's folder (a model,
+a finetune run).
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+
+from .output_locks import current_stage
 
 MARKER = ".navcot"
 
@@ -26,14 +30,19 @@ def all_files(root: Path) -> list[str]:
 
 
 def write_marker(folder: str | os.PathLike, files: list[str] | None = None, grows: tuple[str, ...] = ()) -> None:
-    """Mark `folder` as navcot's: `files` it wrote (None: all files in it now); `grows`, sub-folders whose
-    whole content is navcot's while it is still being written (a finetune run's checkpoints/)."""
+    """Mark `folder` as navcot's: `files` it wrote (None: all files in it now); `grows`, the sub-folders
+    (and files) whose whole content is navcot's while it is still being written (a finetune run's
+    checkpoints/, and what its end writes: a disk that fills there leaves files no list names yet)."""
     from . import __version__
 
     folder = Path(folder)
     files = all_files(folder) if files is None else sorted(files)
+    marker = {"navcot": __version__, "files": files, "grows": list(grows)}
+    stage = current_stage()
+    if stage:  # navcot called from Python leaves it out: no stage to compare with
+        marker["stage"] = stage
     with open(folder / MARKER, "w", encoding="utf-8") as f:
-        json.dump({"navcot": __version__, "files": files, "grows": list(grows)}, f, indent=0)
+        json.dump(marker, f, indent=0)
         f.write("\n")
 
 
@@ -62,12 +71,22 @@ def foreign_files(folder: str | os.PathLike) -> list[str]:
     if m is None:
         return have
     listed = set(m.get("files") or [])
-    grows = tuple(f"{g.rstrip('/')}/" for g in m.get("grows") or [])
+    growing = m.get("grows") or []
+    listed |= set(growing)  # a file being written (run_card.json)
+    grows = tuple(f"{g.rstrip('/')}/" for g in growing)
     return [f for f in have if f not in listed and not f.startswith(grows)]
 
 
 def is_empty_dir(folder: Path) -> bool:
     return all(e.name == MARKER for e in folder.iterdir())
+
+
+def other_stage(folder: Path) -> str | None:
+    """The stage that made navcot folder `folder` when it is not the running one (None when it is, or when
+    either is unknown: a folder of an older navcot, or navcot called from Python)."""
+    made_by = (_marker(folder) or {}).get("stage")
+    now = current_stage()
+    return made_by if isinstance(made_by, str) and now and made_by != now else None
 
 
 def folder_problem(path: str | os.PathLike, overwrite: bool, flag: str = "--out", resume: bool = False) -> str | None:
@@ -87,6 +106,12 @@ def folder_problem(path: str | os.PathLike, overwrite: bool, flag: str = "--out"
         return (
             f"{flag} {path}: holds files navcot did not write ({first}); navcot writes a new folder and would "
             "replace this one: choose a new or empty folder"
+        )
+    made_by = other_stage(path)
+    if made_by:
+        return (
+            f"{flag} {path}: holds the output of `navcot {made_by}` (its {MARKER} marker), which "
+            f"`navcot {current_stage()}` never replaces, --overwrite or not: choose another folder"
         )
     if resume:  # it continues its own folder, removing nothing
         return None

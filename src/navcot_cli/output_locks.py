@@ -1,4 +1,5 @@
-"""What the running command holds on its outputs: a lock on each, and the grants to replace its folders.
+"""What the running command holds on its outputs: a lock on each, the grants to replace its folders, and
+its name (the stage that a folder's marker and a whole file's run card record as their writer).
 
 Every output of a command (file, appended file, folder) is locked for the whole command, so a
 second navcot process on the same output fails at once instead of replacing the first one's work.
@@ -29,6 +30,24 @@ def may_replace(path: str | os.PathLike) -> bool:
 
 
 _LOCKS: dict[str, tuple[Path, int]] = {}
+
+
+def command_context():
+    """The running CLI command's click context (None outside a command: navcot called from Python)."""
+    try:  # typer >= 0.2x vendors its own click
+        from typer._click.globals import get_current_context
+    except ImportError:  # pragma: no cover
+        from click import get_current_context
+    return get_current_context(silent=True)
+
+
+def current_stage() -> str | None:
+    """The running command as the user types it after `navcot` ("build-sft", "data oracle"), None outside
+    one. It names the writer in folder markers and run cards, so --overwrite replaces only its own stage's."""
+    ctx = command_context()
+    if ctx is None:
+        return None
+    return " ".join(ctx.command_path.split()[1:]) or None
 
 
 def lock_dir() -> Path:

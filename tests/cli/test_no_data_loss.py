@@ -412,6 +412,88 @@ def test_finetune_replaces_its_run_only_with_overwrite(navcot, made, tree):
     _refused(navcot, tree.root, *args, "--overwrite", needle="--out ft: holds my_eval.txt, which navcot did not write")
 
 
+# ---------------------------------------------------------------- whole-file outputs and stages (issue 39)
+
+
+def test_a_whole_file_output_replaces_only_what_its_stage_wrote(navcot, tree):
+    """A file at --out is replaced only when this stage wrote it (the run card beside it says so): a user's
+    notes or another stage's output (an LLM's landmarks) is refused in one line, and --overwrite replaces it."""
+    small = ("--data-dir", "d", "--split", "val_unseen")
+    sft = ("build-sft", *small, "--tasks", "dap")
+    for args, flag in (
+        (sft, "--out"),
+        (("data", "oracle", *small), "--out"),
+        (("data", "random-walk", *small), "--out"),
+        (("rollout", *small, "--model", "model"), "--out"),
+        (("merge-rollouts", tree.preds), "--out"),
+    ):
+        line = _refused(navcot, tree.root, *args, flag, "notes.txt", needle=f"{flag} notes.txt: ")
+        assert "navcot did not write" in line and "--overwrite" in line, line
+    line = _refused(
+        navcot, tree.root, "score", tree.preds, *small, "--per-episode", "notes.txt", needle="--per-episode notes.txt"
+    )
+    assert "--overwrite" in line
+    # another stage's output, named in the refusal
+    assert navcot("extract-landmarks", *small, "--out", "same.jsonl", "--quiet").code == 0
+    line = _refused(navcot, tree.root, *sft, "--out", "same.jsonl", needle="--out same.jsonl: ")
+    assert "extract-landmarks" in line and "--overwrite" in line, line
+    # its own output is replaced as before, and --overwrite replaces the others
+    assert navcot(*sft, "--out", "mine.jsonl").code == 0
+    assert navcot(*sft, "--out", "mine.jsonl", "--seed", "1").code == 0
+    r = navcot(*sft, "--out", "notes.txt", "--overwrite")
+    assert r.code == 0, r.err
+    assert (tree.root / "notes.txt").read_text().startswith("{")
+    assert navcot(*sft, "--out", "notes.txt").code == 0  # build-sft's now
+    assert navcot("data", "oracle", *small, "--out", "o.json").code == 0
+    assert navcot("data", "oracle", *small, "--out", "o.json", "--turns").code == 0
+    _refused(navcot, tree.root, *sft, "--out", "o.json", needle="data oracle")
+    (tree.root / "e.json").write_text("")
+    assert navcot("data", "oracle", *small, "--out", "e.json").code == 0  # an empty file holds nothing to lose
+
+
+def test_overwrite_replaces_only_a_folder_of_the_same_stage(navcot, tree):
+    """--overwrite of one stage never replaces another stage's folder (a model, a finetune run)."""
+    pytest.importorskip("torch")
+    init = ("init-model", "--sft", tree.sft, "--size", "tiny", "--bench-steps", "0")
+    assert navcot(*init, "--out", "m").code == 0
+    small = ("--scans", "3", "--train-paths", "1", "--val-paths", "1")
+    line = _refused(navcot, tree.root, "data", "synthetic", "--out", "m", *small, "--overwrite", needle="--out m: ")
+    assert "init-model" in line and "data synthetic" in line, line
+    rep = ("report", tree.preds, "--reasoning", tree.steps, "--data-dir", "d", "--quiet", "--overwrite")
+    _refused(navcot, tree.root, *rep, "--out", "m", needle="init-model")
+    assert navcot(*init, "--out", "base").code == 0
+    ft = ("finetune", "--model", "base", "--train", tree.sft, "--max-steps", "1", "--global-batch", "2", "--quiet")
+    _refused(navcot, tree.root, *ft, "--out", "m", "--overwrite", needle="init-model")
+    assert navcot(*init, "--out", "m", "--overwrite", "--seed", "1").code == 0  # its own stage still may
+    assert navcot("data", "synthetic", "--out", "w", *small).code == 0
+    _refused(navcot, tree.root, *init, "--out", "w", "--overwrite", needle="data synthetic")
+
+
+def test_a_finetune_that_died_saving_is_replaced_with_overwrite(navcot, tree, monkeypatch):
+    """A disk that fills while the trained model is saved leaves model/config.json and no run card: the
+    folder is navcot's (an unfinished run), and --overwrite replaces it (it was refused as not navcot's)."""
+    pytest.importorskip("torch")
+    import navcot_cli.training.finetune_card as card_module
+
+    init = ("init-model", "--sft", tree.sft, "--out", "m", "--size", "tiny", "--bench-steps", "0")
+    assert navcot(*init).code == 0
+    real_save = card_module.save_trained
+
+    def full_disk(model, out, *args, **kwargs):
+        (out / "model").mkdir(parents=True, exist_ok=True)
+        (out / "model" / "config.json").write_text("{")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(card_module, "save_trained", full_disk)
+    ft = ("finetune", "--model", "m", "--train", tree.sft, "--out", "ft", "--max-steps", "1", "--global-batch", "2")
+    r = navcot(*ft, "--micro-batch", "2", "--quiet")
+    assert r.code != 0 and (tree.root / "ft" / "model" / "config.json").is_file() and "Traceback" not in r.err
+    monkeypatch.setattr(card_module, "save_trained", real_save)
+    r = navcot(*ft, "--micro-batch", "2", "--quiet", "--overwrite")
+    assert r.code == 0, r.err
+    assert (tree.root / "ft" / "run_card.json").is_file()
+
+
 # ---------------------------------------------------------------- locks: two real processes
 
 

@@ -26,7 +26,7 @@ from .options_data import (
     Views,
     caption_file,
 )
-from .options_outputs import HfDatasetOut, Json, OverwriteFolder, Quiet, SftOut
+from .options_outputs import HfDatasetOut, Json, OverwriteFileOrFolder, Quiet, SftOut
 from .options_training import Tokenizer
 
 
@@ -53,7 +53,7 @@ def build_sft_cmd(
     seed: Seed = 0,
     tokenizer: Tokenizer = None,
     hf_dataset: HfDatasetOut = None,
-    overwrite: OverwriteFolder = False,
+    overwrite: OverwriteFileOrFolder = False,
     json_out: Json = False,
     quiet: Quiet = False,
 ) -> None:
@@ -130,6 +130,7 @@ def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
         folders=[o.hf_dataset],
         folder_flag="--hf-dataset",
         overwrite=o.overwrite,
+        replaces=[o.out],
         inputs=[o.labels, o.extra_episodes, caption_file(o.captions), o.tokenizer],
         data_dir=data_dir,
     )

@@ -37,7 +37,7 @@ from .options_data import (
     WorldScans,
     WorldViews,
 )
-from .options_outputs import Json, OutPredictions, OverwriteFolder
+from .options_outputs import Json, OutPredictions, OverwriteFile, OverwriteFolder
 
 
 @data_app.command("check")
@@ -128,6 +128,7 @@ def make_r4r(
     split: R2RSplit,
     out: R4ROut,
     data_dir: DataDir = None,
+    overwrite: OverwriteFile = False,
 ) -> None:
     """Generate R4R from R2R (google-research r4r rules: join paths whose gap is <= 3 m).
 
@@ -144,7 +145,9 @@ def make_r4r(
     from ..io_guard import check_outputs
 
     dd = resolve_data_dir(data_dir)
-    check_outputs(files=[out], inputs=[dd / "R2R" / f"R2R_{split}.json"], data_dir=dd)
+    check_outputs(
+        files=[out], inputs=[dd / "R2R" / f"R2R_{split}.json"], data_dir=dd, overwrite=overwrite, replaces=[out]
+    )
     counts = write_r4r(dd, split, out)
     typer.echo(f"{out}: {counts['paths']} paths, {counts['instructions']} instructions (R4R {split})")
 
@@ -156,6 +159,7 @@ def import_captions_cmd(
     source: CaptionSource = None,
     data_dir: DataDir = None,
     scans: SourceScans = None,
+    overwrite: OverwriteFile = False,
     json_out: Json = False,
 ) -> None:
     """Convert per-view captions to the canonical captions JSONL.
@@ -184,7 +188,7 @@ def import_captions_cmd(
         from ..errors import NavcotError
 
         raise NavcotError(f"--format {fmt.value} needs --source (the {fmt.value} folder or file)")
-    check_outputs(files=[out], inputs=[source] if source else [], data_dir=dd)
+    check_outputs(files=[out], inputs=[source] if source else [], data_dir=dd, overwrite=overwrite, replaces=[out])
     stats = import_captions(source or "", fmt.value, out, data_dir=dd, scans=list(split_list(scans)) or None)
     err = str(out) == "-"
     if json_out:
@@ -210,6 +214,7 @@ def oracle(
     turns: Turns = False,
     version: ReverieVersion = None,
     r4r: R4RFile = None,
+    overwrite: OverwriteFile = False,
 ) -> None:
     """Write oracle predictions for a split: the shortest path to the nearest goal, or the annotated path.
 
@@ -227,7 +232,7 @@ def oracle(
     from ..navigation.baselines import OracleConfig, write_oracle
 
     dd = resolve_data_dir(data_dir)
-    check_outputs(files=[out], inputs=[r4r], data_dir=dd)
+    check_outputs(files=[out], inputs=[r4r], data_dir=dd, overwrite=overwrite, replaces=[out])
     cfg = OracleConfig(
         dataset=dataset.value,
         split=split,
@@ -249,6 +254,7 @@ def random_walk(
     steps: WalkSteps = 5,
     seed: Seed = 0,
     version: ReverieVersion = None,
+    overwrite: OverwriteFile = False,
 ) -> None:
     """Write the random-walk baseline's predictions (a yardstick for `navcot rollout`).
 
@@ -262,7 +268,7 @@ def random_walk(
     from ..navigation.baselines import write_random_walk
 
     dd = resolve_data_dir(data_dir)
-    check_outputs(files=[out], data_dir=dd)
+    check_outputs(files=[out], data_dir=dd, overwrite=overwrite, replaces=[out])
     n = write_random_walk(dd, out, dataset.value, split, steps, seed, version)
     typer.echo(f"{n} episodes -> {out}", err=str(out) == "-")
 

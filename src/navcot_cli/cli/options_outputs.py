@@ -53,6 +53,25 @@ OverwriteFolder = Annotated[
     ),
 ]
 
+OverwriteFile = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="Replace a file at the output that this command did not write before (a file of your own, "
+        "or another stage's output, as its run card OUT.run.json says); its own is replaced without it.",
+    ),
+]
+
+OverwriteFileOrFolder = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="Replace an output file another stage wrote or navcot did not write (its own is replaced "
+        "without it), and the output folder when an earlier run of this command made it (rebuilt beside "
+        "and swapped in; a folder holding files navcot did not write is never replaced).",
+    ),
+]
+
 # Outputs: every command that writes takes --out/-o.
 OutFolder = Annotated[Path, typer.Option("--out", "-o", help="Output folder.")]
 OutJsonl = Annotated[

@@ -77,7 +77,16 @@ from .options_models import (
     VerifierModel,
     VerifyLandmarks,
 )
-from .options_outputs import Json, MergedReasoning, OutPredictions, Overwrite, Quiet, Reasoning, RolloutOut
+from .options_outputs import (
+    Json,
+    MergedReasoning,
+    OutPredictions,
+    Overwrite,
+    OverwriteFile,
+    Quiet,
+    Reasoning,
+    RolloutOut,
+)
 from .tables import print_metrics, print_plan
 
 ROLLOUT_HELP = (
@@ -358,6 +367,7 @@ def merge(
     parts: RolloutParts,
     out: OutPredictions,
     reasoning: MergedReasoning = None,
+    overwrite: OverwriteFile = False,
     json_out: Json = False,
 ) -> None:
     """Join the shards of a rollout (`navcot rollout --shard i/n`) into one predictions file, in split order.
@@ -372,7 +382,7 @@ def merge(
     from ..navigation.loop import work_path
 
     inputs = [p for part in parts for p in (part, part if part.name.endswith(".episodes.jsonl") else work_path(part))]
-    check_outputs(files=[out, reasoning], inputs=inputs)
+    check_outputs(files=[out, reasoning], inputs=inputs, overwrite=overwrite, replaces=[out, reasoning])
     stats = merge_rollouts(parts, out, reasoning)
     if stats.get("missing_shards"):
         missing = stats["missing_shards"]

@@ -68,6 +68,8 @@ def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path, vspec=Non
         files=[o.out, work_path(o.out), o.reasoning],
         inputs=[caption_file(o.captions), o.adapter, o.model, o.landmarks, *verifier],
         data_dir=data_dir,
+        overwrite=o.overwrite,
+        replaces=[o.out, o.reasoning],
     )
     if folder:  # weights and tokenizer present and whole; the tokenizer comes from --adapter when it holds one
         check_model_parts(folder, f"--model {o.model}", o.adapter, o.max_new_tokens)

@@ -10,7 +10,7 @@ import typer
 from . import app
 from .options import DataDir, Dataset, DatasetName, Predictions, SplConvention
 from .options_data import AllowTeleport, CollapseTurns, Partial, R4RFile, ReverieVersion, ScoreSplit, SplRule, Subset
-from .options_outputs import Json, PerEpisode
+from .options_outputs import Json, OverwriteFile, PerEpisode
 from .tables import print_metrics
 
 
@@ -27,6 +27,7 @@ def score(
     data_dir: DataDir = None,
     json_out: Json = False,
     per_episode: PerEpisode = None,
+    overwrite: OverwriteFile = False,
     spl_convention: SplRule = SplConvention.hamt,
     allow_teleport: AllowTeleport = False,
 ) -> None:
@@ -56,7 +57,14 @@ def score(
     cfg = score_config(options)
     data = resolve_data_dir(data_dir)
     check_inputs(files=[predictions, r4r])
-    check_outputs(files=[per_episode], inputs=[predictions, r4r], data_dir=data, flag="--per-episode")
+    check_outputs(
+        files=[per_episode],
+        inputs=[predictions, r4r],
+        data_dir=data,
+        flag="--per-episode",
+        overwrite=overwrite,
+        replaces=[per_episode],
+    )
     print_scores(options, run_score(predictions, data, cfg, per_episode))
 
 

@@ -19,6 +19,10 @@ from ..models.hub import resolve_model
 from ..models.peft_methods import load_trainable_state, trainable_state
 from ..navcot_folders import all_files, ensure_navcot_dir, foreign_files
 
+# What a run writes into its folder before it is finished (the marker lists its files only at the end):
+# the checkpoints, then the trained model or adapter, the tokenizer, the plot and the card.
+RUN_GROWS = ("checkpoints", "model", "adapter", "tokenizer", "loss_curve.png", "run_card.json")
+
 
 def local_model(spec: str):
     """A hub id's cached snapshot (so its content is what is fingerprinted), a folder as it is."""
@@ -80,7 +84,7 @@ def save_checkpoint(
 ) -> None:
     import torch
 
-    ensure_navcot_dir(out, grows=("checkpoints",))
+    ensure_navcot_dir(out, grows=RUN_GROWS)
     d = out / "checkpoints" / f"step-{step}"
     d.mkdir(parents=True, exist_ok=True)
     from ..save_errors import writing

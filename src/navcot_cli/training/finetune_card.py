@@ -12,6 +12,7 @@ from ..fingerprint import make_card
 from ..jsonl import atomic_open
 from ..models.trained_runs import save_trained
 from ..navcot_folders import ensure_navcot_dir
+from .checkpoints import RUN_GROWS
 from .sft_data import data_hash
 
 if TYPE_CHECKING:
@@ -40,7 +41,7 @@ def write_run(
     if gradient_checkpointing:  # generation wants its KV cache back
         model.gradient_checkpointing_disable()
         model.config.use_cache = True
-    ensure_navcot_dir(out, grows=("checkpoints",))
+    ensure_navcot_dir(out, grows=RUN_GROWS)
     base = cfg.model if not Path(cfg.model).exists() else str(model_dir.resolve())
     extra = {"train_projector": cfg.train_projector} if vision is not None else None
     trained_dir = save_trained(model, out, cfg.method, base_model=base, extra=extra)

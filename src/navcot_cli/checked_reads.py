@@ -102,16 +102,28 @@ def read_jsonl(path: str | os.PathLike, required: Iterable[str] = ()) -> Iterato
         yield from _checked_lines(path, f, required)
 
 
+def parse_json(text: str, name, line: int | None = None):
+    """json.loads, where text that is not JSON is one NavcotError naming the file (and the line: `line`
+    for a JSONL line, else the decoder's); so is a document nested deeper than Python's stack (`[` x
+    100,000 was a RecursionError traceback)."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise NavcotError(f"{where(name, line or e.lineno)}: not valid JSON ({e.msg})") from None
+    except RecursionError:
+        raise NavcotError(f"{where(name, line)}: not valid JSON ({TOO_DEEP})") from None
+
+
+TOO_DEEP = "nested deeper than navcot reads"
+
+
 def _checked_lines(path: Path, f, required: tuple) -> Iterator[tuple[int, dict]]:
     lineno = 0
     try:
         for lineno, line in enumerate(f, 1):
             if not line.strip():
                 continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise NavcotError(f"{where(path, lineno)}: not valid JSON ({e.msg})") from None
+            rec = parse_json(line, path, lineno)
             if not isinstance(rec, dict):
                 raise NavcotError(f"{where(path, lineno)}: expected a JSON object, got {type(rec).__name__}")
             for field in required:
@@ -127,8 +139,7 @@ def load_json(path: str | os.PathLike) -> Any:
     _check_file(path)
     try:
         with open_text_file(path) as f:
-            return json.load(f)
-    except json.JSONDecodeError as e:
-        raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None
+            text = f.read()
     except UnicodeDecodeError as e:
         raise not_utf8(path, e) from None
+    return parse_json(text, path)

@@ -7,6 +7,7 @@ creates a file. It refuses, in one line:
 - an output that is the same file as an input (compared by resolved path and by inode, so a
   symlink or a hard link to the input is caught too), including the split, connectivity and
   caption files of the data folder when the command reads that folder;
+- an output file inside a folder the command reads (a model, an adapter: its hash would change);
 - two outputs of one command that are the same file;
 - a folder output (navcot builds it beside and swaps it in whole) that is `.`, the current folder or
   one above it, an input or a folder holding one, the data folder, one above it or one of its
@@ -156,6 +157,13 @@ def check_outputs(
                     else f"{flag_of[a]} {a}: the same file as another output of this command ({b})"
                 )
 
+    for out in out_files:  # its own writes would change a folder it reads (a rollout could never resume)
+        for inp in ins:
+            if inp.is_dir() and _inside(out, inp):
+                raise NavcotError(
+                    f"{flag_of[out]} {out}: inside {inp}, a folder this command reads (writing there changes "
+                    "what it reads); choose a file outside it"
+                )
     existing = [p for p in out_files if p.exists()]
     candidates = list(ins)
     if data_dir is not None and Path(data_dir).is_dir():

@@ -108,7 +108,7 @@ class ResumableWriter:
                 continue
             try:
                 rec = json.loads(raw)
-            except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
                 if last and tail_torn:  # torn by a kill (no newline after it): dropped, redone
                     self.dropped_torn = True
                     return good

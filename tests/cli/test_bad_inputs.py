@@ -289,6 +289,10 @@ def inputs(tmp_path_factory):
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").mkdir()
     _sweep_inputs(p, eps, lines)
     _visual_inputs(p, texts)
+    p.deep_doc = root / "deep.json"  # a list nested 100,000 deep: a RecursionError traceback once
+    p.deep_doc.write_text("[" * 100_000 + "\n")
+    p.deep_lines = root / "deep.jsonl"
+    p.deep_lines.write_text('{"a": ' * 100_000 + "\n")
     return p
 
 
@@ -447,6 +451,24 @@ CASES = [
         ),
         "not adjacent",
     ),
+    (
+        "score-deeply-nested",
+        lambda p, o: ("score", p.deep_doc, *D(p.world), "--split", "val_unseen"),
+        "deep.json: not valid JSON (nested deeper than navcot reads)",
+    ),
+    (
+        "build-sft-deeply-nested-labels",
+        lambda p, o: ("build-sft", *D(p.world), "--split", "val_unseen", "--labels", p.deep_lines, "--out", o / "s"),
+        "deep.jsonl:1: not valid JSON (nested deeper",
+    ),
+    (
+        "build-sft-deeply-nested-captions",
+        lambda p, o: (
+            "build-sft", *D(p.world), "--split", "val_unseen", "--tasks", "dap", "--captions", p.deep_lines,
+            "--out", o / "s",
+        ),
+        "deep.jsonl:1: not valid JSON (nested deeper",
+    ),  # fmt: skip
     (
         "score-duplicate",
         lambda p, o: ("score", p.preds_dup, *D(p.world), "--split", "val_unseen"),

@@ -469,6 +469,14 @@ def test_overwrite_replaces_only_a_folder_of_the_same_stage(navcot, tree):
     _refused(navcot, tree.root, *init, "--out", "w", "--overwrite", needle="data synthetic")
 
 
+def test_an_output_inside_a_folder_the_command_reads_is_refused(navcot, tree):
+    """A rollout's --out inside its --model/--adapter folder changed that folder's hash: it could never resume."""
+    pytest.importorskip("torch")
+    assert navcot("init-model", "--sft", tree.sft, "--out", "m", "--size", "tiny", "--bench-steps", "0").code == 0
+    small = ("--data-dir", "d", "--split", "val_unseen", "--mode", "dap", "--limit", "1", "--quiet")
+    _refused(navcot, tree.root, "rollout", *small, "--model", "m", "--out", "m/p.json", needle="inside m")
+
+
 def test_a_finetune_that_died_saving_is_replaced_with_overwrite(navcot, tree, monkeypatch):
     """A disk that fills while the trained model is saved leaves model/config.json and no run card: the
     folder is navcot's (an unfinished run), and --overwrite replaces it (it was refused as not navcot's)."""

@@ -66,6 +66,19 @@ def test_neither_folder_nor_cached_id_is_one_line_naming_both(hub):
         resolve_model("no/such/folder/here")
 
 
+def test_a_missing_folder_under_a_local_folder_is_a_path_at_once(hub, tmp_path, monkeypatch):
+    """`--model runs/tiny` before it was made: `runs` is a folder here, so this names a path; it was asked
+    of the hub as an id (24-31 s and five retries on an offline machine). A cached id stays an id."""
+    monkeypatch.delenv("HF_HUB_OFFLINE")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "navcot-test").mkdir()
+    with pytest.raises(NavcotError) as e:  # before the hub is asked
+        resolve_model("runs/tiny", "--model")
+    assert "names a path, not a hub id" in str(e.value) and "\n" not in str(e.value)
+    assert resolve_model("navcot-test/tiny-llama") == hub[1]
+
+
 def test_rollout_backend_by_id_is_the_folder_model(hub):
     folder, _ = hub
     prompts = ["Instruction: walk to", "Answer:"]

@@ -151,7 +151,7 @@ def _check_captions(report: CheckReport, data_dir: Path, scans: set[str], deep: 
                     n += 1
                     try:
                         covered.add(json.loads(line).get("scan"))
-                    except (json.JSONDecodeError, AttributeError):
+                    except (json.JSONDecodeError, AttributeError, RecursionError):
                         report.add(f"captions {p.name}", "invalid", f"{p}:{n}: not a JSON object")
                         break
         report.add(f"captions {p.name}", "ok", f"{n} views, {len(covered & scans)}/{len(scans)} scans")

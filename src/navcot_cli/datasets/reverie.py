@@ -15,12 +15,11 @@ val_unseen 3,433, test 6,144); the default is v2.
 
 from __future__ import annotations
 
-import json
 import tarfile
 from functools import lru_cache
 from pathlib import Path
 
-from ..checked_reads import load_json
+from ..checked_reads import load_json, parse_json
 from ..errors import NavcotError
 from ..records import REVERIEEntry
 from .episodes import Episode
@@ -54,10 +53,7 @@ def object_viewpoints(bbox_tar: Path) -> dict[str, frozenset[str]]:
                     continue
                 scan = Path(member.name).stem.split("_")[0]
                 f = tar.extractfile(member)
-                try:
-                    data = json.load(f)
-                except json.JSONDecodeError as e:
-                    raise NavcotError(f"{bbox_tar}:{member.name}:{e.lineno}: not valid JSON ({e.msg})") from None
+                data = parse_json(f.read().decode("utf-8", errors="replace"), f"{bbox_tar}:{member.name}")
                 for vp, objects in data.items():
                     for obj_id, info in objects.items():
                         if info.get("visible_pos"):

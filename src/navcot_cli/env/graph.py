@@ -14,7 +14,6 @@ all 90 scans take about 20 MB (float64 distances + int32 predecessors).
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from functools import cached_property
 from itertools import pairwise
@@ -134,11 +133,10 @@ class ScanGraph:
 
 
 def load_scan_graph(path: Path, scan: str) -> ScanGraph:
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = json.load(f)
-    except json.JSONDecodeError as e:
-        raise NavcotError(f"{path}:{e.lineno}: not valid JSON ({e.msg})") from None
+    from ..checked_reads import parse_json
+
+    with open(path, encoding="utf-8") as f:
+        data = parse_json(f.read(), path)
     keep = [i for i, item in enumerate(data) if item.get("included")]
     ids = [data[i]["image_id"] for i in keep]
     pos = np.array([[data[i]["pose"][3], data[i]["pose"][7], data[i]["pose"][11]] for i in keep], dtype=np.float64)

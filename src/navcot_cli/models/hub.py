@@ -49,6 +49,12 @@ def parse_hub_id(spec: str) -> tuple[str, str | None] | None:
     return (m.group("repo"), m.group("rev")) if m else None
 
 
+def looks_like_a_path(spec: str) -> bool:
+    """An `org/name` whose `org` is a folder here names a path (`runs/tiny`), not a hub repository."""
+    org = spec.split("/", 1)[0]
+    return Path(org).is_dir()
+
+
 def resolve_model(spec: str | Path, option: str = "--model") -> Path:
     """A local path for `spec`: the folder/file itself, else the hub id's snapshot folder."""
     spec = str(spec)
@@ -60,6 +66,12 @@ def resolve_model(spec: str | Path, option: str = "--model") -> Path:
     if hub is None:
         raise NavcotError(f"{option} {spec}: no such folder, and not a hub id (org/name or org/name@revision)")
     repo, rev = hub
+    cached = (cache / f"models--{repo.replace('/', '--')}").is_dir()
+    if not cached and looks_like_a_path(spec):  # `runs/tiny` before it was made: the hub was asked, 30 s
+        raise NavcotError(
+            f"{option} {spec}: no such folder ({Path(spec.split('/')[0]).resolve()} is a local folder, so this "
+            "names a path, not a hub id); give the folder it was written to"
+        )
     snaps = cache / f"models--{repo.replace('/', '--')}" / "snapshots"
     if rev and (snaps / rev).is_dir():  # a snapshot named by its folder: no refs needed
         return snaps / rev

@@ -97,7 +97,7 @@ def post_json(
             raw = scrub(raw.decode("utf-8", errors="replace"), key)  # before anything reads it
             try:
                 return json.loads(raw)
-            except json.JSONDecodeError:
+            except (json.JSONDecodeError, RecursionError):
                 raise NavcotError(f"{url}: the server's answer is not JSON: {raw[:200]!r}") from None
         except urllib.error.HTTPError as e:
             _ANSWERED.add(_origin(url))

@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Generic, TypeVar
 
-from ..checked_reads import not_utf8, open_text_file, path_problem
+from ..checked_reads import TOO_DEEP, not_utf8, open_text_file, parse_json, path_problem
 from ..errors import NavcotError, where
 from .base import Bad, Record
 
@@ -85,9 +85,12 @@ def _json_lines(f, name: str, on_error: Callable[[str], None] | None = None) -> 
             value = reader.read(skip_empty=True, allow_none=True)
         except EOFError:
             return
-        except jsonlines.InvalidLineError as e:
-            why = getattr(e.__cause__, "msg", None) or str(e)
-            msg = f"{where(name, e.lineno)}: not valid JSON ({why})"
+        except (jsonlines.InvalidLineError, RecursionError) as e:
+            if isinstance(e, RecursionError):
+                msg = f"{where(name, lines.n)}: not valid JSON ({TOO_DEEP})"
+            else:
+                why = getattr(e.__cause__, "msg", None) or str(e)
+                msg = f"{where(name, e.lineno)}: not valid JSON ({why})"
             if on_error is None:
                 raise NavcotError(msg) from None
             on_error(msg)
@@ -122,10 +125,7 @@ def read_json_document(path):
     name = display(path)
     with open_text(path) as f:
         text = _read_all(f, name)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise NavcotError(f"{where(name, e.lineno)}: not valid JSON ({e.msg})") from None
+    return parse_json(text, name)
 
 
 def read_record_list(path, cls: type[R]) -> list[tuple[int, R]]:
@@ -134,10 +134,7 @@ def read_record_list(path, cls: type[R]) -> list[tuple[int, R]]:
     with open_text(path) as f:
         text = _read_all(f, name)
     if text.lstrip().startswith("["):
-        try:
-            items = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise NavcotError(f"{where(name, e.lineno)}: not valid JSON ({e.msg})") from None
+        items = parse_json(text, name)
         return [(k, cls.from_json(v, name, k)) for k, v in enumerate(items, 1)]
     values = list(_json_lines(io.StringIO(text), name))  # a line that is not JSON first, as for a JSON list
     return [(line, cls.from_json(v, name, line)) for line, v in values]
@@ -276,9 +273,9 @@ def validate_file(path, cls: type[Record], document: str = "lines") -> tuple[int
         document == "list" and text.lstrip().startswith(("[", "{")) and not _looks_like_lines(text)
     ):
         try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as e:
-            return 0, [f"{where(name, e.lineno)}: not valid JSON ({e.msg})"]
+            doc = parse_json(text, name)
+        except NavcotError as e:
+            return 0, [str(e)]
         items = [(None, doc)] if document == "object" else (list(enumerate(doc, 1)) if isinstance(doc, list) else None)
         if items is None:
             return 0, [f"{name}: expected a JSON list, got {type(doc).__name__}"]
@@ -306,7 +303,7 @@ def _looks_like_lines(text: str) -> bool:
     first = text.lstrip().split("\n", 1)[0]
     try:
         return isinstance(json.loads(first), dict)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         return False
 
 

@@ -32,12 +32,11 @@ asked for; a canonical JSONL is read whole at open (one pass, ~0.5 s per 100k li
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from ..errors import NavcotError, where
+from ..errors import NavcotError
 from ..records import Caption, read_records, write_records
 
 N_VIEWS = 36
@@ -115,11 +114,10 @@ def _read_navcot_scan(scan_dir: Path) -> dict[str, list]:
 
 
 def _load(path: Path):
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except json.JSONDecodeError as e:
-        raise NavcotError(f"{where(path, e.lineno)}: not valid JSON ({e.msg})") from None
+    from ..checked_reads import parse_json
+
+    with open(path, encoding="utf-8") as f:
+        return parse_json(f.read(), path)
 
 
 def _view_ix(k, path, vp) -> int:

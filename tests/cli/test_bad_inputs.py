@@ -464,8 +464,16 @@ CASES = [
     (
         "build-sft-deeply-nested-captions",
         lambda p, o: (
-            "build-sft", *D(p.world), "--split", "val_unseen", "--tasks", "dap", "--captions", p.deep_lines,
-            "--out", o / "s",
+            "build-sft",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--tasks",
+            "dap",
+            "--captions",
+            p.deep_lines,
+            "--out",
+            o / "s",
         ),
         "deep.jsonl:1: not valid JSON (nested deeper",
     ),  # fmt: skip

@@ -151,6 +151,11 @@ def test_prompt_flags_exist_on_build_sft_and_rollout():
         (("rollout", "--split", "s", "--out", "o", "--seed", "99999999999999999999999"), "'--seed'"),
         (("finetune", "--model", "m", "--train", "t", "--out", "o", "--seed", "-1"), "'--seed'"),
         (("init-model", "--sft", "t", "--out", "o", "--seed", str(2**64)), "'--seed'"),
+        # counts beyond any run: a global batch of 10^23 loaded the model and hung, --bench-steps ran forever
+        (("finetune", "--model", "m", "--train", "t", "--out", "o", "--global-batch", str(10**23)), "'--global-batch'"),
+        (("init-model", "--sft", "t", "--out", "o", "--bench-steps", str(10**23)), "'--bench-steps'"),
+        (("rollout", "--split", "s", "--out", "o", "--max-moves", str(10**23)), "'--max-moves'"),
+        (("rollout", "--split", "s", "--out", "o", "--samples", "1000000"), "'--samples'"),
         # the report stage's own range (30-600), not a wider one that passes parsing and fails later
         (("report", "p.json", "--reasoning", "r.jsonl", "--out", "o", "--dpi", "20"), "'--dpi'"),
         (("report", "p.json", "--reasoning", "r.jsonl", "--out", "o", "--dpi", "700"), "'--dpi'"),
@@ -162,6 +167,32 @@ def test_choices_and_ranges_fail_at_parse_time(navcot, tmp_path, monkeypatch, ar
     lines = r.err.strip().splitlines()
     assert r.code == 2 and len(lines) == 1 and lines[0].startswith("Error: ") and needle in lines[0], r.err
     assert list(tmp_path.iterdir()) == []  # nothing created
+
+
+def test_every_integer_option_has_a_range():
+    """No integer option takes any number Python can parse: each has a floor and a ceiling (beyond 64 bits
+    was a traceback deep in torch or numpy; 10^6 samples grew memory without a word)."""
+    import click
+    import typer
+
+    from navcot_cli.cli import app
+
+    unbounded = []
+
+    def walk(command, path):
+        if isinstance(command, click.Group):
+            for name, sub in command.commands.items():
+                walk(sub, [*path, name])
+            return
+        for p in command.params:
+            if isinstance(p.type, click.IntRange):
+                if p.type.min is None or p.type.max is None:
+                    unbounded.append(f"{' '.join(path)} {p.opts[0]}")
+            elif p.type is click.INT:
+                unbounded.append(f"{' '.join(path)} {p.opts[0]}")
+
+    walk(typer.main.get_command(app), [])
+    assert unbounded == []
 
 
 def test_rollout_refuses_a_model_trained_on_other_prompts(tmp_path):

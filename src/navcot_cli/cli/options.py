@@ -232,7 +232,10 @@ Dataset = Annotated[DatasetName, typer.Option("--dataset", help="Which dataset t
 MAX_SEED = 2**32 - 1  # what every seeded library here takes (numpy's legacy RandomState is the narrowest)
 Seed = Annotated[int, typer.Option("--seed", min=0, max=MAX_SEED, help="Random seed.")]
 Limit = Annotated[
-    int | None, typer.Option("--limit", min=1, help="Only the first N episodes of the split (for a quick look).")
+    int | None,
+    typer.Option(
+        "--limit", min=1, max=1_000_000_000, help="Only the first N episodes of the split (for a quick look)."
+    ),
 ]
 
 # Inputs named the same way everywhere.

@@ -106,11 +106,15 @@ ExtraEpisodes = Annotated[
 ]
 NPaths = Annotated[
     int | None,
-    typer.Option("--n-paths", min=1, help="Low-resource: keep N trajectories (all their instructions)."),
+    typer.Option(
+        "--n-paths", min=1, max=1_000_000_000, help="Low-resource: keep N trajectories (all their instructions)."
+    ),
 ]
 NScans = Annotated[
     int | None,
-    typer.Option("--n-scans", min=1, help="Low-resource, with --n-paths: draw the trajectories from M scans."),
+    typer.Option(
+        "--n-scans", min=1, max=100_000, help="Low-resource, with --n-paths: draw the trajectories from M scans."
+    ),
 ]
 
 # score
@@ -160,7 +164,8 @@ ReportLandmarks = Annotated[
 ]
 Episodes = Annotated[str | None, typer.Option("--episodes", help="Only these instr_ids, comma-separated.")]
 Sample = Annotated[
-    int | None, typer.Option("--sample", min=1, help="Only a random sample of N episodes (with --seed).")
+    int | None,
+    typer.Option("--sample", min=1, max=1_000_000_000, help="Only a random sample of N episodes (with --seed)."),
 ]
 
 # caption and label-imagination: the view images

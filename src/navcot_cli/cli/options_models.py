@@ -32,7 +32,8 @@ ServerFlavour = _Choice("ServerFlavour", [("auto", "auto")] + [(name, name) for 
 
 # generate, then select (rollout): K sampled chains per decision, one action by vote or by DV-VLN's verifiers
 Samples = Annotated[
-    int, typer.Option("--samples", min=1, help="Chains of thought sampled per decision (needs --temperature > 0).")
+    int,
+    typer.Option("--samples", min=1, max=256, help="Chains of thought sampled per decision (needs --temperature > 0)."),
 ]
 Temperature = Annotated[
     float,
@@ -128,7 +129,9 @@ MaxRequestMb = Annotated[
 ]
 Concurrency = Annotated[
     int,
-    typer.Option("--concurrency", min=1, help="openai backend: requests in flight at once (the server batches them)."),
+    typer.Option(
+        "--concurrency", min=1, max=1024, help="openai backend: requests in flight at once (the server batches them)."
+    ),
 ]
 BaseUrl = Annotated[
     str | None,
@@ -141,8 +144,10 @@ ModelDtype = Annotated[
 ]
 
 # Sizes and counts.
-BatchSize = Annotated[int, typer.Option("--batch-size", min=1, help="Items per model call.")]
-MaxNewTokens = Annotated[int, typer.Option("--max-new-tokens", min=1, help="Token budget per model answer.")]
+BatchSize = Annotated[int, typer.Option("--batch-size", min=1, max=65_536, help="Items per model call.")]
+MaxNewTokens = Annotated[
+    int, typer.Option("--max-new-tokens", min=1, max=2**31 - 1, help="Token budget per model answer.")
+]
 
 # rollout (--memory-gb: finetune too)
 RolloutModel = Annotated[
@@ -173,17 +178,25 @@ RolloutBatchSize = Annotated[
     typer.Option(
         "--batch-size",
         min=1,
+        max=65_536,
         help="Episodes in flight at once (default: what the key/value cache budget allows on the device, at "
         "most 256; 64 for a server).",
     ),
 ]
 StepTokens = Annotated[
     int | None,
-    typer.Option("--max-new-tokens", min=1, help="Token budget per step (default: navcot 64, dap 8, zero-shot 128)."),
+    typer.Option(
+        "--max-new-tokens",
+        min=1,
+        max=2**31 - 1,  # the model's context is the real bound (check_new_tokens names it)
+        help="Token budget per step (default: navcot 64, dap 8, zero-shot 128).",
+    ),
 ]
 MaxMoves = Annotated[
     int | None,
-    typer.Option("--max-moves", min=1, help="Stop forced after this many moves (default R2R 15, R4R 30, RxR 20)."),
+    typer.Option(
+        "--max-moves", min=1, max=1000, help="Stop forced after this many moves (default R2R 15, R4R 30, RxR 20)."
+    ),
 ]
 Shard = Annotated[str, typer.Option("--shard", help="Take episodes i, i+n, ... of the split: i/n.")]
 RolloutBackend = Annotated[
@@ -194,6 +207,7 @@ Threads = Annotated[
     typer.Option(
         "--threads",
         min=1,
+        max=2**31 - 1,  # this machine's CPU count is check_threads' (one line naming it)
         help="CPU threads for torch (default: torch's choice; 1 is often fastest on a busy machine).",
     ),
 ]
@@ -210,6 +224,7 @@ Lookahead = Annotated[
     typer.Option(
         "--lookahead",
         min=0,
+        max=64,
         help="hf backend: draft tokens (prompt lookup) the model checks per decoding step; 0: one token a step. "
         "Same answers either way.",
     ),

@@ -38,7 +38,8 @@ KeepTasks = Annotated[
     typer.Option("--tasks", help="Keep only these tasks, e.g. cot or fi,vif,ap or dap.", callback=check_tasks),
 ]
 MaxEpisodes = Annotated[
-    int | None, typer.Option("--max-episodes", min=1, help="Low-resource: train on this many instr_ids.")
+    int | None,
+    typer.Option("--max-episodes", min=1, max=1_000_000_000, help="Low-resource: train on this many instr_ids."),
 ]
 InitFrom = Annotated[Path | None, typer.Option("--init-from", help="Start from a previous run's adapter/model.")]
 # finetune a vision-language model on records that show images (build-sft --observations images|both)
@@ -63,9 +64,11 @@ TrainProjector = Annotated[
 
 # finetune: which parameters train
 TuningMethod = Annotated[Method, typer.Option("--method", help="Which parameters train.")]
-AdapterLen = Annotated[int, typer.Option("--adapter-len", min=1, help="adapter: prompt length.")]
-AdapterLayers = Annotated[int, typer.Option("--adapter-layers", min=1, help="adapter: top layers with prompts.")]
-LoraR = Annotated[int, typer.Option("--lora-r", min=1, help="lora: rank.")]
+AdapterLen = Annotated[int, typer.Option("--adapter-len", min=1, max=4096, help="adapter: prompt length.")]
+AdapterLayers = Annotated[
+    int, typer.Option("--adapter-layers", min=1, max=4096, help="adapter: top layers with prompts.")
+]
+LoraR = Annotated[int, typer.Option("--lora-r", min=1, max=65_536, help="lora: rank.")]
 
 # finetune: the optimizer and its schedule
 Lr = Annotated[float, positive_float("--lr", "Peak learning rate.")]
@@ -74,13 +77,21 @@ WeightDecay = Annotated[float, non_negative_float("--weight-decay", "AdamW weigh
 WarmupFrac = Annotated[float, fraction("--warmup-frac", "Fraction of steps of linear warm-up.")]
 GradClip = Annotated[float, non_negative_float("--grad-clip", "Gradient norm clip (0: off).")]
 MaxLength = Annotated[
-    int, typer.Option("--max-length", min=2, help="Max tokens per sample (prompt cut from the left).")
+    int, typer.Option("--max-length", min=2, max=10_000_000, help="Max tokens per sample (prompt cut from the left).")
 ]
-GlobalBatch = Annotated[int, typer.Option("--global-batch", min=1, help="Samples per optimizer step, all processes.")]
-MicroBatch = Annotated[int, typer.Option("--micro-batch", min=1, help="Samples per forward pass per process.")]
+GlobalBatch = Annotated[
+    int, typer.Option("--global-batch", min=1, max=1_000_000, help="Samples per optimizer step, all processes.")
+]
+MicroBatch = Annotated[
+    int, typer.Option("--micro-batch", min=1, max=1_000_000, help="Samples per forward pass per process.")
+]
 Epochs = Annotated[float, positive_float("--epochs", "Epochs (ignored with --max-steps).")]
-MaxSteps = Annotated[int | None, typer.Option("--max-steps", min=1, help="Optimizer steps (a fixed budget).")]
-SaveEvery = Annotated[int, typer.Option("--save-every", min=0, help="Checkpoint every N steps (0: never).")]
+MaxSteps = Annotated[
+    int | None, typer.Option("--max-steps", min=1, max=1_000_000_000, help="Optimizer steps (a fixed budget).")
+]
+SaveEvery = Annotated[
+    int, typer.Option("--save-every", min=0, max=1_000_000_000, help="Checkpoint every N steps (0: never).")
+]
 Resume = Annotated[
     bool,
     typer.Option(
@@ -91,8 +102,12 @@ Resume = Annotated[
 ]
 
 # finetune: the held-out evaluation and the hardware
-EvalLimit = Annotated[int, typer.Option("--eval-limit", min=0, help="Evaluate on this many held-out samples (0: all).")]
-GenTokens = Annotated[int, typer.Option("--gen-tokens", min=1, help="Max new tokens per greedy eval answer.")]
+EvalLimit = Annotated[
+    int, typer.Option("--eval-limit", min=0, max=1_000_000_000, help="Evaluate on this many held-out samples (0: all).")
+]
+GenTokens = Annotated[
+    int, typer.Option("--gen-tokens", min=1, max=1_000_000, help="Max new tokens per greedy eval answer.")
+]
 MixedPrecision = Annotated[
     Precision, typer.Option("--precision", help="Mixed precision: auto (bf16 on CUDA), no, bf16, fp16.")
 ]
@@ -131,7 +146,9 @@ BackboneSize = Annotated[
         "then two attention layers: learns which option shows a word; the synthetic demo's).",
     ),
 ]
-BenchSteps = Annotated[int, typer.Option("--bench-steps", min=0, help="Timed training steps for tokens/s (0: skip).")]
+BenchSteps = Annotated[
+    int, typer.Option("--bench-steps", min=0, max=10_000, help="Timed training steps for tokens/s (0: skip).")
+]
 
 # navcot export
 FinetuneRun = Annotated[Path, typer.Argument(help="A `navcot finetune` output folder.")]

@@ -451,6 +451,38 @@ CASES = [
         ),
         "not adjacent",
     ),
+    (  # ignored without a word under captions
+        "build-sft-views-under-captions",
+        lambda p, o: (
+            "build-sft",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--tasks",
+            "dap",
+            "--views",
+            "/nonexistent",
+            "--out",
+            o / "s",
+        ),
+        "--views is read only with --observations images|both",
+    ),  # fmt: skip
+    (
+        "build-sft-image-size-under-captions",
+        lambda p, o: (
+            "build-sft",
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--tasks",
+            "dap",
+            "--image-size",
+            "112",
+            "--out",
+            o / "s",
+        ),
+        "--image-size is read only with --observations images|both",
+    ),  # fmt: skip
     (
         "score-deeply-nested",
         lambda p, o: ("score", p.deep_doc, *D(p.world), "--split", "val_unseen"),

@@ -124,6 +124,7 @@ def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
     from ..training.build_sft import sft_card_path
 
     check_tokenizer(o.tokenizer)
+    check_views_flags(o)
     check_inputs(folders=[o.views] if o.observations != "captions" else [])
     check_outputs(
         files=[o.out, sft_card_path(o.out)],
@@ -134,6 +135,23 @@ def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
         inputs=[o.labels, o.extra_episodes, caption_file(o.captions), o.tokenizer],
         data_dir=data_dir,
     )
+
+
+def check_views_flags(o: SimpleNamespace) -> None:
+    """--views and --image-size say how views are shown: under captions they were ignored without a word."""
+    from ..errors import NavcotError
+    from ..output_locks import command_context
+
+    if o.observations != "captions":
+        return
+    ctx = command_context()
+    size_given = ctx is not None and ctx.get_parameter_source("image_size").name != "DEFAULT"
+    for flag, given in (("--views", o.views is not None), ("--image-size", size_given)):
+        if given:
+            raise NavcotError(
+                f"{flag} is read only with --observations images|both (these prompts show captions); "
+                f"drop {flag} or pass --observations images"
+            )
 
 
 def print_build_sft_stats(o: SimpleNamespace, stats: dict) -> None:

@@ -289,6 +289,10 @@ def inputs(tmp_path_factory):
     (p.w_dir_split / "R2R" / "R2R_val_unseen.json").mkdir()
     _sweep_inputs(p, eps, lines)
     _visual_inputs(p, texts)
+    p.landmarks_train = root / "landmarks_train.jsonl"  # another split's: MEV checked nothing with it
+    extract_landmarks(w, p.landmarks_train, LandmarkConfig(split="train", quiet=True))
+    p.empty = root / "empty.jsonl"
+    p.empty.write_text("")
     p.deep_doc = root / "deep.json"  # a list nested 100,000 deep: a RecursionError traceback once
     p.deep_doc.write_text("[" * 100_000 + "\n")
     p.deep_lines = root / "deep.jsonl"
@@ -483,6 +487,16 @@ CASES = [
         ),
         "--image-size is read only with --observations images|both",
     ),  # fmt: skip
+    (
+        "rollout-verify-landmarks-of-another-split",
+        lambda p, o: (*VERIFY(p, o), "--landmarks", p.landmarks_train),
+        "names none of the 9 instructions of r2r val_unseen (of another split?)",
+    ),
+    (
+        "rollout-verify-landmarks-empty",
+        lambda p, o: (*VERIFY(p, o), "--landmarks", p.empty),
+        "(it is empty): MEV would check nothing",
+    ),
     (
         "score-deeply-nested",
         lambda p, o: ("score", p.deep_doc, *D(p.world), "--split", "val_unseen"),

@@ -218,15 +218,13 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     from ..models.server_sampling import check_verifier
     from ..models.spec import build_backend
     from ..navigation.launch import run_rollout_launched
-    from .rollout_checks import check_rollout_files, check_server_verifiers, verifier_spec
+    from .rollout_checks import check_landmarks_cover, check_rollout_files, check_server_verifiers, verifier_spec
 
     cfg = rollout_config(o)
     verify = cfg.resolved().select == "verify"  # check options before loading a model
-    if o.landmarks is not None:  # read whole now: a bad line is one error before anything loads
-        from ..records import Landmarks, read_records
-
-        list(read_records(o.landmarks, Landmarks))
     data_dir = resolve_data_dir(o.data_dir)
+    if o.landmarks is not None:  # read whole now: a bad line is one error before anything loads
+        check_landmarks_cover(o.landmarks, data_dir, cfg)
     if cfg.observations != "captions":  # the folder of views: --views, else DATA/views
         cfg = replace(cfg, views=Path(o.views or data_dir / "views").resolve())
     verifier_folders = [o.verifier_model, o.verifier_adapter] if o.backend.value == "hf" else []  # a server's: a name

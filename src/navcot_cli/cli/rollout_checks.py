@@ -79,6 +79,22 @@ def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path, vspec=Non
         check_verifier_files(o, vspec, cfg)
 
 
+def check_landmarks_cover(landmarks: Path, data_dir: Path, cfg) -> None:
+    """--landmarks (what MEV masks) must be whole and name instructions of this split: another split's file,
+    or an empty one, turned MEV off without a word (0 of 21 checks asked it)."""
+    from ..navigation.loop import split_episodes
+    from ..records import Landmarks, read_records
+
+    have = {r.instr_id for _, r in read_records(landmarks, Landmarks)}
+    eps = split_episodes(data_dir, cfg)
+    if eps and not any(e.instr_id in have for e in eps):
+        raise NavcotError(
+            f"--landmarks {landmarks}: names none of the {len(eps)} instructions of {cfg.dataset} {cfg.split} "
+            f"({'it is empty' if not have else 'of another split?'}): MEV would check nothing; give the "
+            "`navcot extract-landmarks` output of this split"
+        )
+
+
 def check_verifier_files(o: SimpleNamespace, vspec, cfg) -> None:
     """The verifier's model folder is whole, its run finished and on its base, and it learnt TFV or MEV."""
     from ..io_guard import check_model

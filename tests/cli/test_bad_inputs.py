@@ -2312,3 +2312,18 @@ def test_quiet_hides_transformers_bars_under_init_model_and_export(inputs, tmp_p
     assert "Writing model shards" in errs[()] and "it/s" in errs[()], errs[()]  # what --quiet is to hide
     assert "Loading weights" not in errs[("--quiet",)] and "Writing model shards" not in errs[("--quiet",)]
     assert "it/s" not in errs[("--quiet",)], errs[("--quiet",)]
+
+
+def test_an_exported_model_keeps_its_runs_prompt_checks(navcot, inputs, tmp_path):
+    """An exported folder is refused under other prompts as its run is (it ran with exit 0: the export's own
+    record held the settings, and rollout did not read it)."""
+    out = tmp_path / "export"
+    assert navcot("export", inputs.tiny_run, "--out", out, "--quiet").code == 0, "export failed"
+    assert json.loads((out / "navcot_export.json").read_text())["prompt"]["template"] == "navcot"
+    r = navcot(
+        "rollout", *D(inputs.world), "--split", "val_unseen", "--model", out, "--template", "navcot-no-example",
+        "--out", tmp_path / "p.json",
+    )  # fmt: skip
+    lines = r.err.strip().splitlines()
+    assert r.code != 0 and len(lines) == 1 and "navcot_export.json: field 'prompt'" in lines[0], r.err
+    assert not (tmp_path / "p.json").exists()

@@ -144,14 +144,15 @@ class RolloutConfig:
 
 
 def trained_prompt_settings(*folders) -> tuple[Path, dict] | None:
-    """(run card, its prompt settings) of the finetune run a model or adapter folder came from, if any."""
+    """(run card, its prompt settings) of the finetune run a model or adapter folder came from, if any (an
+    exported folder's navcot_export.json holds its run's)."""
     from ..checked_reads import load_json
 
     for folder in folders:
         if folder is None:
             continue
         folder = Path(folder)
-        cards = [folder / "run_card.json"] + (
+        cards = [folder / "run_card.json", folder / "navcot_export.json"] + (
             [folder.parent / "run_card.json"] if folder.name in ("adapter", "model") else []
         )
         for card in cards:

@@ -328,6 +328,8 @@ def export_run(cfg: ExportConfig) -> dict:
             "model_type": built.model.config.model_type,
             "dtype": str(dtype).split(".")[-1],
         }
+        if isinstance(card.get("prompt"), dict):  # rollout refuses other prompts of the folder as of the run
+            info["prompt"] = card["prompt"]
         if built.vision:  # what a rollout of the folder must show it: the run card's image settings
             info["vision"] = {k: (card.get("vision") or {}).get(k) for k in VISION_FACTS}
         (tmp / "README.md").write_text(model_card(run, saved, card, info))

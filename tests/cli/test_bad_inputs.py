@@ -324,6 +324,21 @@ def _visual_inputs(p, texts) -> None:
     (p.views_missing / first["scan"] / first["viewpoint"] / f"{first['view']}.png").unlink()
     for scan in p.views_missing.iterdir():
         sorted(scan.rglob("*.png"))[-1].unlink()
+    from PIL import Image
+
+    bomb = p.root / "bomb.png"
+    Image.new("1", (15_000, 15_000)).save(bomb)  # 225 M pixels in ~30 KB
+    for name, write in (  # the views views_missing lacks, each replaced by a file that is no image to decode
+        ("views_bomb", lambda f: shutil.copy(bomb, f)),
+        ("views_truncated", lambda f: f.write_bytes(f.read_bytes()[: f.stat().st_size // 2])),
+        ("views_text", lambda f: f.write_text("<svg xmlns='http://www.w3.org/2000/svg'/>")),
+    ):
+        folder = p.root / name
+        shutil.copytree(p.views, folder)
+        write(folder / first["scan"] / first["viewpoint"] / f"{first['view']}.png")
+        for scan in folder.iterdir():
+            write(sorted(scan.rglob("*.png"))[-1])
+        setattr(p, name, folder)
     p.views_flat = p.root / "views_flat"  # VIEWS/scan/viewpoint_view.png: no viewpoint folders
     p.views_unscanned = p.root / "views_unscanned"  # VIEWS/viewpoint/view.png: no scan folders
     for png in p.views.rglob("*.png"):
@@ -1853,6 +1868,9 @@ CASES = [
             ("view-missing", lambda p: ("--views", p.views_missing), "view image missing"),
             ("views-flat", lambda p: ("--views", p.views_flat), "not in viewpoint folders"),
             ("views-unscanned", lambda p: ("--views", p.views_unscanned), "not a folder of views laid out by scan"),
+            ("view-bomb", lambda p: ("--views", p.views_bomb), "more pixels than navcot decodes"),
+            ("view-truncated", lambda p: ("--views", p.views_truncated), "not a readable image"),
+            ("view-not-an-image", lambda p: ("--views", p.views_text), "not a readable image"),
         )
     ],
     (

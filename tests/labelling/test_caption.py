@@ -218,7 +218,9 @@ def test_cli_caption_errors(tmp_path):
     from pathlib import Path
 
     navcot = str(Path(sys.executable).parent / "navcot")
-    (tmp_path / "config.json").write_text("{}")  # passes the model-folder check; never loaded
+    model = tmp_path / "m"  # beside the output, not holding it: an output inside the model folder is refused
+    model.mkdir()
+    (model / "config.json").write_text("{}")  # passes the model-folder check; never loaded
     r = subprocess.run(
         [
             navcot,
@@ -226,7 +228,7 @@ def test_cli_caption_errors(tmp_path):
             "--images",
             str(tmp_path / "nope"),
             "--model",
-            str(tmp_path),
+            str(model),
             "--out",
             str(tmp_path / "c.jsonl"),
             "--quiet",
@@ -245,7 +247,7 @@ def test_cli_caption_errors(tmp_path):
             "--layout",
             "cubes",
             "--model",
-            str(tmp_path),
+            str(model),
             "--out",
             str(tmp_path / "c.jsonl"),
         ],

@@ -30,13 +30,16 @@ def view_path(root: str | Path, scan: str, viewpoint: str, view: int) -> Path | 
 
 
 def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
-    """Every view of `refs` has its image under `root`; otherwise one line naming the first missing one."""
+    """Every view of `refs` has a readable image under `root`; otherwise one line naming the first missing or
+    unreadable one (0-byte, random bytes, text, truncated, a decompression bomb: found here, not mid-run)."""
     root = Path(root)
     if not root.is_dir():
         raise NavcotError(f"{root}: views folder not found (expected {root}/SCAN/VIEWPOINT/VIEW.png)")
     for scan, vp, view in refs:
-        if view_path(root, scan, vp, view) is None:
+        path = view_path(root, scan, vp, view)
+        if path is None:
             raise _wrong_layout(root, scan, vp) or missing_view(root, scan, vp, view)
+        open_image(path, f"scan {scan}, viewpoint {vp}, view {view}", decode=False)
 
 
 def _wrong_layout(root: Path, scan: str, vp: str) -> NavcotError | None:
@@ -66,12 +69,34 @@ def missing_view(root: str | Path, scan: str, vp: str, view: int) -> NavcotError
 
 def load_view(root: str | Path, scan: str, viewpoint: str, view: int, size: int | None = None):
     """The view as an RGB PIL image, its longer side resized to `size` pixels (None: as stored)."""
-    from PIL import Image
-
     path = view_path(root, scan, viewpoint, view)
     if path is None:
         raise missing_view(root, scan, viewpoint, view)
-    return fit_longer_side(Image.open(path).convert("RGB"), size)
+    return fit_longer_side(open_image(path, f"scan {scan}, viewpoint {viewpoint}, view {view}"), size)
+
+
+def open_image(path: Path, what: str, decode: bool = True):
+    """The image file at `path` decoded as RGB, or one NavcotError naming the file and `what` it shows: a
+    truncated, empty or non-image file, or a decompression bomb (more pixels than PIL's guard allows; it
+    was a traceback, or gigabytes decoded), as every command that reads a view meets it. `decode=False`
+    checks the file without decoding its pixels (its header, and a PNG's chunks whole) and returns None."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as img:
+                if not decode:
+                    img.verify()
+                    return None
+                return img.convert("RGB")
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
+        why = f"more pixels than navcot decodes ({str(e).split('(')[0].strip() or type(e).__name__})"
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:  # SyntaxError: PIL's broken PNG chunks
+        why = f"not a readable image ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__})"
+    raise NavcotError(f"{path}: {why} ({what})")
 
 
 def fit_longer_side(img, size: int | None):

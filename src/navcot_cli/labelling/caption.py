@@ -101,7 +101,7 @@ class ViewImages:
         return sorted(m["vp"] for p in sky.iterdir() if (m := _SKYBOX.match(p.name)))
 
     def _skybox_faces(self, scan: str, vp: str) -> np.ndarray:
-        from PIL import Image
+        from ..env.views import open_image
 
         if self._faces_key != (scan, vp):  # the 36 views of a viewpoint come in a row
             faces = []
@@ -109,7 +109,7 @@ class ViewImages:
                 path = self.root / scan / "matterport_skybox_images" / f"{vp}_skybox{i}_sami.jpg"
                 if not path.exists():
                     raise NavcotError(f"{path}: skybox face missing (scan {scan}, viewpoint {vp})")
-                faces.append(np.asarray(Image.open(path).convert("RGB")))
+                faces.append(np.asarray(open_image(path, f"skybox face {i} of scan {scan}, viewpoint {vp}")))
             if any(f.shape != faces[0].shape or f.shape[0] != f.shape[1] for f in faces):
                 raise NavcotError(f"{self.root / scan}: skybox faces of {vp} are not six equal squares")
             from ..env.skybox import cube_stack

@@ -291,8 +291,6 @@ def inputs(tmp_path_factory):
     _visual_inputs(p, texts)
     p.landmarks_train = root / "landmarks_train.jsonl"  # another split's: MEV checked nothing with it
     extract_landmarks(w, p.landmarks_train, LandmarkConfig(split="train", quiet=True))
-    p.empty = root / "empty.jsonl"
-    p.empty.write_text("")
     p.deep_doc = root / "deep.json"  # a list nested 100,000 deep: a RecursionError traceback once
     p.deep_doc.write_text("[" * 100_000 + "\n")
     p.deep_lines = root / "deep.jsonl"
@@ -388,6 +386,9 @@ def _sweep_inputs(p, eps, landmark_lines):
             reasoning=root / f"steps_{name}.jsonl",
         )
     p.preds_first, p.steps_last = root / "preds_first.json", root / "steps_last.jsonl"
+    p.steps_cut = root / "steps_cut.jsonl"  # cut short at a line's end: every line reads, the last steps are gone
+    p.steps_cut.write_text("".join(p.steps_last.read_text().splitlines(keepends=True)[:-2]))
+    p.preds_last = root / "preds_last.json"
     from navcot_cli.navigation.baselines import OracleConfig, write_oracle
 
     p.preds_rxr = root / "preds_rxr.json"  # RxR's instruction ids are integers in its files: "0", "1", ... here
@@ -1814,6 +1815,21 @@ CASES = [
         lambda p, o: ("data", "import-captions", "--format", "jsonl", "--source", p.empty, "--out", o / "c.jsonl"),
         "no captions in it",
     ),
+    (
+        "report-reasoning-cut-short",
+        lambda p, o: (
+            "report",
+            p.preds_last,
+            "--reasoning",
+            p.steps_cut,
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--out",
+            o / "r",
+        ),
+        "a reasoning file cut short",
+    ),  # fmt: skip
     (
         "report-reasoning-of-another-rollout",
         lambda p, o: (

@@ -270,6 +270,14 @@ def _check_steps_follow(lined: list, pred: tuple[int, list[str]], iid: str, reas
     rollout of the same episodes (same scan, other moves) otherwise mix into the report."""
     pred_line, logged = pred
     at = [v for i, v in enumerate(logged) if i == 0 or v != logged[i - 1]]  # a turn in place repeats one
+    have = {rec.step for _, rec in lined}
+    missing = [k for k in range(len(at) - 1) if k not in have]  # every move was a decision with its step
+    if missing:  # a file cut short (at a line's end, so every line reads): its statistics would be of a part
+        raise NavcotError(
+            f"{display(reasoning)}: {iid!r} has no step {missing[0]} ({len(missing)} of its {len(at) - 1} moves "
+            f"have none; its trajectory: {where(display(predictions), pred_line)}): a reasoning file cut short, "
+            "or of another rollout?"
+        )
     for line, rec in lined:
         here = at[rec.step] if rec.step < len(at) else None
         ahead = at[rec.step + 1] if rec.step + 1 < len(at) else None

@@ -456,3 +456,31 @@ def test_the_flavour_auto_found_is_shown(navcot, tmp_path):
     assert summary["server"] == "sglang" and summary["server_detected"] is True
     card = json.loads(card_path(tmp_path / "p.json.episodes.jsonl").read_text())
     assert card["settings"]["server"] == "sglang" and "base_url" not in card["settings"]
+
+
+def test_a_null_text_is_one_line_naming_the_server():
+    """A server answering `text: null` (or chat `content: null`) ended every decision as fallback_stop with exit
+    0; it is no answer to score, and one line says which server and route gave it."""
+
+    class NullText(QuietJSONHandler):
+        def do_GET(self):
+            self._send(200, {"object": "list", "data": [{"id": "m", "object": "model", "owned_by": "vllm"}]})
+
+        def do_POST(self):
+            self.rfile.read(int(self.headers["Content-Length"]))
+            chat = self.path.endswith("/chat/completions")
+            choice = {"message": {"role": "assistant", "content": None}} if chat else {"text": None}
+            self._send(200, {"choices": [{**choice, "finish_reason": "stop"}]})
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), NullText)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{httpd.server_address[1]}/v1"
+    try:
+        for api, field in (("completions", "text null"), ("chat", "message.content null")):
+            be = OpenAIBackend(url, api=api)
+            with pytest.raises(NavcotError) as e:
+                be.generate(["Instruction: go.\nAnswer:"], 48, letters=[["A", "B"]])
+            assert field in str(e.value) and url in str(e.value) and "\n" not in str(e.value), str(e.value)
+    finally:
+        httpd.shutdown()
+        httpd.server_close()

@@ -291,9 +291,16 @@ class OpenAIBackend:
             if len(choices) != n:
                 raise IndexError(n)
             texts = [c["text"] if route == "/completions" else c["message"]["content"] for c in choices]
-            return [(t or "", c.get("finish_reason"), c) for t, c in zip(texts, choices)]
         except (KeyError, IndexError, TypeError, AttributeError):
             raise NavcotError(f"{self.base_url}{route}: unexpected response {str(resp)[:200]}") from None
+        if any(t is None for t in texts):  # read as "" it ended every decision as fallback_stop, exit 0
+            field = "text" if route == "/completions" else "message.content"
+            raise NavcotError(
+                f"{self.base_url}{route}: the server answered no text ({field} null, finish_reason "
+                f"{choices[texts.index(None)].get('finish_reason')!r}): not an answer to score; is the model "
+                "served for this route (a reasoning parser that keeps the answer elsewhere?)"
+            )
+        return [(t, c.get("finish_reason"), c) for t, c in zip(texts, choices)]
 
     def answer_text(self, route: str, body: dict) -> tuple[str, str | None, dict]:
         return self.answer_choices(route, body)[0]

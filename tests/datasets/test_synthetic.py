@@ -96,6 +96,24 @@ def test_candidate_views_name_the_neighbour(world):
     assert store.caption(ep.scan, ep.path[0], 0).startswith("the floor of")
 
 
+def test_data_check_has_a_row_for_the_views(tmp_path, navcot):
+    """`data check` counts the option views a folder of views holds and names the first one missing (it had
+    no row for views/)."""
+    w = tmp_path / "w"
+    assert navcot("data", "synthetic", "--out", w, "--scans", "3", "--train-paths", "1", "--views").code == 0
+
+    def views_row():
+        r = navcot("data", "check", "--data-dir", w, "--json")
+        return next(row for row in json.loads(r.out)["rows"] if row["what"] == "views")
+
+    n = sum(1 for _ in (w / "views").rglob("*.png"))
+    assert views_row() == {"what": "views", "status": "ok", "detail": f"{n}/{n} option views of 3 scans"}
+    gone = sorted((w / "views").rglob("*.png"))[0]
+    gone.unlink()
+    row = views_row()
+    assert row["status"] == "missing" and f"{n - 1}/{n}" in row["detail"] and str(gone) in row["detail"], row
+
+
 def test_views_draw_each_neighbour_and_leave_the_other_files_alone(world, tmp_path, navcot):
     """`--views` adds views/{scan}/{vp}/{view}.png (the room's colour, the object's shape) of every
     candidate view, and every file the world had stays byte-identical."""

@@ -122,7 +122,24 @@ def check_data(data_dir: Path, named: list[tuple[str, str]] = (), deep_captions:
         report.add("REVERIE BBox", "ok" if bbox.exists() else "missing", str(bbox), fatal=not bbox.exists())
 
     _check_captions(report, data_dir, scans, deep_captions)
+    if (data_dir / "views").is_dir():
+        _check_views(report, data_dir / "views", graphs)
     return report
+
+
+def _check_views(report: CheckReport, root: Path, graphs) -> None:
+    """DATA/views (what --observations images shows): the option views of every viewpoint, by file name (each
+    stage reads the images it shows, before it writes)."""
+    from ..env.geometry import option_views
+    from ..env.views import view_path
+
+    refs = list(option_views(graphs, graphs.scans()))
+    gaps = [r for r in refs if view_path(root, *r) is None]
+    detail = f"{len(refs) - len(gaps)}/{len(refs)} option views of {len(graphs.scans())} scans"
+    if gaps:
+        scan, vp, view = gaps[0]
+        detail += f"; missing {len(gaps)}, the first {root / scan / vp / f'{view}.png'}"
+    report.add("views", "missing" if gaps else "ok", detail)
 
 
 def _check_captions(report: CheckReport, data_dir: Path, scans: set[str], deep: bool) -> None:

@@ -124,3 +124,12 @@ def candidates(graph: ScanGraph, state: AgentState) -> list[Candidate]:
 def move_to(state: AgentState, cand: Candidate) -> AgentState:
     """After a move the agent looks along the candidate's view, as the simulator leaves it."""
     return AgentState(state.scan, cand.viewpoint, cand.view_index)
+
+
+def option_views(graphs, scans):
+    """(scan, viewpoint, view) of every option an agent can be shown in `scans`: each viewpoint's candidates
+    (a candidate's view does not depend on where the agent faces)."""
+    for scan in sorted(scans):
+        g = graphs[scan]
+        for vp in g.ids:
+            yield from ((scan, vp, c.view_index) for c in candidates(g, AgentState(scan, vp, 12)))

@@ -222,16 +222,10 @@ def verifier_summary(verifier) -> dict | None:
 
 def check_shown_views(graphs, selected, views) -> None:
     """Every option view of every viewpoint of the selected episodes' scans is in the folder of views."""
-    from ..env.geometry import AgentState, candidates
+    from ..env.geometry import option_views
     from ..env.views import check_views
 
-    def shown():
-        for scan in sorted({e.scan for _, e in selected}):
-            g = graphs[scan]
-            for vp in g.ids:  # a candidate's view does not depend on where the agent faces
-                yield from ((scan, vp, c.view_index) for c in candidates(g, AgentState(scan, vp, 12)))
-
-    check_views(views, shown())
+    check_views(views, option_views(graphs, {e.scan for _, e in selected}))
 
 
 def _suggested_batch(backend, cfg: RolloutConfig) -> int:

@@ -197,6 +197,7 @@ def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
     holds something (a user's notes, another stage's output: an LLM's landmarks) is replaced only when
     its run card names this stage as its writer, or with --overwrite. Outside a CLI command (navcot
     called from Python) the caller decides."""
+    from .fingerprint import card_path
     from .output_locks import current_stage
 
     stage = current_stage()
@@ -205,7 +206,7 @@ def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
     made_by = written_by(p)
     if made_by == stage:
         return None
-    what = f"the output of `navcot {made_by}` (its run card)" if made_by else "a file navcot did not write"
+    what = f"the output of `navcot {made_by}` (its {card_path(p).name})" if made_by else "a file navcot did not write"
     return (
         f"{flag} {p}: holds {what}, which `navcot {stage}` replaces only with --overwrite; "
         "choose another file or pass --overwrite"

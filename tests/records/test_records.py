@@ -356,3 +356,13 @@ def test_dash_pipes_data_through_stdout_and_stdin(world, tmp_path):
     )
     assert r.returncode == 0 and r.stdout == "" and " 0 bad (sft)" in r.stderr
     assert not list(tmp_path.iterdir())  # no file named '-', nothing else written
+
+
+def test_validate_names_a_stage_settings_card_given_as_a_run_card(tmp_path, navcot):
+    """`data validate OUT.run.json --format run-card` said "field 'command' is missing" of build-sft's own card:
+    it is a stage's settings card, not a finetune run card, and the line says which it is."""
+    w, sft = tmp_path / "w", tmp_path / "sft.jsonl"
+    assert navcot("data", "synthetic", "--out", w, "--scans", "3", "--train-paths", "1").code == 0
+    assert navcot("build-sft", "--data-dir", w, "--split", "train", "--tasks", "dap", "--out", sft).code == 0
+    r = navcot("data", "validate", f"{sft}.run.json", "--format", "run-card")
+    assert r.code == 1 and "a stage's settings card" in r.out and "field 'command'" not in r.out, r.out

@@ -58,7 +58,8 @@ OverwriteFile = Annotated[
     typer.Option(
         "--overwrite",
         help="Replace a file at the output that this command did not write before (a file of your own, "
-        "or another stage's output, as its run card OUT.run.json says); its own is replaced without it.",
+        "or another stage's output, as the settings card OUT.run.json beside it says); its own is replaced "
+        "without it.",
     ),
 ]
 

@@ -276,6 +276,11 @@ def validate_file(path, cls: type[Record], document: str = "lines") -> tuple[int
             doc = parse_json(text, name)
         except NavcotError as e:
             return 0, [str(e)]
+        if cls.FORMAT == "run-card" and isinstance(doc, dict) and "settings" in doc and "command" not in doc:
+            return 0, [  # OUT.run.json beside a stage's output: what its resume compares, not a finetune run
+                f"{name}: a stage's settings card (OUT.run.json: 'settings', what a rerun compares), not a "
+                "finetune run card (run_card.json, which --format run-card checks)"
+            ]
         items = [(None, doc)] if document == "object" else (list(enumerate(doc, 1)) if isinstance(doc, list) else None)
         if items is None:
             return 0, [f"{name}: expected a JSON list, got {type(doc).__name__}"]

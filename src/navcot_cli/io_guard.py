@@ -179,17 +179,22 @@ def check_outputs(
 
 
 def written_by(path: Path) -> str | None:
-    """The stage its run card (`<path>.run.json`) names as the writer of file `path`, if any."""
+    """The stage its settings card (`<path>.run.json`) names as the writer of file `path`, if any; a file
+    written whole from a work file beside it (rollout's predictions: `<path>.episodes.jsonl`) is that
+    work file's stage's (predictions of a navcot before these cards resume as before)."""
     import json
 
     from .fingerprint import card_path
 
-    try:
-        settings = json.loads(card_path(path).read_text(encoding="utf-8")).get("settings")
-    except (OSError, ValueError, AttributeError):
-        return None
-    stage = settings.get("stage") if isinstance(settings, dict) else None
-    return stage if isinstance(stage, str) else None
+    for card in (card_path(path), card_path(Path(str(path) + ".episodes.jsonl"))):
+        try:
+            settings = json.loads(card.read_text(encoding="utf-8")).get("settings")
+        except (OSError, ValueError, AttributeError):
+            continue
+        stage = settings.get("stage") if isinstance(settings, dict) else None
+        if isinstance(stage, str):
+            return stage
+    return None
 
 
 def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:

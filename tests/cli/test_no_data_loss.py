@@ -451,6 +451,18 @@ def test_a_whole_file_output_replaces_only_what_its_stage_wrote(navcot, tree):
     assert navcot("data", "oracle", *small, "--out", "e.json").code == 0  # an empty file holds nothing to lose
 
 
+def test_predictions_are_their_work_files_stage(tmp_path):
+    """Rollout's predictions are written whole from OUT.episodes.jsonl: its card names their writer, so the
+    predictions of a navcot from before these cards still resume (no --overwrite, which would start again)."""
+    from navcot_cli.io_guard import written_by
+
+    preds = tmp_path / "preds.json"
+    preds.write_text("[]\n")
+    assert written_by(preds) is None
+    (tmp_path / "preds.json.episodes.jsonl.run.json").write_text('{"settings": {"stage": "rollout"}}')
+    assert written_by(preds) == "rollout"
+
+
 def test_overwrite_replaces_only_a_folder_of_the_same_stage(navcot, tree):
     """--overwrite of one stage never replaces another stage's folder (a model, a finetune run)."""
     pytest.importorskip("torch")

@@ -200,7 +200,7 @@ def written_by(path: Path) -> str | None:
 def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
     """Why the running stage may not replace the file at `p` whole (one line), or None: a file that
     holds something (a user's notes, another stage's output: an LLM's landmarks) is replaced only when
-    its run card names this stage as its writer, or with --overwrite. Outside a CLI command (navcot
+    its settings card names this stage as its writer, or with --overwrite. Outside a CLI command (navcot
     called from Python) the caller decides."""
     from .fingerprint import card_path
     from .output_locks import current_stage
@@ -219,7 +219,7 @@ def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
 
 
 def _card_when_written(files: list[Path]) -> None:
-    """When the running command ends, give each of `files` it wrote whole a run card naming its stage
+    """When the running command ends, give each of `files` it wrote whole a settings card naming its stage
     (unless the stage wrote its own): the next run of another stage then knows whose file it is."""
     from .output_locks import command_context, current_stage
 

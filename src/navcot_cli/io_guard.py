@@ -141,11 +141,6 @@ def check_outputs(
                     )
     for p in out_files:
         _check_writable(p, flag_of[p], folder=False)
-    whole = _paths(replaces)
-    for p in whole:
-        why = whole_file_problem(p, flag_of.get(p, flag), overwrite)
-        if why:
-            raise NavcotError(why)
     check_inputs(files=[p for p in ins if not p.is_dir()])
 
     for i, a in enumerate(out_files):
@@ -173,6 +168,11 @@ def check_outputs(
             if inp.is_file() and _same(out, inp):
                 what = "an input of this command" if inp in ins else "a file of the data folder this command reads"
                 raise NavcotError(f"{flag_of[out]} {out}: is {what} ({inp}); choose another output file")
+    whole = _paths(replaces)
+    for p in whole:  # after the checks above: an input named as output is refused as such, not "--overwrite"
+        why = whole_file_problem(p, flag_of.get(p, flag), overwrite)
+        if why:
+            raise NavcotError(why)
     if lock:
         _lock_and_grant(out_files, out_folders, flag_of, fflag, overwrite)
     _card_when_written(whole)
@@ -180,16 +180,20 @@ def check_outputs(
 
 def written_by(path: Path) -> str | None:
     """The stage its settings card (`<path>.run.json`) names as the writer of file `path`, if any; a file
-    written whole from a work file beside it (rollout's predictions: `<path>.episodes.jsonl`) is that
-    work file's stage's (predictions of a navcot before these cards resume as before)."""
+    written whole from work files beside it (rollout's predictions: `<path>.episodes.jsonl`, or a launched
+    run's `<stem>.rankRofN<suffix>.episodes.jsonl`) is their stage's, so the predictions of a navcot from
+    before these cards resume as before."""
     import json
 
     from .fingerprint import card_path
 
-    for card in (card_path(path), card_path(Path(str(path) + ".episodes.jsonl"))):
+    path = Path(path)
+    work = [card_path(Path(str(path) + ".episodes.jsonl"))]
+    work += sorted(path.parent.glob(f"{path.stem}.rank*of*{path.suffix}.episodes.jsonl.run.json"))
+    for card in (card_path(path), *work):
         try:
             settings = json.loads(card.read_text(encoding="utf-8")).get("settings")
-        except (OSError, ValueError, AttributeError):
+        except (OSError, ValueError, AttributeError, RecursionError):
             continue
         stage = settings.get("stage") if isinstance(settings, dict) else None
         if isinstance(stage, str):
@@ -211,10 +215,14 @@ def whole_file_problem(p: Path, flag: str, overwrite: bool) -> str | None:
     made_by = written_by(p)
     if made_by == stage:
         return None
-    what = f"the output of `navcot {made_by}` (its {card_path(p).name})" if made_by else "a file navcot did not write"
+    if made_by:
+        return (
+            f"{flag} {p}: holds the output of `navcot {made_by}` (its {card_path(p).name}), which `navcot {stage}` "
+            "replaces only with --overwrite; choose another file or pass --overwrite"
+        )
     return (
-        f"{flag} {p}: holds {what}, which `navcot {stage}` replaces only with --overwrite; "
-        "choose another file or pass --overwrite"
+        f"{flag} {p}: holds a file no settings card ({card_path(p).name}) says `navcot {stage}` wrote; choose "
+        "another file, or pass --overwrite to replace it"
     )
 
 
@@ -229,10 +237,12 @@ def _card_when_written(files: list[Path]) -> None:
 
     def stamp(p: Path):
         try:
-            st = p.stat()
+            st = p.lstat()
         except OSError:
             return None
-        return (st.st_ino, st.st_mtime_ns, st.st_size)
+        import stat as st_mode
+
+        return (st.st_ino, st.st_mtime_ns, st.st_size) if st_mode.S_ISREG(st.st_mode) else None  # not /dev/stdout
 
     before = {p: stamp(p) for p in files}
 

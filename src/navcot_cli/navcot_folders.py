@@ -58,7 +58,7 @@ def ensure_navcot_dir(folder: str | os.PathLike, grows: tuple[str, ...] = ()) ->
 def _marker(folder: Path) -> dict | None:
     try:
         m = json.loads((folder / MARKER).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return None
     return m if isinstance(m, dict) else None
 

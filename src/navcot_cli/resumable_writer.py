@@ -187,6 +187,6 @@ def _read_card(path: Path) -> dict | None:
     try:
         with open(path, encoding="utf-8") as f:
             card = json.load(f)
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return {}
     return card if isinstance(card, dict) else {}

@@ -428,7 +428,7 @@ def test_a_whole_file_output_replaces_only_what_its_stage_wrote(navcot, tree):
         (("merge-rollouts", tree.preds), "--out"),
     ):
         line = _refused(navcot, tree.root, *args, flag, "notes.txt", needle=f"{flag} notes.txt: ")
-        assert "navcot did not write" in line and "--overwrite" in line, line
+        assert "no settings card" in line and "--overwrite" in line, line
     line = _refused(
         navcot, tree.root, "score", tree.preds, *small, "--per-episode", "notes.txt", needle="--per-episode notes.txt"
     )
@@ -461,6 +461,13 @@ def test_predictions_are_their_work_files_stage(tmp_path):
     assert written_by(preds) is None
     (tmp_path / "preds.json.episodes.jsonl.run.json").write_text('{"settings": {"stage": "rollout"}}')
     assert written_by(preds) == "rollout"
+    launched = tmp_path / "L.json"  # `accelerate launch`: each rank's work file is L.rankRofN.json.episodes.jsonl
+    launched.write_text("[]\n")
+    (tmp_path / "L.rank1of2.json.episodes.jsonl.run.json").write_text('{"settings": {"stage": "rollout"}}')
+    assert written_by(launched) == "rollout"
+    (tmp_path / "deep.json").write_text("[]\n")
+    (tmp_path / "deep.json.run.json").write_text("[" * 100_000)
+    assert written_by(tmp_path / "deep.json") is None  # a card nested past the stack is no card, not a traceback
 
 
 def test_overwrite_replaces_only_a_folder_of_the_same_stage(navcot, tree):

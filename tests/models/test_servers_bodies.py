@@ -467,10 +467,11 @@ def test_a_null_text_is_one_line_naming_the_server():
             self._send(200, {"object": "list", "data": [{"id": "m", "object": "model", "owned_by": "vllm"}]})
 
         def do_POST(self):
-            self.rfile.read(int(self.headers["Content-Length"]))
+            body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
             chat = self.path.endswith("/chat/completions")
             choice = {"message": {"role": "assistant", "content": None}} if chat else {"text": None}
-            self._send(200, {"choices": [{**choice, "finish_reason": "stop"}]})
+            finish = "length" if body.get("max_tokens") == 7 else "stop"  # a reasoning parser out of tokens
+            self._send(200, {"choices": [{**choice, "finish_reason": finish}]})
 
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), NullText)
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
@@ -481,6 +482,8 @@ def test_a_null_text_is_one_line_naming_the_server():
             with pytest.raises(NavcotError) as e:
                 be.generate(["Instruction: go.\nAnswer:"], 48, letters=[["A", "B"]])
             assert field in str(e.value) and url in str(e.value) and "\n" not in str(e.value), str(e.value)
+            route, body = be.request_body("Instruction: go.\nAnswer:", 7)
+            assert be.answer_text(route, body)[:2] == ("", "length")  # no text yet, not a broken server
     finally:
         httpd.shutdown()
         httpd.server_close()

@@ -380,7 +380,7 @@ def merge(
     from ..navigation.loop import work_path
 
     inputs = [p for part in parts for p in (part, part if part.name.endswith(".episodes.jsonl") else work_path(part))]
-    check_outputs(files=[out, reasoning], inputs=inputs, overwrite=overwrite, replaces=[out, reasoning])
+    check_outputs(files=[out, ("--reasoning", reasoning)], inputs=inputs, overwrite=overwrite, replaces=[out])
     stats = merge_rollouts(parts, out, reasoning)
     if stats.get("missing_shards"):
         missing = stats["missing_shards"]

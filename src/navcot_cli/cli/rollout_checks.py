@@ -65,11 +65,11 @@ def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path, vspec=Non
     folder = check_model(spec.model, "--model") if spec.kind == "hf" else None
     verifier = [vspec.model, vspec.adapter] if vspec is not None and vspec.kind == "hf" else []
     check_outputs(
-        files=[o.out, work_path(o.out), o.reasoning],
+        files=[o.out, work_path(o.out), ("--reasoning", o.reasoning)],
         inputs=[caption_file(o.captions), o.adapter, o.model, o.landmarks, *verifier],
         data_dir=data_dir,
         overwrite=o.overwrite,
-        replaces=[o.out, o.reasoning],
+        replaces=[o.out],  # (--reasoning is rebuilt whole from the work file at every end)
     )
     if folder:  # weights and tokenizer present and whole; the tokenizer comes from --adapter when it holds one
         check_model_parts(folder, f"--model {o.model}", o.adapter, o.max_new_tokens)

@@ -80,19 +80,18 @@ def open_image(path: Path, what: str, decode: bool = True):
     truncated, empty or non-image file, or a decompression bomb (more pixels than PIL's guard allows; it
     was a traceback, or gigabytes decoded), as every command that reads a view meets it. `decode=False`
     checks the file without decoding its pixels (its header, and a PNG's chunks whole) and returns None."""
-    import warnings
-
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", Image.DecompressionBombWarning)
-            with Image.open(path) as img:
-                if not decode:
-                    img.verify()
-                    return None
-                return img.convert("RGB")
-    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as e:
+        with Image.open(path) as img:
+            pixels = img.size[0] * img.size[1]
+            if Image.MAX_IMAGE_PIXELS and pixels > Image.MAX_IMAGE_PIXELS:  # PIL only warns up to twice that
+                raise Image.DecompressionBombError(f"{pixels} pixels, over {Image.MAX_IMAGE_PIXELS}")
+            if not decode:
+                img.verify()
+                return None
+            return img.convert("RGB")
+    except Image.DecompressionBombError as e:
         why = f"more pixels than navcot decodes ({str(e).split('(')[0].strip() or type(e).__name__})"
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:  # SyntaxError: PIL's broken PNG chunks
         why = f"not a readable image ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__})"

@@ -293,6 +293,8 @@ class OpenAIBackend:
             texts = [c["text"] if route == "/completions" else c["message"]["content"] for c in choices]
         except (KeyError, IndexError, TypeError, AttributeError):
             raise NavcotError(f"{self.base_url}{route}: unexpected response {str(resp)[:200]}") from None
+        cut = [t is None and c.get("finish_reason") == "length" for t, c in zip(texts, choices)]
+        texts = ["" if c else t for t, c in zip(texts, cut)]  # a reasoning parser's thinking ran out of tokens
         if any(t is None for t in texts):  # read as "" it ended every decision as fallback_stop, exit 0
             field = "text" if route == "/completions" else "message.content"
             raise NavcotError(

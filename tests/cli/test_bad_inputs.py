@@ -411,6 +411,11 @@ def D(w):
     return ("--data-dir", w)
 
 
+def SFT_DAP(p):
+    """build-sft of val_unseen's DAP records on captions, before the flags a case adds."""
+    return ("build-sft", *D(p.world), "--split", "val_unseen", "--tasks", "dap")
+
+
 def VERIFY(p, o):
     """rollout with --select verify on the tiny model, before the verifier flags a case adds."""
     sampled = ("--temperature", "1", "--samples", "2", "--select", "verify")
@@ -474,12 +479,7 @@ CASES = [
     (  # ignored without a word under captions
         "build-sft-views-under-captions",
         lambda p, o: (
-            "build-sft",
-            *D(p.world),
-            "--split",
-            "val_unseen",
-            "--tasks",
-            "dap",
+            *SFT_DAP(p),
             "--views",
             "/nonexistent",
             "--out",
@@ -490,12 +490,7 @@ CASES = [
     (
         "build-sft-image-size-under-captions",
         lambda p, o: (
-            "build-sft",
-            *D(p.world),
-            "--split",
-            "val_unseen",
-            "--tasks",
-            "dap",
+            *SFT_DAP(p),
             "--image-size",
             "112",
             "--out",
@@ -526,12 +521,7 @@ CASES = [
     (
         "build-sft-deeply-nested-captions",
         lambda p, o: (
-            "build-sft",
-            *D(p.world),
-            "--split",
-            "val_unseen",
-            "--tasks",
-            "dap",
+            *SFT_DAP(p),
             "--captions",
             p.deep_lines,
             "--out",

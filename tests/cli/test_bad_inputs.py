@@ -2031,9 +2031,8 @@ def test_an_unwritable_place_is_one_line(navcot, inputs, tmp_path):
 def test_an_adapter_is_refused_on_its_base_re_initialised_in_place(navcot, inputs, tmp_path):
     """The run card records the base by content: the same folder holding other weights (init-model
     --overwrite, another seed) is another base, for rollout and export alike; the true base passes."""
-    from navcot_cli.models.peft_methods import check_trained_runs
     from navcot_cli.models.tiny import make_tiny_llama
-    from navcot_cli.models.trained_runs import read_trained_run
+    from navcot_cli.models.trained_runs import check_trained_runs, read_trained_run
     from navcot_cli.training.finetune import FinetuneConfig, finetune
 
     base, run = tmp_path / "base", tmp_path / "run"
@@ -2128,7 +2127,7 @@ def test_a_trickling_server_ends_at_the_deadline(navcot, inputs, tmp_path):
 
 def test_a_lone_adapter_fits_its_own_base(inputs):
     """The shape check of an adapter kept without its run card refuses nothing that fits."""
-    from navcot_cli.models.peft_methods import check_trained_runs
+    from navcot_cli.models.trained_runs import check_trained_runs
 
     assert check_trained_runs(inputs.tiny_base, inputs.lone_lora) == []
     assert check_trained_runs(inputs.tiny_base, inputs.lone_bias) == []

@@ -24,7 +24,7 @@ def _visual_rollout(tmp: Path, data_dir: Path, graphs, size: int = 32) -> tuple[
     from PIL import Image
 
     from navcot_cli.datasets import load_episodes
-    from navcot_cli.text.observations import view_marker
+    from navcot_cli.records.view_markers import view_marker
 
     views = tmp / "views"
     preds, lines = [], []
@@ -67,7 +67,7 @@ def _cards(page: str) -> list[tuple[int, list[str], list[bytes]]]:
 def test_each_option_shows_its_view_at_the_rollout_size(navcot, tmp_path, data_dir, graphs):
     from PIL import Image
 
-    from navcot_cli.text.observations import prompt_views
+    from navcot_cli.records.view_markers import prompt_views
 
     pred, reas, views = _visual_rollout(tmp_path, data_dir, graphs)
     r = navcot("report", pred, "--reasoning", reas, "--out", tmp_path / "rep", "--data-dir", data_dir, "-q", "--json")

@@ -148,7 +148,7 @@ def _rollout(world, out: Path, *backend) -> list[dict]:
 
 
 def test_vision_server_rollout_equals_local_backend(trained, server):
-    from navcot_cli.text.observations import prompt_views
+    from navcot_cli.records.view_markers import prompt_views
 
     root, world, folder, _, _ = trained
     local = _rollout(world, root / "local.json", "--model", folder, "--device", "cpu", "--threads", 1)

@@ -157,7 +157,7 @@ def _assert_one_image_per_option(page: str, steps: list) -> None:
 
     from PIL import Image
 
-    from navcot_cli.text.observations import prompt_views
+    from navcot_cli.records.view_markers import prompt_views
 
     by_step = {(s.instr_id, s.step): s for s in steps}
     cards = 0

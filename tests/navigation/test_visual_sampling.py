@@ -150,7 +150,7 @@ def _tfv_prompts(world) -> list[str]:
     from navcot_cli.datasets import load_episodes
     from navcot_cli.env import NavGraphs
     from navcot_cli.env.geometry import start_state
-    from navcot_cli.text.observations import prompt_views
+    from navcot_cli.records.view_markers import prompt_views
     from navcot_cli.text.options import build_options
     from navcot_cli.text.verify_prompts import tfv_prompt
 
@@ -168,7 +168,7 @@ def test_tfv_scores_equal_a_plain_forward_of_one_prompt(world, trained):
 
     _, w = world
     be = _backend(trained, w)
-    from navcot_cli.text.observations import MARKER
+    from navcot_cli.records.view_markers import MARKER
 
     prompts, answers = _tfv_prompts(w), ["True.", "False."]
     prompts.append(MARKER.sub("<a kitchen>", prompts[1]))  # a VLM given captions: a prompt of text alone

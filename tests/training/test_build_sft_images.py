@@ -13,7 +13,7 @@ from navcot_cli.datasets.synthetic import make_synthetic_world
 from navcot_cli.env.views import view_path
 from navcot_cli.errors import NavcotError
 from navcot_cli.records import SFTSample, read_records
-from navcot_cli.text.observations import MARKER, prompt_views
+from navcot_cli.records.view_markers import MARKER, prompt_views
 
 
 @pytest.fixture(scope="module")

@@ -118,7 +118,7 @@ def check_model_parts(folder: Path, what: str, adapter, max_new_tokens) -> None:
 
 
 def _check_runs(model, adapter, flags: tuple[str, str]) -> None:
-    from ..models.peft_methods import check_trained_runs
+    from ..models.trained_runs import check_trained_runs
 
     for note in check_trained_runs(model, adapter, flags):
         typer.echo(f"Warning: {note}", err=True)

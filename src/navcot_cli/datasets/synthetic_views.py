@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .synthetic import OBJECTS, ROOMS
+from .synthetic_words import OBJECTS, ROOMS
 
 WIDTH, HEIGHT = 64, 48
 # one wall colour per room type (ROOMS' order), far apart in hue and brightness

@@ -47,7 +47,7 @@ def _options_with_views(rec: RolloutStep) -> list[dict]:
 
     The rollout writes an option's view as a marker in the prompt only (the option's own text stays the
     caption or the bare direction), one per move in the options' order, stop having none."""
-    from ..text.observations import prompt_views
+    from ..records.view_markers import prompt_views
 
     options = [o.to_json() for o in rec.options]
     moves = [o for o in options if o["viewpoint"] is not None]

@@ -50,7 +50,7 @@ def image_text(processor, model_type: str) -> str:
 
 def processor_text(prompt: str, image_text: str) -> tuple[str, list[tuple[str, str, int]]]:
     """A navcot prompt as the processor reads it (each view marker made `image_text`) and its views, in order."""
-    from ..text.observations import split_at_views
+    from ..records.view_markers import split_at_views
 
     pieces, refs = split_at_views(prompt)
     return image_text.join(pieces), refs

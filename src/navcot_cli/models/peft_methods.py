@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 from ..errors import NavcotError
 
@@ -171,42 +170,3 @@ def load_trainable_state(model, state: dict, source: str) -> None:
                         f"{source}: tensor '{n}' has shape {tuple(t.shape)}, model wants {tuple(params[n].shape)}"
                     )
                 params[n].copy_(t.to(params[n].dtype))
-
-
-# ---------------------------------------------------------------- rollout's trained inputs
-
-
-def check_trained_runs(
-    model: str | Path | None, adapter: str | Path | None, flags: tuple[str, str] = ("--model", "--adapter")
-) -> list[str]:
-    """rollout's --model and --adapter, before anything loads: a finetune run among them is finished,
-    and an adapter's run was trained on this --model. Returns warnings to show: a full finetune given
-    as --adapter runs on its own weights, so --model is not what runs. `flags`: the options that named
-    them (the verifier's are --verifier-model and --verifier-adapter)."""
-    from .hub import resolve_model
-    from .trained_runs import read_trained_run
-
-    model_flag, adapter_flag = flags
-    if model is not None and Path(model).exists():
-        read_trained_run(model, model_flag)  # a full finetune's model/ (or its run folder)
-    run = read_trained_run(adapter, adapter_flag) if adapter is not None else None
-    if run is not None and run.method.get("method") == "full":
-        unused = f"; {model_flag} {model} is not used" if model is not None else ""
-        return [
-            (
-                f"{adapter_flag} {adapter} is a full finetune ({run.trained_dir} holds every weight): the model that "
-                f"runs is {run.trained_dir}{unused}"
-            )
-        ]
-    if run is not None and model is not None:
-        run.check_base(resolve_model(model, model_flag), model_flag)
-    if run is None and adapter is not None and model is not None:
-        a = Path(adapter)
-        if a.is_dir() and (a / "config.json").is_file() and not (a / "adapter_config.json").is_file():
-            return [
-                (
-                    f"{adapter_flag} {adapter} is a whole model (config.json, no adapter_config.json): the model that "
-                    f"runs is {adapter}; {model_flag} {model} is not used"
-                )
-            ]
-    return []

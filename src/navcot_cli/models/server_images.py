@@ -55,7 +55,7 @@ class ViewImages:
 
     def content(self, prompt: str) -> str | list[dict]:
         """The user message's content: the prompt itself without markers, else text and image parts."""
-        from ..text.observations import split_at_views
+        from ..records.view_markers import split_at_views
 
         pieces, refs = split_at_views(prompt)
         if not refs:
@@ -80,7 +80,7 @@ def image_data_url(img) -> str:
 
 def check_request_size(url: str, body: dict, max_mb: float, prompt: str, image_size: int) -> None:
     """Refuses a request body over `max_mb` MB, naming the step its prompt is (the views' scan and viewpoint)."""
-    from ..text.observations import prompt_views
+    from ..records.view_markers import prompt_views
 
     refs = prompt_views(prompt)
     step = f" for the step at scan {refs[0][0]} viewpoint {refs[0][1]}" if refs else ""

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 from ..errors import NavcotError
-from ..text.observations import prompt_views
+from ..records.view_markers import prompt_views
 from .answer_scoring import per_prefix
 
 # rows per forward: a decision's TFV prompts are a few (prefix, answer) pairs, so this only bounds memory

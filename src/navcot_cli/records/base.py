@@ -27,6 +27,8 @@ import typing
 from typing import ClassVar
 
 from ..errors import NavcotError, where
+from .hints import compile_hint
+from .values import Bad, json_type
 
 MISSING = dataclasses.MISSING
 
@@ -56,38 +58,6 @@ def spec(
     return dataclasses.field(**kw)
 
 
-class Bad(Exception):
-    """A problem inside one value: `field` is the path to it ('options[2].letter'), built on the way out."""
-
-    def __init__(self, msg: str, field: str = ""):
-        super().__init__(msg)
-        self.msg, self.field = msg, field
-
-    def under(self, part: str) -> Bad:
-        if not self.field:
-            self.field = part
-        elif self.field.startswith("["):
-            self.field = part + self.field
-        else:
-            self.field = f"{part}.{self.field}"
-        return self
-
-
-_JSON_NAMES = {
-    dict: "object",
-    list: "list",
-    str: "string",
-    int: "integer",
-    float: "number",
-    bool: "boolean",
-    type(None): "null",
-}
-
-
-def json_type(value) -> str:
-    return _JSON_NAMES.get(type(value), type(value).__name__)
-
-
 def _to_json(v):
     if isinstance(v, Record):
         return v.to_json()
@@ -114,8 +84,6 @@ class Record:
     def _compiled(cls) -> list:
         got = cls.__dict__.get("_fields_cache")
         if got is None:
-            from .hints import compile_hint  # (hints imports this module: it compiles nested records)
-
             hints = typing.get_type_hints(cls)
             got = []
             for f in dataclasses.fields(cls):
@@ -212,8 +180,6 @@ class Record:
 
     @classmethod
     def _object_schema(cls, defs: dict) -> dict:
-        from .hints import compile_hint
-
         hints = typing.get_type_hints(cls)
         props, required = {}, []
         for f in dataclasses.fields(cls):

@@ -19,7 +19,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from .base import Bad, Record, spec
+from .base import Record, spec
+from .values import Bad
+from .view_markers import prompt_views
 
 N_VIEWS = 36
 SFT_TASKS = ("cot", "fi", "vif", "vif_all", "ap", "dap", "tfv", "mev")  # build-sft's tasks; --tasks takes these
@@ -157,9 +159,8 @@ class SFTSample(Record):
         if self.action not in self.letters:
             raise Bad(f"is {self.action!r}, not one of the offered letters {', '.join(self.letters)}", "action")
         if self.images is not None:
-            from ..text.observations import prompt_views
-
-            if [(v.scan, v.viewpoint, v.view) for v in self.images] != prompt_views(self.prompt):
+            named = [(v.scan, v.viewpoint, v.view) for v in self.images]
+            if named != prompt_views(self.prompt):
                 raise Bad("are not the views the prompt's <|view:...|> markers name, in order", "images")
 
 

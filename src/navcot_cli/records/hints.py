@@ -2,7 +2,7 @@
 
 `compile_hint` picks the compiler of the hint's kind: `Any`, a nested record, None, str, bool, int or
 float (with `spec` bounds), `Literal[...]` choices, unions (and Optional), a fixed `tuple[A, B]`, a list
-`tuple[T, ...]`, an object `dict[str, T]`. A check raises `base.Bad` naming what is wrong with the value.
+`tuple[T, ...]`, an object `dict[str, T]`. A check raises `values.Bad` naming what is wrong with the value.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import typing
 from collections.abc import Callable
 from typing import Any, Literal, Union
 
-from .base import Bad, Record, json_type
+from .values import Bad, json_type
 
 
 def compile_hint(hint, meta: dict | None = None) -> tuple[Callable, dict, str]:
@@ -23,7 +23,7 @@ def compile_hint(hint, meta: dict | None = None) -> tuple[Callable, dict, str]:
     args = typing.get_args(hint)
     if hint is Any:
         return (lambda v: v), {}, "any JSON value"
-    if isinstance(hint, type) and issubclass(hint, Record):
+    if isinstance(hint, type) and hasattr(hint, "_parse"):  # a nested `base.Record`
         return hint._parse, {"$ref": f"#/$defs/{hint.__name__}"}, "an object"
     if hint is type(None) or hint is None:
         return _compile_null()

@@ -17,7 +17,8 @@ from typing import Generic, TypeVar
 
 from ..checked_reads import TOO_DEEP, not_utf8, open_text_file, parse_json, path_problem
 from ..errors import NavcotError, where
-from .base import Bad, Record
+from .base import Record
+from .values import Bad
 
 R = TypeVar("R", bound=Record)
 STDIO = "-"

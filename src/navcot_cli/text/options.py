@@ -37,7 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ..env.geometry import AgentState, Candidate, candidates
-from .observations import view_marker
+from ..records.view_markers import view_marker
 
 # style -> phrases for (up, down, forward, right, left, back)
 STYLES: dict[str, dict[str, str]] = {

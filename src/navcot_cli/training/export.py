@@ -37,18 +37,10 @@ from ..jsonl import atomic_dir
 from ..models.hf_vision import is_vision_model
 from ..navcot_folders import folder_problem
 from ..save_errors import writing
+from .export_checks import BIAS_SWITCHES, PROBE, check_reloaded
+from .export_vision import build_vision_model, check_vision_export, vision_logits, vision_reload_check
 
 GGUF_TYPES = ("f32", "f16", "bf16", "q8_0")
-PROBE = "Instruction: walk past the kitchen and stop at the door.\nAction:"
-BIAS_SWITCHES = {
-    "q_proj": "attention_bias",
-    "k_proj": "attention_bias",
-    "v_proj": "attention_bias",
-    "o_proj": "attention_bias",
-    "gate_proj": "mlp_bias",
-    "up_proj": "mlp_bias",
-    "down_proj": "mlp_bias",
-}
 VISION_FACTS = ("observations", "image_size", "train_projector", "frozen")  # of a VLM run card's "vision"
 
 
@@ -113,8 +105,6 @@ def check(cfg: ExportConfig) -> tuple[Path, dict, dict]:
         trained.check_base(base, "--base-model" if cfg.base_model else "the base model")
     model_dir = tdir if saved["method"] == "full" else Path(base)
     if is_vision_model(model_dir):  # GGUF and bias families without switches: refused here, nothing loaded
-        from .export_vision import check_vision_export
-
         check_vision_export(tdir.parent, saved["method"], model_dir, cfg.gguf)
     if cfg.gguf:
         find_converter(cfg.converter)
@@ -179,20 +169,6 @@ def _reload_check(folder: Path, reference, tokenizer, dtype) -> None:
 
     loaded, info = AutoModelForCausalLM.from_pretrained(folder, dtype=dtype, output_loading_info=True)
     check_reloaded(folder, loaded, info, lambda m: _logits(m, tokenizer, PROBE), reference)
-
-
-def check_reloaded(folder: Path, loaded, info: dict, logits_of, reference) -> None:
-    """An export loaded back (`info`: from_pretrained's loading info) holds every tensor, and `logits_of(model)`
-    on the probe is the run's `reference` to 1e-4 (text and VLM exports alike)."""
-    lost = sorted(info.get("unexpected_keys") or []) + sorted(info.get("missing_keys") or [])
-    if lost:
-        raise NavcotError(
-            f"{folder}: {loaded.config.model_type} does not load '{lost[0]}' back "
-            f"({len(lost)} tensors); this run cannot be exported to a standard model of this family"
-        )
-    diff = float((logits_of(loaded.eval()) - reference).abs().max())
-    if diff > 1e-4 * max(1.0, float(reference.abs().max())):
-        raise NavcotError(f"{folder}: the exported model's logits differ from the run's by {diff:.3g}")
 
 
 def _copy_spm(dirs, target: Path) -> None:
@@ -280,8 +256,6 @@ def _how(method: str, config, vision: bool) -> str:
 
 def _build(tdir: Path, saved: dict, base: Path | None, dtype) -> _Built:
     if is_vision_model(tdir if saved["method"] == "full" else base):
-        from .export_vision import build_vision_model, vision_logits
-
         model, processor = build_vision_model(tdir, saved, base, dtype)
         reference, vision = vision_logits(model, processor), True
     else:
@@ -296,8 +270,6 @@ def _save_checked(built: _Built, tmp: Path, out: Path, spm_dirs: list, dtype) ->
         built.model.save_pretrained(tmp)
         built.processor.save_pretrained(tmp)
     if built.vision:
-        from .export_vision import vision_reload_check
-
         vision_reload_check(tmp, built.reference, dtype)
         return
     _copy_spm(spm_dirs, tmp)

@@ -28,6 +28,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import NavcotError
+from .export_checks import BIAS_SWITCHES, PROBE, check_reloaded
 
 GGUF_REFUSAL = (
     "--gguf: {run} is a vision-language run, and llama.cpp needs its vision tower and projector as a "
@@ -39,8 +40,6 @@ GGUF_REFUSAL = (
 def check_vision_export(run: Path, method: str, model_dir: Path, gguf: bool) -> None:
     """What cannot be exported, from the base's config alone: GGUF, and bias tuning on a family without
     bias switches for every linear layer of its language model."""
-    from .export import BIAS_SWITCHES
-
     if gguf:
         raise NavcotError(GGUF_REFUSAL.format(run=run))
     if method != "bias":
@@ -81,7 +80,6 @@ def switch_language_biases_on(model) -> None:
     """Turn on the language model's config switches so a fresh model has every bias bias tuning trained."""
     from ..models.peft_methods import block_linears
     from ..models.vision_methods import is_vision_part
-    from .export import BIAS_SWITCHES
 
     text = model.config.get_text_config()
     have = {n.rsplit(".", 1)[-1] for n, m in block_linears(model) if not is_vision_part(n) and m.bias is not None}
@@ -97,7 +95,6 @@ def probe_inputs(processor, model_type: str) -> dict:
     from PIL import Image
 
     from ..models.hf_vision import image_text
-    from .export import PROBE
 
     picture = Image.linear_gradient("L").resize((32, 24)).convert("RGB")
     text = image_text(processor, model_type) + "\n" + PROBE
@@ -116,8 +113,6 @@ def vision_reload_check(folder: Path, reference, dtype) -> None:
     """The saved folder, loaded as a server would (model and processor), holds every tensor and gives the
     run's logits on the image probe."""
     from transformers import AutoModelForImageTextToText, AutoProcessor
-
-    from .export import check_reloaded
 
     loaded, info = AutoModelForImageTextToText.from_pretrained(folder, dtype=dtype, output_loading_info=True)
     check_reloaded(folder, loaded, info, lambda m: vision_logits(m, AutoProcessor.from_pretrained(folder)), reference)

@@ -12,7 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..records import SFTSample, ViewRef
-from ..text.observations import prompt_views
+from ..records.view_markers import prompt_views
 
 
 def shown_views(builder, episodes) -> Iterator[tuple[str, str, int]]:

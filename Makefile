@@ -48,10 +48,16 @@ test-servers: llama-cpp
 bench: $(STAMP)
 	@for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
 
+# docs/cli.md from every command's --help (tests/cli/test_cli_help.py fails when it is stale)
+docs: $(STAMP)
+	$(BIN)/python docs/make_cli_md.py
+
 clean:
 	rm -rf $(VENV) .pytest_cache
 
-# ruff (configured in pyproject.toml): lint and format check, zero findings; .ci/run runs it
+# ruff (configured in pyproject.toml): lint and format check, zero findings; lint-imports: the layers and
+# no import cycles (pyproject.toml's [tool.importlinter]); .ci/run runs it
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports

@@ -41,9 +41,9 @@ def main() -> None:
     from transformers import GenerationConfig
 
     from navcot_cli.env import NavGraphs
-    from navcot_cli.models.hf_generate import generate_with_transformers
-    from navcot_cli.models.hf_local import RowControl, TransformersBackend
-    from navcot_cli.models.tiny import train_tokenizer
+    from navcot_cli.models.backends.hf_local import RowControl, TransformersBackend
+    from navcot_cli.models.decoding.hf_generate import generate_with_transformers
+    from navcot_cli.models.weights.tiny import train_tokenizer
     from navcot_cli.navigation.agent import AgentSteps
     from navcot_cli.navigation.loop import select_episodes
     from navcot_cli.navigation.rollout import RolloutConfig

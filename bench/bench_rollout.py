@@ -129,7 +129,7 @@ def main() -> None:
     import torch
 
     from navcot_cli.env import NavGraphs
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
     from navcot_cli.navigation.agent import AgentSteps
     from navcot_cli.navigation.loop import run_rollout, select_episodes
     from navcot_cli.navigation.rollout import RolloutConfig
@@ -153,7 +153,7 @@ def main() -> None:
         what = f"trained model from {run}"
     else:
         from navcot_cli.datasets import load_episodes
-        from navcot_cli.models.tiny import make_tiny_llama
+        from navcot_cli.models.weights.tiny import make_tiny_llama
 
         texts = [e.instruction for e in load_episodes(data, "r2r", "val_unseen")[:500]]
         model, adapter = make_tiny_llama(tmp / "tiny", texts), None

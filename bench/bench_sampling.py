@@ -23,7 +23,7 @@ from pathlib import Path
 def setup(tmp: Path, run: Path | None):
     from navcot_cli.datasets import load_episodes
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     if run is not None:
         return run / "data", run / "model", run / "finetune"
@@ -33,7 +33,7 @@ def setup(tmp: Path, run: Path | None):
 
 
 def one(data, model, adapter, tmp, name, episodes, threads, **kw) -> tuple[float, int]:
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
     from navcot_cli.navigation.loop import run_rollout
     from navcot_cli.navigation.rollout import RolloutConfig
 

@@ -58,7 +58,7 @@ def setup(tmp: Path, families: list[str], qwen_pixels: str) -> tuple[Path, dict[
     from tiny_vlm import TEXT, VLM_FAMILIES
 
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
     from navcot_cli.records import SFTSample, read_records
     from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
 
@@ -93,7 +93,7 @@ class Counts:
 
 def counting_vision_backend(model: Path, views: Path, image_size: int, threads: int, rows: int):
     """A VisionBackend that counts the tokens its processor hands the model into `.counts`."""
-    from navcot_cli.models.hf_vision import VisionBackend
+    from navcot_cli.models.backends.hf_vision import VisionBackend
 
     class Counted(VisionBackend):
         counts = Counts()
@@ -130,7 +130,7 @@ def time_rollout(world: Path, out: Path, backend, args, observations: str) -> tu
 
 def text_rollout(world: Path, out: Path, llama: Path, args) -> tuple[float, int, Counts]:
     """The text backend on captions, fresh (nothing in its prefix cache from an earlier repeat)."""
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
 
     text = TransformersBackend(llama, threads=args.threads, device="cpu")
     seconds, decisions = time_rollout(world, out, text, args, "captions")

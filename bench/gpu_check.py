@@ -125,7 +125,7 @@ def train_steps(model, tok_len: int, device: str, steps: int, global_batch: int,
     """Bias tuning as `navcot finetune` does it: fp32 trainables, bf16 autocast, checkpointing, AdamW."""
     import torch
 
-    from navcot_cli.models.peft_methods import MethodConfig, apply_method
+    from navcot_cli.models.weights.peft_methods import MethodConfig, apply_method
 
     model = apply_method(model, MethodConfig(method="bias"))
     for p in model.parameters():
@@ -186,8 +186,8 @@ def main(argv=None) -> dict:
     from bench_rollout import ReleasedStyleGenerate, released_loop
 
     from navcot_cli.env import NavGraphs
-    from navcot_cli.models.hf_local import TransformersBackend
-    from navcot_cli.models.tiny import train_tokenizer
+    from navcot_cli.models.backends.hf_local import TransformersBackend
+    from navcot_cli.models.weights.tiny import train_tokenizer
     from navcot_cli.navigation.agent import AgentSteps
     from navcot_cli.navigation.loop import select_episodes
     from navcot_cli.navigation.rollout import RolloutConfig

@@ -114,7 +114,7 @@ def label_accuracy(run: Path) -> dict:
 
 def decided_accuracy(run: Path, adapter: Path, sft: Path, mode: str) -> dict:
     """Teacher-forced accuracy of one trained agent, and under the two controls."""
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
     from navcot_cli.navigation.decision import decide
     from navcot_cli.records import SFTSample, read_records
     from navcot_cli.text.options import Option

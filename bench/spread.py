@@ -35,7 +35,7 @@ from pathlib import Path
 
 from learnability import ints, load_demo  # bench/ is the script's own folder on sys.path
 
-from navcot_cli.jsonl import write_json
+from navcot_cli.files.atomic import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 SETTINGS = {  # each: the environment a run gets on top of one thread (OMP/MKL_NUM_THREADS=1)

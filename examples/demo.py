@@ -499,7 +499,7 @@ def recipe_args(argv: list[str] | None = None) -> argparse.Namespace:
 def recipe_problem(a: argparse.Namespace) -> str | None:
     """What makes these arguments unable to run the demo (the commands would refuse them minutes in)."""
     from navcot_cli.cli.options import MAX_SEED
-    from navcot_cli.models.tiny import SIZES
+    from navcot_cli.models.weights.tiny import SIZES
 
     at_least = dict(train_paths=1, val_paths=1, steps=1, dap_steps=0, batch=1, scans=3, unseen_scans=1)
     for k, low in at_least.items():

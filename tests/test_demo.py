@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-# the slow learnability test's bars: inside the spread of bench/spread.py's runs (README, "The synthetic world")
+# the slow learnability test's bars: inside the spread of bench/spread.py's runs (docs/results/synthetic-world.md)
 # (lowest over its first 13 runs on an AMD EPYC: SR walk + 35.3, nDTW walk + 32.1, action 0.77, imagination 0.92;
 # last round's recipe on the row this test runs: SR walk + 15.3, nDTW walk + 16.4)
 WALK_MARGIN_SR, WALK_MARGIN_NDTW, ACTION_BAR, IMAGINATION_BAR = 25, 20, 0.7, 0.85
@@ -155,10 +155,11 @@ def _bench_module(name: str):
 # a CoT agent far above the random walk on the same unseen episodes, that imagines the instruction's next
 # landmark and does not write one imagination at every step.
 #
-# The bars sit inside the spread measured over init seeds, world seeds and CPU kernel settings (README, "The
-# synthetic world"), with room for rounding: a run whose lookup (the option that shows the imagined landmark)
-# never formed still imagines right (teacher-forced 1.00) but names the letter the options' direction words
-# suggest (action 0.79, SR 32.67 on an AMD EPYC with AVX-512: the last recipe, 1,000 x 64, on this same run).
+# The bars sit inside the spread measured over init seeds, world seeds and CPU kernel settings
+# (docs/results/synthetic-world.md), with room for rounding: a run whose lookup (the option that shows the
+# imagined landmark) never formed still imagines right (teacher-forced 1.00) but names the letter the
+# options' direction words suggest (action 0.79, SR 32.67 on an AMD EPYC with AVX-512: the last recipe,
+# 1,000 x 64, on this same run).
 # CoT alone (no DAP, no report): about 8 minutes on 2 cores.
 @pytest.mark.slow
 def test_synthetic_recipe_cot_agent_clears_the_walk_with_a_margin(tmp_path, monkeypatch):

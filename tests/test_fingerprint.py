@@ -21,8 +21,8 @@ from PIL import Image
 
 from navcot_cli.datasets.synthetic import make_synthetic_world
 from navcot_cli.errors import NavcotError
-from navcot_cli.fingerprint import card_path, content_hash, file_sha256, first_difference
-from navcot_cli.models.fake import FakeBackend
+from navcot_cli.files.fingerprint import card_path, content_hash, file_sha256, first_difference
+from navcot_cli.models.backends.fake import FakeBackend
 from navcot_cli.models.spec import BackendSpec, LazyBackend, build_backend
 
 
@@ -157,7 +157,7 @@ def test_label_imagination(world, tmp_path, monkeypatch):
     from navcot_cli.datasets import load_episodes
     from navcot_cli.labelling import label as lab
     from navcot_cli.labelling.label import LabelConfig, label_imagination
-    from navcot_cli.models.embedders import default_sentence_model
+    from navcot_cli.models.weights.embedders import default_sentence_model
 
     w2 = tmp_path / "world2"
     shutil.copytree(world, w2)
@@ -381,7 +381,7 @@ def test_rollout(world, tmp_path, monkeypatch):
 
 # --------------------------------------------------------------------------- another stage's or split's file
 def test_a_file_of_another_stage_or_split_is_not_resumed(world, tmp_path):
-    from navcot_cli.fingerprint import make_card
+    from navcot_cli.files.fingerprint import make_card
     from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
 
     out = tmp_path / "lm.jsonl"

@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.fingerprint import card_path
-from navcot_cli.jsonl import TMP_SUFFIX, atomic_open, clean_stale_tmp, write_json
-from navcot_cli.resumable_writer import ResumableWriter
+from navcot_cli.files.atomic import TMP_SUFFIX, atomic_open, clean_stale_tmp, write_json
+from navcot_cli.files.fingerprint import card_path
+from navcot_cli.files.resumable import ResumableWriter
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 
@@ -86,7 +86,7 @@ def test_torn_last_line_is_dropped_and_redone(tmp_path):
 _HOLD = """
 import sys, time
 sys.path.insert(0, {src!r})
-from navcot_cli.resumable_writer import ResumableWriter
+from navcot_cli.files.resumable import ResumableWriter
 with ResumableWriter(sys.argv[1], key_fn=lambda r: r["id"]) as w:
     w.write({{"id": "first"}})
     print("locked", flush=True)
@@ -181,7 +181,7 @@ def test_settings_in_the_run_card_and_a_refusal_naming_the_first_difference(tmp_
 _KILLED_ATOMIC = """
 import sys, time
 sys.path.insert(0, {src!r})
-from navcot_cli.jsonl import atomic_open
+from navcot_cli.files.atomic import atomic_open
 with atomic_open(sys.argv[1]) as f:
     f.write("partial")
     f.flush()
@@ -215,7 +215,7 @@ def test_a_killed_atomic_write_leaves_a_temp_file_the_next_write_removes(tmp_pat
 _KILLED_DIR = """
 import sys, time
 sys.path.insert(0, {src!r})
-from navcot_cli.jsonl import atomic_dir
+from navcot_cli.files.atomic import atomic_dir
 with atomic_dir(sys.argv[1]) as d:
     (d / "part-0.arrow").write_text("half a dataset")
     print("writing", flush=True)
@@ -225,7 +225,7 @@ with atomic_dir(sys.argv[1]) as d:
 
 def test_a_killed_folder_build_is_removed_by_the_next_one(tmp_path):
     """build-sft --hf-dataset's folder: built beside the target and swapped in; a kill leaves a temp folder."""
-    from navcot_cli.jsonl import atomic_dir
+    from navcot_cli.files.atomic import atomic_dir
 
     out = tmp_path / "sft_ds"
     p = subprocess.Popen(
@@ -247,7 +247,7 @@ def test_stages_never_delete_good_records(navcot, tmp_path, monkeypatch):
     import navcot_cli.models as models
     from navcot_cli.datasets.synthetic import make_synthetic_world
     from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
-    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.models.backends.fake import FakeBackend
     from navcot_cli.models.spec import BackendSpec
 
     world = tmp_path / "world"

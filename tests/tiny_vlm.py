@@ -11,7 +11,7 @@ TEXT.update(max_position_embeddings=4096, bos_token_id=1, eos_token_id=2, pad_to
 
 
 def _tokenizer(texts: list[str], image_tokens: list[str]):
-    from navcot_cli.models.tiny import train_tokenizer
+    from navcot_cli.models.weights.tiny import train_tokenizer
 
     tok = train_tokenizer(texts, 1000)
     tok.add_special_tokens({"additional_special_tokens": image_tokens})

@@ -37,8 +37,8 @@ def test_every_enum_matches_the_list_its_stage_uses():
     from navcot_cli.datasets import LOADERS
     from navcot_cli.evaluation.metrics import SPL_CONVENTIONS
     from navcot_cli.labelling.caption import LAYOUTS
-    from navcot_cli.models.peft_methods import METHODS
-    from navcot_cli.models.tiny import SIZES
+    from navcot_cli.models.weights.peft_methods import METHODS
+    from navcot_cli.models.weights.tiny import SIZES
     from navcot_cli.navigation.rollout import MODES
     from navcot_cli.records.formats import SFT_TASKS
     from navcot_cli.text.captions import FORMATS
@@ -60,7 +60,7 @@ def test_every_enum_matches_the_list_its_stage_uses():
 
 def test_server_choices_are_the_flavour_registry():
     """--server offers auto and every entry of models.flavours, and its help names them: one entry adds a server."""
-    from navcot_cli.models.flavours import FLAVOURS
+    from navcot_cli.models.backends.flavours import FLAVOURS
 
     assert [m.value for m in options_models.ServerFlavour] == ["auto", *FLAVOURS]
     for name in ("rollout", "extract-landmarks"):

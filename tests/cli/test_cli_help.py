@@ -1,7 +1,9 @@
 """Every command documents itself, and the CLI starts without the heavy libraries."""
 
+import importlib.util
 import subprocess
 import sys
+from pathlib import Path
 
 import typer.main
 
@@ -74,3 +76,15 @@ def test_help_cuts_nothing_at_80_columns(navcot, monkeypatch):
     assert "parameters_total," in navcot("finetune", "--help").out
     assert "http://127.0.0.1:8000/v1" in navcot("rollout", "--help").out
     assert "--only-candidate-views" in navcot("caption", "--help").out
+
+
+def test_cli_reference_is_every_command_as_it_prints_now():
+    """docs/cli.md is generated from --help (docs/make_cli_md.py): a changed option, a new or a renamed command
+    fails here until `make docs` is run."""
+    spec = importlib.util.spec_from_file_location("make_cli_md", Path(__file__).parents[2] / "docs" / "make_cli_md.py")
+    page = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(page)
+    load_commands()
+    for path, _ in _leaf_commands(typer.main.get_command(app)):
+        assert f"## `navcot {' '.join(path)}`" in page.PAGE.read_text(), f"docs/cli.md lacks navcot {' '.join(path)}"
+    assert page.PAGE.read_text() == page.render(), "docs/cli.md is stale: run `make docs`"

@@ -40,7 +40,7 @@ def _tree(root: Path) -> dict[str, str]:
 def made(tmp_path_factory):
     """A synthetic world, an SFT file, oracle predictions and their reasoning, made once."""
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.models.backends.fake import FakeBackend
     from navcot_cli.navigation.loop import run_rollout
     from navcot_cli.navigation.rollout import RolloutConfig
     from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
@@ -373,7 +373,7 @@ def test_finetune_replaces_its_run_only_with_overwrite(navcot, made, tree):
     """A finished run needs --overwrite (trained beside, swapped in at the end); --resume continues a run
     in place; a run folder holding a file navcot did not write is never replaced."""
     pytest.importorskip("torch")
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     texts = [json.loads(x)["prompt"] + json.loads(x)["completion"] for x in tree.sft.read_text().splitlines()]
     base = make_tiny_llama(
@@ -454,7 +454,7 @@ def test_a_whole_file_output_replaces_only_what_its_stage_wrote(navcot, tree):
 def test_predictions_are_their_work_files_stage(tmp_path):
     """Rollout's predictions are written whole from OUT.episodes.jsonl: its card names their writer, so the
     predictions of a navcot from before these cards still resume (no --overwrite, which would start again)."""
-    from navcot_cli.io_guard import written_by
+    from navcot_cli.files.guard import written_by
 
     preds = tmp_path / "preds.json"
     preds.write_text("[]\n")
@@ -549,7 +549,7 @@ def _wait_locked(path: Path, proc: subprocess.Popen, timeout: float = 60.0) -> N
     """Until `proc` holds the output lock of `path` (its lock file names the path)."""
     import fcntl
 
-    from navcot_cli.output_locks import lock_dir
+    from navcot_cli.files.locks import lock_dir
 
     t = time.monotonic()
     while time.monotonic() - t < timeout:

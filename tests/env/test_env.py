@@ -54,7 +54,7 @@ def test_start_heading_snaps_like_simulator(data_dir, graphs):
 
 def test_shortest_paths_agree_with_r2r_distance(data_dir, graphs):
     """R2R's `distance` field is the shortest-path length of its (shortest) path."""
-    from navcot_cli.checked_reads import load_json
+    from navcot_cli.files.reads import load_json
 
     for item in load_json(data_dir / "R2R" / "R2R_val_seen.json"):
         g = graphs[item["scan"]]

@@ -349,7 +349,7 @@ def test_report_reads_a_real_rollout(tmp_path, data_dir):
     """End to end with `navcot rollout`'s own files (a scripted model): the report's metrics are the
     rollout's scores, its parse failures are the ones the rollout counted (contradictions included,
     forced stops excluded)."""
-    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.models.backends.fake import FakeBackend
     from navcot_cli.navigation.loop import run_rollout
     from navcot_cli.navigation.rollout import RolloutConfig
 

@@ -471,9 +471,9 @@ def synth(tmp_path_factory):
 
 def test_rxr_end_to_end_on_the_synthetic_world(synth, tmp_path, navcot):
     """`data synthetic` writes RxR guide files; English lines only are episodes; a rollout of them scores."""
-    from navcot_cli.checked_reads import read_jsonl
     from navcot_cli.datasets import load_episodes
-    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.files.reads import read_jsonl
+    from navcot_cli.models.backends.fake import FakeBackend
     from navcot_cli.navigation.loop import run_rollout
     from navcot_cli.navigation.rollout import RolloutConfig
 

@@ -230,7 +230,7 @@ def test_the_openai_backend_sends_each_view_as_an_image_url_part(server, tmp_pat
 
 
 def test_bad_input_is_one_line_and_creates_nothing(world, vlms, tmp_path, navcot):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     text_only = make_tiny_llama(tmp_path / "llama", TEXTS, hidden_size=16, num_layers=1)
     (tmp_path / "scans" / "s1" / "matterport_skybox_images").mkdir(parents=True)  # a Matterport download

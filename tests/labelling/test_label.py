@@ -13,7 +13,7 @@ from PIL import Image
 from tiny_vision import make_tiny_hf_clip, make_tiny_open_clip
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.fingerprint import card_path
+from navcot_cli.files.fingerprint import card_path
 from navcot_cli.labelling import label as lab
 from navcot_cli.labelling.label import LabelConfig, expert_steps, label_imagination
 
@@ -106,7 +106,7 @@ def test_text_mode_real_minilm_picks_the_planted_landmark(data_dir, graphs, epis
     # the stored scores are MiniLM cosines of landmark vs caption
     from sentence_transformers import SentenceTransformer
 
-    from navcot_cli.models.embedders import default_sentence_model
+    from navcot_cli.models.weights.embedders import default_sentence_model
 
     m = SentenceTransformer(str(default_sentence_model()), device="cpu")
     r = next(r for r in recs if r["view"] is not None)
@@ -186,7 +186,7 @@ def test_image_mode_tiny_clip_scores_are_clip_cosines(kind, data_dir, graphs, ep
     recs = _lines(out)
     assert len(recs) == sum(len(e.path) for e in episodes[:3])
     # recompute one step's scores directly with the same embedder
-    from navcot_cli.models import embedders
+    from navcot_cli.models.weights import embedders
 
     emb = embedders.HFClipEmbedder(model) if kind == "hf" else embedders.OpenClipEmbedder(arch, model)
     r = next(r for r in recs if r["view"] is not None)
@@ -254,7 +254,7 @@ def test_cli_label_and_alias(data_dir, episodes, tmp_path):
 def test_clip_embedders_match_the_models_own_forward(tmp_path):
     import torch
 
-    from navcot_cli.models.embedders import HFClipEmbedder, OpenClipEmbedder
+    from navcot_cli.models.weights.embedders import HFClipEmbedder, OpenClipEmbedder
 
     texts = ["a kitchen", "the wooden door"]
     ims = [Image.fromarray(np.random.default_rng(i).integers(0, 255, (40, 50, 3), dtype=np.uint8)) for i in range(2)]

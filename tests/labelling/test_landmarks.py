@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.fingerprint import card_path
+from navcot_cli.files.fingerprint import card_path
 from navcot_cli.labelling.landmarks import PROMPT, LandmarkConfig, extract_landmarks, parse_landmarks
 from navcot_cli.labelling.offline_landmarks import OfflineExtractor, head_word, landmark_recall
-from navcot_cli.models.fake import FakeBackend
+from navcot_cli.models.backends.fake import FakeBackend
 from navcot_cli.models.spec import BackendSpec
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
@@ -111,7 +111,7 @@ def test_llm_path_prompt_parse_and_resume(synthetic_world, tmp_path):
 
 def test_tiny_llama_end_to_end_then_cache_hit_loads_no_model(synthetic_world, tmp_path):
     data_dir = synthetic_world
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     model = make_tiny_llama(
         tmp_path / "llama", [PROMPT] * 5 + ["kitchen, door, stairs"] * 5, vocab_size=200, hidden_size=32, num_layers=1

@@ -2,7 +2,7 @@
 
 The configs are the released checkpoints' (the fields that decide shapes), written as plain dicts:
 nothing is downloaded, nothing but the meta device is built. The paper's counts come out exactly
-(LLaMA-2-7B bias 1,626,112; LLaMA-7B adapter 1,228,830), and README's table of trainable
+(LLaMA-2-7B bias 1,626,112; LLaMA-7B adapter 1,228,830), and docs/guide/any-model.md's table of trainable
 parameters per family is what `--dry-run` prints.
 """
 
@@ -273,9 +273,9 @@ def test_rollout_plan_batch_is_the_batch_the_rollout_runs(tmp_path, monkeypatch)
     """Issue 21: the plan had a memory formula of its own and could state a batch the run never used.
     A tiny model's plan for some memory says the episodes in flight that `navcot rollout` then takes
     (with that memory less the weights free once they are loaded)."""
-    from navcot_cli.models import placement
     from navcot_cli.models.spec import BackendSpec, build_backend
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights import placement
+    from navcot_cli.models.weights.tiny import make_tiny_llama
     from navcot_cli.navigation.loop import _suggested_batch
     from navcot_cli.navigation.rollout import RolloutConfig
 
@@ -298,7 +298,7 @@ def test_rollout_plan_batch_is_the_batch_the_rollout_runs(tmp_path, monkeypatch)
 
 
 def readme_counts() -> dict[str, list[str]]:
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "guide" / "any-model.md").read_text()
     rows = {}
     table = text.split("<!-- dry-run-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
     for line in table.splitlines():
@@ -311,10 +311,11 @@ def readme_counts() -> dict[str, list[str]]:
 @pytest.mark.slow
 @pytest.mark.parametrize("family", list(REAL))
 def test_readme_dry_run_counts(tmp_path, family):
-    """README's trainable parameters per method are what --dry-run prints (adapter: where peft has it)."""
+    """docs/guide/any-model.md's trainable parameters per method are what --dry-run prints (adapter: where peft
+    has it)."""
     from navcot_cli.errors import NavcotError
-    from navcot_cli.models.peft_methods import MethodConfig
-    from navcot_cli.models.plan import finetune_plan
+    from navcot_cli.models.weights.peft_methods import MethodConfig
+    from navcot_cli.models.weights.plan import finetune_plan
 
     d = config_dir(tmp_path, family)
     want = []

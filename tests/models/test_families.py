@@ -1,6 +1,6 @@
 """The model families a VLN researcher brings, each as a tiny random config built offline.
 
-Every cell of README's family table comes from here: the local backend's answers equal
+Every cell of docs/guide/any-model.md's family table comes from here: the local backend's answers equal
 transformers' own `generate` token for token (prefix cache and drafts on and off) through our
 loop or, where the loop does not serve the family, through the generate-based path; bias, lora
 and full train on every family (one optimizer step moves the trainable tensors, the saved run
@@ -20,8 +20,8 @@ transformers = pytest.importorskip("transformers")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models import get_backend  # noqa: E402
-from navcot_cli.models.peft_methods import METHODS, MethodConfig, adapter_families, apply_method  # noqa: E402
-from navcot_cli.models.trained_runs import load_trained, save_trained  # noqa: E402
+from navcot_cli.models.weights.peft_methods import METHODS, MethodConfig, adapter_families, apply_method  # noqa: E402
+from navcot_cli.models.weights.trained_runs import load_trained, save_trained  # noqa: E402
 
 V = 300  # the byte-level tokenizer: 256 bytes + specials + merges
 COMMON = dict(
@@ -76,7 +76,7 @@ PROMPTS = [
 def family_dirs(tmp_path_factory):
     from transformers import AutoConfig, AutoModelForCausalLM
 
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     root = tmp_path_factory.mktemp("families")
     tok = make_tiny_llama(root / "tok", TEXTS, vocab_size=V, hidden_size=16, num_layers=1, seed=0)
@@ -118,7 +118,7 @@ def _reference(lm, prompts, n):
 
 
 def rollout_path(family: str) -> str:
-    """What README's rollout column says: our loop for NavCoT-length sequences, or generate."""
+    """What docs/guide/any-model.md's rollout column says: our loop for NavCoT-length sequences, or generate."""
     window = FAMILIES[family][1].get("sliding_window")
     return "fast loop" if window is None or window >= NAVCOT_TOKENS else f"fast loop to {window} tokens, then generate"
 
@@ -127,7 +127,7 @@ def test_mini_conv_is_an_lfm2_hybrid_whose_rollout_decodes_as_generate(tmp_path)
     """init-model's mini-conv: mini's width in transformers' LFM2 family, two convolutions of kernel 12, then two
     attention layers (the imagination is two hops: the history's landmark, then the one after it in the
     instruction); the rollout backend serves it with transformers' generate (our loop knows attention only)."""
-    from navcot_cli.models.tiny import SIZES, make_tiny_llama
+    from navcot_cli.models.weights.tiny import SIZES, make_tiny_llama
 
     lm = get_backend("hf", model_path=make_tiny_llama(tmp_path / "m", TEXTS, **SIZES["mini-conv"]), device="cpu")
     c = lm.model.config
@@ -184,7 +184,7 @@ def test_generate_path_keeps_the_letter_constraint_and_per_row_stop(family_dirs)
 
 
 def test_oom_halves_the_rows_and_goes_on(family_dirs, monkeypatch, capsys):
-    from navcot_cli.models import prefix_cache
+    from navcot_cli.models.decoding import prefix_cache
 
     lm = get_backend("hf", model_path=family_dirs["Qwen2.5"], device="cpu", prefix_cache_mb=0)
     want = lm.generate(PROMPTS * 2, 6)
@@ -236,7 +236,7 @@ def test_finetune_methods(family_dirs, family, tmp_path):
 
 
 def readme_family_table() -> dict[str, list[str]]:
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "guide" / "any-model.md").read_text()
     rows = {}
     table = text.split("<!-- family-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
     for line in table.splitlines():

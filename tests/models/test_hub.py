@@ -17,7 +17,7 @@ torch = pytest.importorskip("torch")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models import get_backend  # noqa: E402
-from navcot_cli.models.hub import model_label, parse_hub_id, resolve_model  # noqa: E402
+from navcot_cli.models.weights.hub import model_label, parse_hub_id, resolve_model  # noqa: E402
 
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
 
@@ -35,7 +35,7 @@ def _cache(root, repo: str, folder, commit: str = COMMIT):
 
 @pytest.fixture
 def hub(tmp_path, monkeypatch):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     texts = ["Instruction: walk to the door. Answer: Action: B."] * 20
     folder = make_tiny_llama(tmp_path / "tiny", texts, vocab_size=300, hidden_size=32, num_layers=1, seed=0)
@@ -89,8 +89,8 @@ def test_rollout_backend_by_id_is_the_folder_model(hub):
 
 
 def test_finetune_and_init_from_by_id(hub, tmp_path):
-    from navcot_cli.models.peft_methods import MethodConfig
-    from navcot_cli.models.trained_runs import load_trained
+    from navcot_cli.models.weights.peft_methods import MethodConfig
+    from navcot_cli.models.weights.trained_runs import load_trained
     from navcot_cli.training.finetune import FinetuneConfig, finetune
 
     recs = [
@@ -133,7 +133,7 @@ def test_finetune_and_init_from_by_id(hub, tmp_path):
 
 def test_sentence_model_by_id(hub, tmp_path):
     """label-imagination's sentence model and llm-clip's --sim-model: same vectors by id as by folder."""
-    from navcot_cli.models.embedders import SentenceEmbedder, default_sentence_model
+    from navcot_cli.models.weights.embedders import SentenceEmbedder, default_sentence_model
 
     try:
         folder = default_sentence_model()
@@ -173,7 +173,7 @@ def test_blip_and_clip_by_id(hub, tmp_path):
     from tiny_vision import make_tiny_blip, make_tiny_hf_clip
 
     from navcot_cli.labelling.caption import BlipCaptioner
-    from navcot_cli.models.embedders import HFClipEmbedder
+    from navcot_cli.models.weights.embedders import HFClipEmbedder
 
     blip, clip = make_tiny_blip(tmp_path / "blip"), make_tiny_hf_clip(tmp_path / "clip")
     _cache(tmp_path / "hf_home", "navcot-test/tiny-blip", blip)

@@ -12,9 +12,9 @@ import pytest
 
 from navcot_cli.errors import NavcotError
 from navcot_cli.models import get_backend
+from navcot_cli.models.backends.cache import CachingBackend, request_key
+from navcot_cli.models.backends.fake import FakeBackend
 from navcot_cli.models.base import cut_at_stop
-from navcot_cli.models.cache import CachingBackend, request_key
-from navcot_cli.models.fake import FakeBackend
 
 
 def test_registry_is_lazy_and_rejects_unknown_names():
@@ -153,7 +153,7 @@ def test_openai_unreachable_server_is_a_clean_error():
 
 
 def test_hf_local_batched_left_padding_equals_one_by_one(tmp_path):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     texts = ["walk to the kitchen and stop", "turn left at the door", "go up the stairs"] * 20
     path = make_tiny_llama(tmp_path / "llama", texts, vocab_size=128, hidden_size=32, num_layers=1, seed=0)
@@ -170,7 +170,7 @@ def test_hf_local_batched_left_padding_equals_one_by_one(tmp_path):
 # ------------------------------------------------------------------ our decoding loop and its prefix cache
 @pytest.fixture(scope="module")
 def llama(tmp_path_factory):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     texts = [
         "Input: Instruction: walk to the kitchen and stop. Observation: [A. stop, B. go forward to <a door>]."
@@ -220,7 +220,7 @@ def test_our_greedy_loop_equals_transformers_generate_with_and_without_the_prefi
 def test_block_store_matches_only_the_same_tokens_in_order_and_evicts_lru():
     import torch
 
-    from navcot_cli.models.prefix_cache import BlockStore
+    from navcot_cli.models.decoding.prefix_cache import BlockStore
 
     def kv():
         return torch.zeros(1, 2, 1, 2, 1)  # (layers, 2, heads, block, dim): 16 bytes
@@ -275,7 +275,7 @@ def test_draft_tokens_change_the_number_of_forwards_not_the_answer(llama):
 
 
 def test_ngram_pool_guesses_what_followed_and_forgets_the_least_recent():
-    from navcot_cli.models.ngram_drafts import NgramPool
+    from navcot_cli.models.decoding.ngram_drafts import NgramPool
 
     pool = NgramPool(max_ngram=2, keep=12)
     pool.add([1, 2, 3, 4, 5])

@@ -11,8 +11,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.hf_local import TransformersBackend  # noqa: E402
-from navcot_cli.models.sampling import (  # noqa: E402
+from navcot_cli.models.backends.hf_local import TransformersBackend  # noqa: E402
+from navcot_cli.models.decoding.sampling import (  # noqa: E402
     NUCLEUS_FIRST_LOOK,
     Sampling,
     draw,
@@ -31,7 +31,7 @@ HOT = Sampling(temperature=1.5, top_p=1.0)
 
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     texts = PROMPTS * 10 + ["Imagination: kitchen. Filtered observation: B matches the imagination. Action: B."] * 20
     return make_tiny_llama(tmp_path_factory.mktemp("models") / "tiny", texts, seed=0)

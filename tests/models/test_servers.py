@@ -327,7 +327,7 @@ def test_served_model_is_checked_and_auto_detects_llamacpp(trained, server):
         check=False,
     )
     assert r.returncode == 1 and "not served (served: navcot-tiny)" in r.stderr and r.stderr.count("\n") == 1
-    from navcot_cli.models.openai_compat import OpenAIBackend
+    from navcot_cli.models.backends.openai_compat import OpenAIBackend
 
     assert OpenAIBackend(server.url).server == "llamacpp"  # owned_by "me": llama-cpp-python
 

@@ -24,7 +24,7 @@ REPO = Path(__file__).resolve().parents[2]
 def test_two_processes_equal_one(tmp_path):
     from navcot_cli.datasets import load_episodes
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     world = tmp_path / "world"
     make_synthetic_world(world, scans=4, train_paths=10, val_paths=3, seed=0)

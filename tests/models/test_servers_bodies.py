@@ -25,8 +25,8 @@ import pytest
 from stand_ins import QuietJSONHandler  # the stand-in servers (tests/models/stand_ins.py; `stand_in` in conftest)
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.models.flavours import FLAVOURS
-from navcot_cli.models.openai_compat import OpenAIBackend, ServerUnavailable
+from navcot_cli.models.backends.flavours import FLAVOURS
+from navcot_cli.models.backends.openai_compat import OpenAIBackend, ServerUnavailable
 from navcot_cli.models.spec import BackendSpec, build_backend
 
 
@@ -243,7 +243,7 @@ def test_one_deadline_per_request_also_for_a_server_that_trickles(where):
 
 
 def test_a_try_shorter_than_the_deadline_is_retried():
-    from navcot_cli.models.openai_compat import post_json
+    from navcot_cli.models.backends.openai_compat import post_json
 
     srv = Trickle("body", gap=0.05)
     try:
@@ -344,7 +344,7 @@ def test_a_transient_5xx_is_retried_and_its_reason_shown_at_the_end():
 def test_a_closed_port_fails_in_seconds_naming_the_url(monkeypatch):
     """Issue 20: nothing listening was retried for the whole default --server-timeout (300 s); a server that
     has never answered is waited for STARTUP_S (5 s) unless --server-timeout is given."""
-    import navcot_cli.models.openai_compat as oc
+    import navcot_cli.models.backends.openai_compat as oc
 
     monkeypatch.setattr(oc, "STARTUP_S", 1.0)
     cfg = BackendSpec("openai", base_url="http://127.0.0.1:9/v1")
@@ -423,7 +423,7 @@ def test_a_resume_against_a_server_whose_model_changed_is_refused(tmp_path):
 def test_the_flavour_auto_found_is_shown(navcot, tmp_path):
     """Issue 20: the flavour `--server auto` detected was never shown: on stderr, in --json, in the run card."""
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.fingerprint import card_path
+    from navcot_cli.files.fingerprint import card_path
 
     world = tmp_path / "world"
     make_synthetic_world(world, scans=3, train_paths=3, val_paths=3)

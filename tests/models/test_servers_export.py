@@ -15,8 +15,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.peft_methods import MethodConfig  # noqa: E402
-from navcot_cli.models.tiny import make_tiny_llama  # noqa: E402
+from navcot_cli.models.weights.peft_methods import MethodConfig  # noqa: E402
+from navcot_cli.models.weights.tiny import make_tiny_llama  # noqa: E402
 from navcot_cli.training.export import ExportConfig, export_run  # noqa: E402
 from navcot_cli.training.finetune import FinetuneConfig, finetune  # noqa: E402
 
@@ -96,7 +96,7 @@ def _greedy(model, tok, n=12):
 def test_exported_folder_answers_as_the_run(base, method, tmp_path):
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
 
     d, model = base
     run = _run(d, model, method)
@@ -152,7 +152,7 @@ def test_a_family_without_bias_switches_is_refused():
     """Qwen2 has biases on q/k/v only (no config switch for o_proj or the MLP): bias tuning cannot fold."""
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
-    from navcot_cli.models.peft_methods import add_biases
+    from navcot_cli.models.weights.peft_methods import add_biases
     from navcot_cli.training.export import _switch_biases_on
 
     m = Qwen2ForCausalLM(

@@ -20,7 +20,7 @@ import json
 import pytest
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.models.openai_compat import OpenAIBackend
+from navcot_cli.models.backends.openai_compat import OpenAIBackend
 from navcot_cli.models.spec import BackendSpec
 
 PROMPT = (

@@ -23,10 +23,10 @@ import pytest
 from stand_ins import SamplingStandIn
 
 from navcot_cli.errors import NavcotError
-from navcot_cli.models.flavours import FLAVOURS
-from navcot_cli.models.openai_compat import OpenAIBackend
-from navcot_cli.models.sampling import Sampling, row_seed
-from navcot_cli.models.server_sampling import server_seed
+from navcot_cli.models.backends.flavours import FLAVOURS
+from navcot_cli.models.backends.openai_compat import OpenAIBackend
+from navcot_cli.models.backends.server_sampling import server_seed
+from navcot_cli.models.decoding.sampling import Sampling, row_seed
 from navcot_cli.models.spec import BackendSpec, build_backend
 
 PROMPT, LETTERS = "Instruction: go to the kitchen.\nOutput:", ["A", "B", "C"]
@@ -214,7 +214,7 @@ def test_a_server_rollout_repeats_and_resumes_after_a_kill(server, world, tmp_pa
 
 
 def test_the_run_card_has_the_sampling_settings_and_greedy_has_none(server, world, tmp_path):
-    from navcot_cli.fingerprint import card_path
+    from navcot_cli.files.fingerprint import card_path
 
     srv = server("vllm")
     _rollout(world, tmp_path / "s.json", srv.url)
@@ -238,7 +238,7 @@ def test_the_cli_refuses_verify_without_logprobs_before_any_request(navcot, serv
 
 
 def test_a_servers_verifier_is_another_model_it_serves(navcot, server, world, tmp_path):
-    from navcot_cli.fingerprint import card_path
+    from navcot_cli.files.fingerprint import card_path
 
     srv = server("vllm", models=("m", "judge"))
     out = tmp_path / "p.json"

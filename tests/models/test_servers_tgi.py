@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import re
 
-from navcot_cli.models.flavours import FLAVOURS, flavour_of
-from navcot_cli.models.openai_compat import OpenAIBackend
+from navcot_cli.models.backends.flavours import FLAVOURS, flavour_of
+from navcot_cli.models.backends.openai_compat import OpenAIBackend
 
 MODEL = "meta-llama/Llama-3.1-8B-Instruct"
 REJECTED_OR_REMAPPED = ("top_p", "top_k", "typical_p", "presence_penalty", "min_p")

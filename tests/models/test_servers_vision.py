@@ -68,7 +68,7 @@ def _with_sentencepiece(folder: Path, texts: list[str]) -> None:
     import sentencepiece as spm
     from transformers import AutoTokenizer
 
-    from navcot_cli.models.tiny import train_tokenizer
+    from navcot_cli.models.weights.tiny import train_tokenizer
 
     model = train_tokenizer(texts, 1000).spm_model  # the size tiny_vlm trains
     sp, tok = spm.SentencePieceProcessor(model_proto=model), AutoTokenizer.from_pretrained(folder)
@@ -101,7 +101,7 @@ def _gguf(folder: Path, out: Path, fields: dict, *flags: str) -> Path:
 def trained(tmp_path_factory):
     """A world with views, a tiny Qwen2-VL finetuned on its image records, and its two GGUFs."""
     from navcot_cli.datasets.synthetic import make_synthetic_world
-    from navcot_cli.models.peft_methods import MethodConfig
+    from navcot_cli.models.weights.peft_methods import MethodConfig
     from navcot_cli.records import SFTSample, read_records
     from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
     from navcot_cli.training.finetune import FinetuneConfig, finetune

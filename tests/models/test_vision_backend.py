@@ -1,4 +1,4 @@
-"""Local vision-language models behind `--backend hf`: every family of README's "Visual observations" table
+"""Local vision-language models behind `--backend hf`: every family of the table of docs/guide/visual-observations.md
 is built here as a tiny random checkpoint offline (`tests/tiny_vlm.py`) and must load by its config, see the
 pixels, decode batched exactly as one prompt at a time, keep the letter after "Action:" among the offered
 letters with each row ending at its `Action: X`, and train through its processor (loss falls)."""
@@ -19,7 +19,7 @@ from tiny_vlm import END_TO_END, EXPORTED, LLAMA_CPP_SERVED, VLM_FAMILIES  # noq
 from navcot_cli.datasets.synthetic import make_synthetic_world  # noqa: E402
 from navcot_cli.errors import NavcotError  # noqa: E402
 from navcot_cli.models import BackendSpec, build_backend  # noqa: E402
-from navcot_cli.models.hf_vision import VisionBackend  # noqa: E402
+from navcot_cli.models.backends.hf_vision import VisionBackend  # noqa: E402
 from navcot_cli.records import SFTSample  # noqa: E402
 from navcot_cli.training.build_sft import BuildSFTConfig, build_sft  # noqa: E402
 
@@ -88,7 +88,8 @@ def test_the_model_sees_the_pixels(family, families, world):
 def test_trains_through_its_processor_with_the_vision_tower_frozen(family, families, world):
     from transformers import AutoModelForImageTextToText, AutoProcessor
 
-    from navcot_cli.training.vision_sft import collate_vision, freeze_vision_tower
+    from navcot_cli.models.weights.vision_inputs import collate_vision
+    from navcot_cli.training.vision_sft import freeze_vision_tower
 
     world_dir, recs = world
     folder = families[family]
@@ -119,7 +120,7 @@ def test_trains_through_its_processor_with_the_vision_tower_frozen(family, famil
 
 
 def test_a_text_only_model_given_images_is_refused_before_it_loads(tmp_path, world):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     world_dir, recs = world
     llama = make_tiny_llama(tmp_path / "llama", [recs[0].prompt], vocab_size=300, hidden_size=16, num_layers=1)
@@ -132,7 +133,7 @@ def test_a_text_only_model_given_images_is_refused_before_it_loads(tmp_path, wor
 def readme_vision_table() -> dict[str, list[str]]:
     import re
 
-    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "guide" / "visual-observations.md").read_text()
     table = text.split("<!-- vision-family-table -->")[1].strip().split("\n\n")[0]  # up to the first blank line
     rows = {}
     for line in table.splitlines()[2:]:
@@ -152,8 +153,8 @@ def test_readme_vision_table_says_what_these_tests_show(families):
 
     from transformers import AutoProcessor
 
-    from navcot_cli.models.hf_vision import image_text
-    from navcot_cli.models.vision_methods import VISION_METHODS
+    from navcot_cli.models.weights.vision_inputs import image_text
+    from navcot_cli.models.weights.vision_methods import VISION_METHODS
 
     want = {}
     for name, folder in families.items():

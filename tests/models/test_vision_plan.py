@@ -60,8 +60,8 @@ def processor_image_tokens(folder: Path, size: int) -> int:
     from PIL import Image
     from transformers import AutoConfig, AutoProcessor
 
-    from navcot_cli.models.hf_vision import image_text
-    from navcot_cli.models.vision_plan import view_pixels
+    from navcot_cli.models.weights.vision_inputs import image_text
+    from navcot_cli.models.weights.vision_plan import view_pixels
 
     processor, config = AutoProcessor.from_pretrained(folder), AutoConfig.from_pretrained(folder)
     h, w = view_pixels(size)
@@ -77,7 +77,7 @@ def processor_image_tokens(folder: Path, size: int) -> int:
 def test_image_tokens_per_view_are_what_the_processor_gives(tmp_path, family):
     from transformers import AutoConfig
 
-    from navcot_cli.models.vision_plan import image_tokens_per_view
+    from navcot_cli.models.weights.vision_plan import image_tokens_per_view
 
     folder = VLM_FAMILIES[family](tmp_path / "m", ["go to the kitchen now"])
     config = AutoConfig.from_pretrained(folder)
@@ -124,8 +124,10 @@ def test_vlm_rollout_batch_is_the_plans_and_out_of_memory_halves_it(tmp_path, mo
     half as wide and every row's answer stays what it was."""
     import torch
 
-    from navcot_cli.models import hf_generate, hf_local, placement
+    from navcot_cli.models.backends import hf_local
+    from navcot_cli.models.decoding import hf_generate
     from navcot_cli.models.spec import BackendSpec, build_backend
+    from navcot_cli.models.weights import placement
     from navcot_cli.navigation.loop import _suggested_batch
     from navcot_cli.navigation.rollout import RolloutConfig
 

@@ -17,7 +17,7 @@ import pytest
 from navcot_cli.datasets.synthetic import OBJECTS
 from navcot_cli.labelling.label import LabelConfig, label_imagination
 from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
-from navcot_cli.models.fake import FakeBackend
+from navcot_cli.models.backends.fake import FakeBackend
 from navcot_cli.navigation.loop import run_rollout
 from navcot_cli.navigation.rollout import RolloutConfig
 from navcot_cli.records import SFTSample, read_records

@@ -17,9 +17,9 @@ from navcot_cli.datasets import load_episodes
 from navcot_cli.datasets.synthetic import make_synthetic_world
 from navcot_cli.env import NavGraphs
 from navcot_cli.errors import NavcotError
-from navcot_cli.models.fake import FakeBackend
-from navcot_cli.models.hf_local import TransformersBackend
-from navcot_cli.models.openai_compat import OpenAIBackend
+from navcot_cli.models.backends.fake import FakeBackend
+from navcot_cli.models.backends.hf_local import TransformersBackend
+from navcot_cli.models.backends.openai_compat import OpenAIBackend
 from navcot_cli.navigation.launch import merge_rollouts
 from navcot_cli.navigation.loop import run_rollout, work_path
 from navcot_cli.navigation.rollout import RolloutConfig
@@ -36,7 +36,7 @@ def world(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory, world) -> Path:
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     eps = load_episodes(world, "r2r", "train")
     texts = [e.instruction for e in eps] + [

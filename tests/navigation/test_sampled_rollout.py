@@ -16,7 +16,7 @@ pytest.importorskip("torch")
 from navcot_cli.datasets import load_episodes  # noqa: E402
 from navcot_cli.datasets.synthetic import make_synthetic_world  # noqa: E402
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.hf_local import TransformersBackend  # noqa: E402
+from navcot_cli.models.backends.hf_local import TransformersBackend  # noqa: E402
 from navcot_cli.navigation.loop import run_rollout  # noqa: E402
 from navcot_cli.navigation.rollout import RolloutConfig  # noqa: E402
 from navcot_cli.navigation.selection import Check, verify, vote  # noqa: E402
@@ -33,7 +33,7 @@ def world(tmp_path_factory) -> Path:
 
 
 def _tiny(folder: Path, world: Path, seed: int) -> Path:
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     eps = load_episodes(world, "r2r", "train")
     texts = [e.instruction for e in eps] + [
@@ -203,8 +203,8 @@ def test_the_agents_own_model_named_as_verifier_is_the_run_without_one(world, ti
     without the flag, so either resumes the other."""
     from typer.testing import CliRunner
 
-    from navcot_cli import fingerprint as fp
     from navcot_cli.cli import app
+    from navcot_cli.files import fingerprint as fp
 
     def run(name, *extra):
         out = tmp_path / f"{name}.json"
@@ -222,7 +222,7 @@ def test_the_agents_own_model_named_as_verifier_is_the_run_without_one(world, ti
 
 
 def test_another_verifier_answers_otherwise_and_is_recorded(world, backend, other_tiny, tmp_path, landmarks):
-    from navcot_cli import fingerprint as fp
+    from navcot_cli.files import fingerprint as fp
 
     _, own = _run(world, tmp_path / "own.json", backend, **VERIFY, landmarks=landmarks)
     out = tmp_path / "other.json"

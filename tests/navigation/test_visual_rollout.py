@@ -48,7 +48,7 @@ def trained(run):
     """A Qwen2-VL finetuned briefly on the image records (the bad-input cases need a VLM run's card)."""
     from dataclasses import replace
 
-    from navcot_cli.models.peft_methods import MethodConfig
+    from navcot_cli.models.weights.peft_methods import MethodConfig
     from navcot_cli.training.finetune import FinetuneConfig, finetune
 
     root, _ = run
@@ -85,7 +85,7 @@ def _rollout(navcot, world, model, out, *flags):
 def test_visual_pipeline_trains_then_scores_every_letter_constrained_and_a_kill_reruns_to_the_same_bytes(
     navcot, run, family, tmp_path, monkeypatch
 ):
-    from navcot_cli.models import hf_vision
+    from navcot_cli.models.backends import hf_vision
 
     root, world = run
     sft = tmp_path / "sft.jsonl"
@@ -180,7 +180,7 @@ def _assert_one_image_per_option(page: str, steps: list) -> None:
 
 
 def test_bad_visual_inputs_are_one_line_and_create_nothing(navcot, run, trained, tmp_path):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
 
     root, world = run
     views = tmp_path / "views"

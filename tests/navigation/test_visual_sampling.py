@@ -50,7 +50,7 @@ def world(tmp_path_factory):
 def trained(request, world):
     """A tiny VLM of the family finetuned on the image records until it writes `Action: X.` (the letter then
     comes under the constraint)."""
-    from navcot_cli.models.peft_methods import MethodConfig
+    from navcot_cli.models.weights.peft_methods import MethodConfig
     from navcot_cli.training.finetune import FinetuneConfig, finetune
 
     root, _ = world
@@ -140,7 +140,7 @@ def test_verify_records_tfv_and_mev_per_candidate_and_a_torn_run_resumes(navcot,
 
 
 def _backend(model, world, **kw):
-    from navcot_cli.models.hf_vision import VisionBackend
+    from navcot_cli.models.backends.hf_vision import VisionBackend
 
     return VisionBackend(model, device="cpu", threads=1, views=world / "views", image_size=int(SIZE), **kw)
 
@@ -164,7 +164,7 @@ def _tfv_prompts(world) -> list[str]:
 
 def test_tfv_scores_equal_a_plain_forward_of_one_prompt(world, trained):
     from navcot_cli.env.views import load_view
-    from navcot_cli.models.hf_vision import processor_text
+    from navcot_cli.models.weights.vision_inputs import processor_text
 
     _, w = world
     be = _backend(trained, w)
@@ -192,7 +192,7 @@ def test_tfv_scores_equal_a_plain_forward_of_one_prompt(world, trained):
 
 
 def test_sampled_rows_do_not_depend_on_their_batch_and_the_letter_is_constrained(world, trained):
-    from navcot_cli.models.sampling import Sampling, row_seed
+    from navcot_cli.models.decoding.sampling import Sampling, row_seed
 
     _, w = world
     prompts = [p.replace("Answer True or False.\nOutput: ", "Output: Action:") for p in _tfv_prompts(w)]

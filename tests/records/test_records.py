@@ -45,7 +45,7 @@ def pipeline(world, tmp_path_factory) -> dict[str, Path]:
     from navcot_cli.evaluation.scorer import ScoreConfig, run_score
     from navcot_cli.labelling.label import LabelConfig, label_imagination
     from navcot_cli.labelling.landmarks import LandmarkConfig, extract_landmarks
-    from navcot_cli.models.fake import FakeBackend
+    from navcot_cli.models.backends.fake import FakeBackend
     from navcot_cli.navigation.baselines import OracleConfig, write_oracle
     from navcot_cli.navigation.loop import run_rollout
     from navcot_cli.navigation.rollout import RolloutConfig

@@ -21,7 +21,8 @@ from navcot_cli.errors import NavcotError
 from navcot_cli.text.captions import CaptionStore
 from navcot_cli.text.options import build_options
 from navcot_cli.text.parser import parse_cot
-from navcot_cli.training.build_sft import BuildSFTConfig, TeacherForcing, build_sft, step_samples
+from navcot_cli.training.build_sft import BuildSFTConfig, TeacherForcing, build_sft
+from navcot_cli.training.sft_samples import step_samples
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 N_PATHS = 4  # val_seen paths kept by the low-resource sampler in most tests (12 instructions)
@@ -413,8 +414,8 @@ def test_every_option_filter_records_leave_the_direction_words_nothing_to_say(tm
     """The synthetic world's cause of "learns the format, not the task": the options' direction words alone
     name the expert's letter far above chance (a backbone from scratch learns that and stops), and vif_all,
     the filter step asked of every move option, leaves them at chance, each imagination shown by its option only."""
-    from navcot_cli.training.build_sft import caption_words
     from navcot_cli.training.sft_data import load_examples
+    from navcot_cli.training.sft_samples import caption_words
     from navcot_cli.training.shortcuts import direction_key, direction_rule_accuracy
 
     eps = load_episodes(data_dir, "r2r", "train")

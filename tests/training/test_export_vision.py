@@ -17,8 +17,8 @@ sys.path.insert(0, str(Path(__file__).parents[1]))
 from tiny_vlm import EXPORTED, VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.peft_methods import MethodConfig  # noqa: E402
-from navcot_cli.models.vision_methods import PROJECTORS, is_vision_part  # noqa: E402
+from navcot_cli.models.weights.peft_methods import MethodConfig  # noqa: E402
+from navcot_cli.models.weights.vision_methods import PROJECTORS, is_vision_part  # noqa: E402
 from navcot_cli.records import SFTSample, read_records  # noqa: E402
 from navcot_cli.training.export import ExportConfig, export_run  # noqa: E402
 from navcot_cli.training.finetune import FinetuneConfig, finetune  # noqa: E402

@@ -13,12 +13,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.peft_methods import MethodConfig, apply_method  # noqa: E402
-from navcot_cli.models.tiny import count_parameters, make_tiny_llama  # noqa: E402
-from navcot_cli.models.trained_runs import load_trained  # noqa: E402
+from navcot_cli.models.base import IGNORE  # noqa: E402
+from navcot_cli.models.weights.peft_methods import MethodConfig, apply_method  # noqa: E402
+from navcot_cli.models.weights.tiny import count_parameters, make_tiny_llama  # noqa: E402
+from navcot_cli.models.weights.trained_runs import load_trained  # noqa: E402
 from navcot_cli.training import finetune as ft  # noqa: E402
 from navcot_cli.training.checkpoints import resume_key  # noqa: E402
-from navcot_cli.training.sft_data import IGNORE, encode, load_examples  # noqa: E402
+from navcot_cli.training.sft_data import encode, load_examples  # noqa: E402
 
 OBJS = ["door", "stairs", "kitchen", "bed", "table", "sofa", "window", "hallway"]
 
@@ -208,7 +209,7 @@ def test_method_trains_saves_and_reloads(assets, method):
     assert torch.equal(trained_logits, model2(input_ids=x).logits)
 
     # rollout's decoding loop (prefix cache, draft tokens) on this run answers as transformers' generate
-    from navcot_cli.models.hf_local import TransformersBackend
+    from navcot_cli.models.backends.hf_local import TransformersBackend
 
     prompts = [r["prompt"] for r in _records(4, 2) if r["task"] == "cot"]
     want = []

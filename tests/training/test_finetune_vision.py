@@ -1,4 +1,4 @@
-"""`navcot finetune` on a vision-language model: each family of README's "Visual observations" table trains
+"""`navcot finetune` on a vision-language model: each family of the table of docs/guide/visual-observations.md trains
 with each method (bias, lora, full) on build-sft image records through its processor, the language model only
 (the vision tower and the projector unchanged, unless --train-projector), and the saved run loads back through
 rollout's backend as the model it trained; a killed run resumes to the same bytes, and a changed view or image
@@ -20,9 +20,9 @@ sys.path.insert(0, str(Path(__file__).parents[1]))
 from tiny_vlm import VLM_FAMILIES  # noqa: E402
 
 from navcot_cli.errors import NavcotError  # noqa: E402
-from navcot_cli.models.peft_methods import MethodConfig  # noqa: E402
-from navcot_cli.models.plan import finetune_plan  # noqa: E402
-from navcot_cli.models.vision_methods import PROJECTORS, VISION_METHODS, VISION_TOWERS, is_vision_part  # noqa: E402
+from navcot_cli.models.weights.peft_methods import MethodConfig  # noqa: E402
+from navcot_cli.models.weights.plan import finetune_plan  # noqa: E402
+from navcot_cli.models.weights.vision_methods import PROJECTORS, VISION_METHODS, VISION_TOWERS, is_vision_part  # noqa: E402
 from navcot_cli.records import SFTSample, read_records  # noqa: E402
 from navcot_cli.training.finetune import FinetuneConfig, finetune  # noqa: E402
 
@@ -59,7 +59,7 @@ def _config(base, out, sft, method="bias", **kw) -> FinetuneConfig:
 
 
 def _loss(model, processor, recs, views) -> float:
-    from navcot_cli.training.vision_sft import collate_vision
+    from navcot_cli.models.weights.vision_inputs import collate_vision
 
     with torch.no_grad():
         return model(**collate_vision(processor, model.config.model_type, recs, views, SIZE)).loss.item()
@@ -159,7 +159,7 @@ def test_a_killed_vlm_run_resumes_to_the_same_bytes_and_other_views_are_another_
 
 
 def test_captions_records_train_a_vlm_as_text_and_image_records_refuse_a_text_model(world, tmp_path):
-    from navcot_cli.models.tiny import make_tiny_llama
+    from navcot_cli.models.weights.tiny import make_tiny_llama
     from navcot_cli.training.build_sft import BuildSFTConfig, build_sft
 
     root, sft, recs, bases = world

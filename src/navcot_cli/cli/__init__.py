@@ -22,6 +22,26 @@ import typer.main
 from typer.core import TyperGroup
 
 from ..errors import NavcotError
+from ..files import locks
+from .config_file import add_config_option, given_options
+
+
+def _click_context():
+    """The running command's click context (None outside one)."""
+    try:  # typer >= 0.2x vendors its own click
+        from typer._click.globals import get_current_context
+    except ImportError:  # pragma: no cover
+        from click import get_current_context
+    return get_current_context(silent=True)
+
+
+def _given_options() -> dict | None:
+    ctx = _click_context()
+    return given_options(ctx) if ctx is not None else None
+
+
+# files/ names the running stage, releases its locks at its end, and writes what it was given into run cards
+locks.set_context_lookup(_click_context, _given_options)
 
 # The module under navcot_cli.cli that registers each command, in the order a run goes through them
 # (`navcot --help` lists them so). A module is imported when its command is looked up: `navcot score`
@@ -70,7 +90,10 @@ class PipelineOrder(WrappedHelp):
     def get_command(self, ctx, cmd_name: str):
         if load_commands([cmd_name] if cmd_name in COMMAND_MODULES else PIPELINE):  # unknown: all, for "Did you mean"
             self._add_registered()
-        return super().get_command(ctx, cmd_name)
+        command = super().get_command(ctx, cmd_name)
+        if command is not None:
+            add_config_option(command)
+        return command
 
     def list_commands(self, ctx) -> list[str]:
         if load_commands():

@@ -120,7 +120,8 @@ def build_sft_config(o: SimpleNamespace):
 
 def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
     """The tokenizer folder is there, and the outputs are free and overwrite no input."""
-    from ..io_guard import check_inputs, check_outputs, check_tokenizer
+    from ..files.guard import check_inputs, check_outputs
+    from ..models.weights.model_files import check_tokenizer
     from ..training.build_sft import sft_card_path
 
     check_tokenizer(o.tokenizer)
@@ -140,7 +141,7 @@ def check_build_sft_files(o: SimpleNamespace, data_dir) -> None:
 def check_views_flags(o: SimpleNamespace) -> None:
     """--views and --image-size say how views are shown: under captions they were ignored without a word."""
     from ..errors import NavcotError
-    from ..output_locks import command_context
+    from ..files.locks import command_context
 
     if o.observations != "captions":
         return

@@ -77,8 +77,9 @@ def caption_cmd(
     """
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_inputs, check_model, check_outputs
+    from ..files.guard import check_inputs, check_outputs
     from ..labelling.caption import caption_views
+    from ..models.weights.model_files import check_model
 
     cfg = caption_config(options)
     need_data = only_candidate_views or layout.value == "skybox" or bool(split)

@@ -104,8 +104,8 @@ def synthetic(
     """
     from ..datasets.synthetic import make_synthetic_world
     from ..errors import NavcotError
-    from ..io_guard import check_outputs
-    from ..jsonl import atomic_dir
+    from ..files.atomic import atomic_dir
+    from ..files.guard import check_outputs
 
     if unseen_scans >= scans:
         raise NavcotError(f"--unseen-scans {unseen_scans}: must be fewer than --scans {scans} (train needs a scan)")
@@ -142,7 +142,7 @@ def make_r4r(
     """
     from ..datadir import resolve_data_dir
     from ..datasets.r4r import write_r4r
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
 
     dd = resolve_data_dir(data_dir)
     check_outputs(
@@ -175,7 +175,7 @@ def import_captions_cmd(
 
     Example: navcot data import-captions --format langnav --out caps.jsonl
     """
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
     from ..text.captions import import_captions
     from .options import split_list
 
@@ -228,7 +228,7 @@ def oracle(
     Example: navcot data oracle --split val_unseen --out oracle.json && navcot score oracle.json --split val_unseen
     """
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
     from ..navigation.baselines import OracleConfig, write_oracle
 
     dd = resolve_data_dir(data_dir)
@@ -264,7 +264,7 @@ def random_walk(
     Example: navcot data random-walk --split val_unseen --out random.json && navcot score random.json --split val_unseen
     """
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
     from ..navigation.baselines import write_random_walk
 
     dd = resolve_data_dir(data_dir)

@@ -42,7 +42,7 @@ def export_cmd(
     Example: navcot export runs/ft --out exported/ft --gguf && python -m llama_cpp.server --model
     exported/ft/model-f32.gguf
     """
-    from ..io_guard import check_inputs, check_outputs
+    from ..files.guard import check_inputs, check_outputs
     from ..training.export import ExportConfig, export_run
 
     check_inputs(files=[converter], folders=[run, base_model])

@@ -64,8 +64,9 @@ def landmarks_cmd(
     """
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_model, check_outputs
+    from ..files.guard import check_outputs
     from ..labelling.landmarks import extract_landmarks
+    from ..models.weights.model_files import check_model
 
     spec = landmark_backend_spec(options)  # None: offline
     cfg = landmark_config(options, spec)

@@ -132,7 +132,7 @@ def finetune_cmd(
 
 def method_config(o: SimpleNamespace):
     """Which parameters train, and the method's own sizes."""
-    from ..models.peft_methods import MethodConfig
+    from ..models.weights.peft_methods import MethodConfig
 
     return MethodConfig(
         method=o.method.value,
@@ -145,7 +145,7 @@ def method_config(o: SimpleNamespace):
 
 def print_finetune_plan(o: SimpleNamespace) -> None:
     """--dry-run: the memory plan from the model's config alone, and whether it fits."""
-    from ..models.plan import finetune_plan
+    from ..models.weights.plan import finetune_plan
     from ..training.finetune import check_batches
 
     check_batches(o.global_batch, micro_batch(o))
@@ -178,7 +178,8 @@ def hf_dataset_path(spec: str | None) -> Path | None:
 def check_finetune_files(o: SimpleNamespace) -> None:
     """Every input is there, --eval included, and the run folder may be written, before the model loads."""
     from ..errors import NavcotError
-    from ..io_guard import check_inputs, check_model, check_outputs
+    from ..files.guard import check_inputs, check_outputs
+    from ..models.weights.model_files import check_model
 
     if o.out is None:
         raise NavcotError("--out is required (the run folder to write)")

@@ -33,7 +33,7 @@ def init_model_cmd(
 
     Example: navcot init-model --sft sft_train.jsonl --out runs/small --size small
     """
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
     from ..training.init_model import InitModelConfig, init_model
 
     check_outputs(files=[out / "config.json"], folders=[out], inputs=sft, overwrite=overwrite)

@@ -47,7 +47,7 @@ def label_cmd(
     """
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_inputs, check_outputs
+    from ..files.guard import check_inputs, check_outputs
     from ..labelling.label import label_distribution, label_imagination
 
     cfg = label_config(options)
@@ -88,9 +88,9 @@ def label_config(o: SimpleNamespace):
 def check_embedder(model: str | None, mode: str, clip: str) -> None:
     """--model is a whole sentence-transformers or CLIP folder (an open_clip checkpoint is one file: not checked)."""
     if model and (mode == "text" or clip == "hf"):
-        from ..io_guard import check_model
-        from ..models.embedders import check_embedder_folder
-        from ..models.hub import resolve_model
+        from ..models.weights.embedders import check_embedder_folder
+        from ..models.weights.hub import resolve_model
+        from ..models.weights.model_files import check_model
 
         check_model(model)
         check_embedder_folder(resolve_model(model), "sentence" if mode == "text" else "clip")

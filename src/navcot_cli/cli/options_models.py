@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from ..models.flavours import FLAVOURS
+from ..models.backends.flavours import FLAVOURS
 from .options import (
     ApiKind,
     ClipKind,

@@ -67,7 +67,7 @@ def report(
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir
     from ..evaluation.report import build_report
-    from ..io_guard import check_inputs, check_outputs
+    from ..files.guard import check_inputs, check_outputs
 
     cfg = report_config(options)
     data = resolve_data_dir(data_dir)

@@ -107,7 +107,7 @@ ROLLOUT_HELP = (
     "verifiers ask the same model, train them with build-sft --tasks cot,tfv,mev; or another, --verifier-model\n"
     "[--verifier-adapter]). Each step line keeps the samples and the selection. A server (--backend openai)\n"
     "samples with its own sampler: temperature, top_p and a seed per sample, K samples in one request where it\n"
-    "takes n (README: which servers repeat a seed).\n"
+    "takes n (docs/guide/generate-then-verify.md: which servers repeat a seed).\n"
     "\n"
     "Servers (--backend openai): greedy with every sampling knob of the --server flavour, the\n"
     'letter after "Action:" constrained by the server itself (each flavour\'s own field: vLLM\n'
@@ -187,7 +187,7 @@ def rollout(
 
 def print_rollout_plan(o: SimpleNamespace) -> None:
     """--dry-run: the memory plan of the transformers backend, from --model's config alone."""
-    from ..models.plan import rollout_plan
+    from ..models.weights.plan import rollout_plan
     from ..navigation.rollout import DEFAULT_NEW_TOKENS
 
     if not o.model:
@@ -213,9 +213,9 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     import torch
 
     from ..datadir import resolve_data_dir
-    from ..io_guard import check_inputs, check_threads
-    from ..models.flavours import flavour_named
-    from ..models.server_sampling import check_verifier
+    from ..files.guard import check_inputs, check_threads
+    from ..models.backends.flavours import flavour_named
+    from ..models.backends.server_sampling import check_verifier
     from ..models.spec import build_backend
     from ..navigation.launch import run_rollout_launched
     from .rollout_checks import check_landmarks_cover, check_rollout_files, check_server_verifiers, verifier_spec
@@ -375,7 +375,7 @@ def merge(
 
     Example: navcot merge-rollouts shard0.json shard1.json --out preds.json --reasoning steps.jsonl
     """
-    from ..io_guard import check_outputs
+    from ..files.guard import check_outputs
     from ..navigation.launch import merge_rollouts
     from ..navigation.loop import work_path
 

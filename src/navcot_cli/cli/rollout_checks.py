@@ -41,7 +41,7 @@ def verifier_spec(o: SimpleNamespace, spec, verify: bool):
             f"{VERIFIER_FLAGS} with --observations images|both: the verifier prompts show views, and a separate "
             "vision verifier is not offered yet (without them the agent's own model verifies)"
         )
-    from ..models.hub import resolve_model
+    from ..models.weights.hub import resolve_model
 
     # resolved here, so a missing folder is named by its own flag
     model = resolve_model(o.verifier_model, "--verifier-model") if o.verifier_model else spec.model
@@ -58,7 +58,8 @@ def verifier_spec(o: SimpleNamespace, spec, verify: bool):
 def check_rollout_files(o: SimpleNamespace, spec, cfg, data_dir: Path, vspec=None) -> None:
     """The outputs are free, the model folders are whole, and the models were trained on these prompts (the
     verifier `vspec`, when there is one, on TFV or MEV)."""
-    from ..io_guard import check_model, check_outputs
+    from ..files.guard import check_outputs
+    from ..models.weights.model_files import check_model
     from ..navigation.loop import work_path
     from ..navigation.rollout import check_prompts_match_training
 
@@ -97,7 +98,7 @@ def check_landmarks_cover(landmarks: Path, data_dir: Path, cfg) -> None:
 
 def check_verifier_files(o: SimpleNamespace, vspec, cfg) -> None:
     """The verifier's model folder is whole, its run finished and on its base, and it learnt TFV or MEV."""
-    from ..io_guard import check_model
+    from ..models.weights.model_files import check_model
     from ..navigation.rollout import check_verifier_training
 
     model_flag = "--verifier-model" if o.verifier_model else "--model"
@@ -110,7 +111,7 @@ def check_verifier_files(o: SimpleNamespace, vspec, cfg) -> None:
 
 def check_model_parts(folder: Path, what: str, adapter, max_new_tokens) -> None:
     """Weights and tokenizer present and whole (the tokenizer may come from the adapter), and the new tokens fit."""
-    from ..io_guard import check_model_files, check_new_tokens
+    from ..models.weights.model_files import check_model_files, check_new_tokens
 
     own_tokenizer = adapter and Path(adapter).is_dir() and any(Path(adapter).glob("tokenizer*"))
     check_model_files(folder, what, weights=True, tokenizer=not own_tokenizer)
@@ -118,7 +119,7 @@ def check_model_parts(folder: Path, what: str, adapter, max_new_tokens) -> None:
 
 
 def _check_runs(model, adapter, flags: tuple[str, str]) -> None:
-    from ..models.trained_runs import check_trained_runs
+    from ..models.weights.trained_runs import check_trained_runs
 
     for note in check_trained_runs(model, adapter, flags):
         typer.echo(f"Warning: {note}", err=True)
@@ -127,7 +128,7 @@ def _check_runs(model, adapter, flags: tuple[str, str]) -> None:
 def check_server_verifiers(spec, backends) -> None:
     """--select verify on a server of --server auto: each backend's route gives the logprobs TFV reads (known
     once /v1/models said who serves)."""
-    from ..models.server_sampling import check_verifier
+    from ..models.backends.server_sampling import check_verifier
 
     if spec.kind == "openai" and spec.flavour == "auto":
         for b in backends:

@@ -52,7 +52,7 @@ def score(
     options = SimpleNamespace(**locals())  # the parsed options by name, for the plain functions below
     from ..datadir import resolve_data_dir
     from ..evaluation.scorer import run_score
-    from ..io_guard import check_inputs, check_outputs
+    from ..files.guard import check_inputs, check_outputs
 
     cfg = score_config(options)
     data = resolve_data_dir(data_dir)

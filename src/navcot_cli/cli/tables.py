@@ -56,7 +56,7 @@ def print_plan(title: str, plan: dict, json_out: bool) -> None:
 
         print(json.dumps(plan))
         return
-    from ..models.plan import table_rows
+    from ..models.weights.plan import table_rows
 
     print_fields(title, table_rows(plan), header="plan")
 

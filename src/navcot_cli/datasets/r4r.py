@@ -16,10 +16,10 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from ..checked_reads import load_json
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
-from ..jsonl import atomic_open
+from ..files.atomic import atomic_open
+from ..files.reads import load_json
 from .episodes import Episode
 from .r2r import expand_r2r_entries
 

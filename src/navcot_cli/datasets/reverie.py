@@ -19,8 +19,8 @@ import tarfile
 from functools import lru_cache
 from pathlib import Path
 
-from ..checked_reads import load_json, parse_json
 from ..errors import NavcotError
+from ..files.reads import load_json, parse_json
 from ..records import REVERIEEntry
 from .episodes import Episode
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..checked_reads import load_json
 from ..errors import NavcotError, where
+from ..files.reads import load_json
 
 
 @dataclass(frozen=True)

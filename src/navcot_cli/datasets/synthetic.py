@@ -276,7 +276,7 @@ def make_synthetic_world(
 
 def _write_scan(rng: random.Random, out: Path, scan: str, rows: int, cols: int) -> tuple:
     """One scan's connectivity and captions written; returns (graph, rooms, objects) for its episodes."""
-    from ..jsonl import write_json
+    from ..files.atomic import write_json
 
     pos, edges = _scan_layout(rng, rows, cols)
     n = len(pos)
@@ -307,7 +307,7 @@ def _write_scan(rng: random.Random, out: Path, scan: str, rows: int, cols: int) 
 def _write_r2r_splits(rng: random.Random, out: Path, world: dict, splits: tuple, seed: int) -> dict[str, int]:
     """R2R/R2R_{split}.json for each (split, scans, paths) of `splits`: shortest paths of 4 to 7 viewpoints,
     three instructions each (test: the start only); returns the paths per split."""
-    from ..jsonl import write_json
+    from ..files.atomic import write_json
 
     counts = {}
     pid = 1000 * (seed + 1)

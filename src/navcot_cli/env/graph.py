@@ -133,7 +133,7 @@ class ScanGraph:
 
 
 def load_scan_graph(path: Path, scan: str) -> ScanGraph:
-    from ..checked_reads import parse_json
+    from ..files.reads import parse_json
 
     with open(path, encoding="utf-8") as f:
         data = parse_json(f.read(), path)

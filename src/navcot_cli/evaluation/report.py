@@ -30,8 +30,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 from ..errors import NavcotError, where
-from ..jsonl import atomic_dir, write_json
-from ..navcot_folders import folder_problem
+from ..files.atomic import atomic_dir, write_json
+from ..files.folders import folder_problem
 from ..progress import progress
 from ..records import Landmarks, RolloutStep, display, read_records
 from .report_analysis import episode_row, summarize_rows

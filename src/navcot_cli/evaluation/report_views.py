@@ -41,8 +41,8 @@ class ViewImages:
 
 def _rollout_settings(predictions: Path) -> dict:
     """The settings of the rollout's run card beside its predictions ({} for standard input or no card)."""
-    from ..checked_reads import load_json
-    from ..fingerprint import card_path
+    from ..files.fingerprint import card_path
+    from ..files.reads import load_json
 
     if str(predictions) == "-":
         return {}

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checked_reads import load_json
 from ..env.views import fit_longer_side
 from ..errors import NavcotError
+from ..files.reads import load_json
 from ..progress import progress
 from ..records import Caption, RecordWriter
 from .captioners import VLM_PROMPT, BlipCaptioner, ServerCaptioner, VisionCaptioner, captioner_kind
@@ -189,7 +189,7 @@ def caption_kind(model_path: Path | None, cfg: CaptionConfig) -> str:
     """blip, vlm (a local vision-language model) or openai (one behind a server)."""
     if cfg.server is not None:
         return "openai"
-    from ..models.hub import resolve_model
+    from ..models.weights.hub import resolve_model
 
     return captioner_kind(resolve_model(model_path, "--model"))
 
@@ -202,7 +202,7 @@ def caption_prompt(kind: str, cfg: CaptionConfig) -> str:
 def caption_settings(cfg: CaptionConfig, images_root: Path, model_path: Path | None, kind="blip", server=None) -> dict:
     """What decides the captions: the model (by content; a server: what it serves), the images, the views
     chosen and the decoding. (Not --batch-size or --quiet.) BLIP's keys are what they were before VLMs."""
-    from .. import fingerprint as fp
+    from ..files import fingerprint as fp
 
     settings = {
         "stage": "caption",

@@ -32,7 +32,7 @@ def one_line(text: str) -> str:
 
 def captioner_kind(model_dir: Path) -> str:
     """Which captioner the folder's config.json asks for, "blip" or "vlm"; a text-only model is one line."""
-    from ..models.hf_vision import is_vision_model
+    from ..models.weights.vision_inputs import is_vision_model
 
     cfg = model_dir / "config.json"
     try:
@@ -54,8 +54,8 @@ class BlipCaptioner:
         import torch
         from transformers import AutoTokenizer, BlipForConditionalGeneration, BlipImageProcessorPil
 
-        from ..models.hub import resolve_model
-        from ..models.placement import pick_device
+        from ..models.weights.hub import resolve_model
+        from ..models.weights.placement import pick_device
 
         path = resolve_model(path, "--model")
         if not (path / "config.json").exists():
@@ -82,9 +82,10 @@ class VisionCaptioner:
     def __init__(self, path: str | Path, device: str = "auto", dtype: str = "auto"):
         import torch
 
-        from ..models.hf_vision import image_text, load_vision_model
-        from ..models.hub import resolve_model
-        from ..models.placement import pick_device, pick_dtype
+        from ..models.backends.hf_vision import load_vision_model
+        from ..models.weights.hub import resolve_model
+        from ..models.weights.placement import pick_device, pick_dtype
+        from ..models.weights.vision_inputs import image_text
 
         self.torch, self.device = torch, pick_device(device)
         dtype = pick_dtype(dtype, self.device)
@@ -143,7 +144,7 @@ class ServerCaptioner:
         self.lm, self.image_size = backend.load(), image_size
 
     def request_body(self, image, prompt: str, max_new_tokens: int, view: tuple | None) -> dict:
-        from ..models.server_images import check_body_size, image_data_url
+        from ..models.backends.server_images import check_body_size, image_data_url
 
         url = image_data_url(image)
         parts = [{"type": "image_url", "image_url": {"url": url}}, {"type": "text", "text": prompt}]

@@ -72,7 +72,7 @@ class _Scorer:
     def _load(self):
         if self.model is not None:
             return
-        from ..models import embedders
+        from ..models.weights import embedders
 
         cfg = self.cfg
         if cfg.mode == "text":
@@ -119,7 +119,7 @@ def label_settings(
 ) -> dict:
     """What decides the labels: the split's episodes, the landmarks file, the embedder (by content)
     and what it embeds. (Not --limit, --batch-size, --chunk or --quiet.)"""
-    from .. import fingerprint as fp
+    from ..files import fingerprint as fp
 
     s = {
         "stage": "label-imagination",
@@ -133,7 +133,7 @@ def label_settings(
         else fp.content_hash(landmarks_path),
     }
     if cfg.mode == "text":
-        from ..models.embedders import default_sentence_model
+        from ..models.weights.embedders import default_sentence_model
         from ..text.captions import caption_source_path
 
         s.update(

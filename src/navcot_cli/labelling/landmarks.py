@@ -96,9 +96,9 @@ def _model(cfg: LandmarkConfig) -> _Model:
         from .. import models
 
         return _Model(lambda: models.get_backend("fake"), {"backend": "fake"}, "fake")
-    from ..fingerprint import digest
-    from ..models.hub import model_label
+    from ..files.fingerprint import digest
     from ..models.spec import build_backend
+    from ..models.weights.hub import model_label
 
     lm = build_backend(cfg.backend)
     if cfg.backend.kind == "hf":
@@ -111,7 +111,7 @@ def _model(cfg: LandmarkConfig) -> _Model:
 
 def _cached(model: _Model, cache_path: Path | None, overwrite: bool):
     """The model behind an answer cache at `cache_path` (None: no cache, for output to stdout)."""
-    from ..models.cache import CachingBackend
+    from ..models.backends.cache import CachingBackend
 
     if cache_path is None:
         return model.make()
@@ -124,7 +124,7 @@ def landmark_settings(cfg: LandmarkConfig, episodes: list, data_dir: Path, model
     """What decides the landmarks file: the split's episodes, the extractor or the model (`model_settings`, its
     fingerprint; None: the offline extractor) and its decoding, the prompt. (Not --limit, --batch-size or
     --quiet: they change what is done, not how.)"""
-    from .. import fingerprint as fp
+    from ..files import fingerprint as fp
 
     s = {
         "stage": "extract-landmarks",
@@ -156,7 +156,7 @@ def extract_landmarks(
     cfg.overwrite. Returns counts.
     """
     from ..datasets import load_episodes
-    from ..fingerprint import settings_of
+    from ..files.fingerprint import settings_of
 
     episodes = load_episodes(data_dir, cfg.dataset, cfg.split, version=cfg.version)
     offline = backend is None and cfg.backend == "offline"

@@ -35,6 +35,7 @@ from ..text.parser import ACTION  # a CoT ends at its action, as the parser read
 # it (`decision`); matching "action:" too would constrain answers the other backends leave free (issue 20).
 ACTION_OPEN = re.compile(r"Action:\s*$")
 LETTER_TOKEN = re.compile(r"^\s*([A-Z])(?![A-Za-z0-9])")
+IGNORE = -100  # a label the loss skips (transformers' ignore index): the prompt's tokens and the padding
 
 
 @dataclass
@@ -64,10 +65,10 @@ class Backend(Protocol):
 
 # name -> "module:Class", imported on first use
 BACKENDS: dict[str, str] = {
-    "hf": "navcot_cli.models.hf_local:TransformersBackend",
-    "hf-vision": "navcot_cli.models.hf_vision:VisionBackend",  # --backend hf on a vision-language model
-    "openai": "navcot_cli.models.openai_compat:OpenAIBackend",
-    "fake": "navcot_cli.models.fake:FakeBackend",
+    "hf": "navcot_cli.models.backends.hf_local:TransformersBackend",
+    "hf-vision": "navcot_cli.models.backends.hf_vision:VisionBackend",  # --backend hf on a vision-language model
+    "openai": "navcot_cli.models.backends.openai_compat:OpenAIBackend",
+    "fake": "navcot_cli.models.backends.fake:FakeBackend",
 }
 
 

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import NavcotError
+from .backends.flavours import flavour_named
+from .backends.http_guards import has_userinfo, without_userinfo
 from .base import BACKENDS, Backend, Generation
-from .flavours import flavour_named
-from .http_guards import has_userinfo, without_userinfo
 
 KINDS = ("hf", "openai")
 APIS = ("completions", "chat")
@@ -80,8 +80,8 @@ class BackendSpec:
             )
 
     def _resolve_local(self) -> None:
-        from .hub import resolve_model
-        from .placement import pick_device, pick_dtype
+        from .weights.hub import resolve_model
+        from .weights.placement import pick_device, pick_dtype
 
         device = pick_device(self.device, check=False)  # checked when the model loads
         resolved = dict(
@@ -101,7 +101,7 @@ class BackendSpec:
     @property
     def vision(self) -> bool:
         """A local vision-language model (built as `hf_vision.VisionBackend`)."""
-        from .hf_vision import is_vision_model
+        from .weights.vision_inputs import is_vision_model
 
         return self.kind == "hf" and is_vision_model(self.model)
 
@@ -146,7 +146,7 @@ class BackendSpec:
     @property
     def startup(self) -> float:
         """Seconds a server that has never answered is waited for (a closed port fails fast by default)."""
-        from . import openai_compat
+        from .backends import openai_compat
 
         return openai_compat.STARTUP_S if self.server_timeout is None else self.server_timeout
 
@@ -198,7 +198,7 @@ class LazyBackend:
     such as `truncated`, `suggested_batch`) are its own."""
 
     def __init__(self, spec: BackendSpec):
-        from ..fingerprint import backend_settings
+        from ..files.fingerprint import backend_settings
 
         self.spec, self._inner = spec, None
         self._args = backend_arguments(spec)

@@ -83,7 +83,7 @@ class TextSimilarity:
     `SentenceEmbedder`, MiniLM by default); each distinct text is embedded once per rollout."""
 
     def __init__(self, model_dir: str | None = None):
-        from ..models.embedders import SentenceEmbedder
+        from ..models.weights.embedders import SentenceEmbedder
 
         self.embedder = SentenceEmbedder(model_dir)
         self._cache: dict[str, object] = {}

@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import NavcotError
+from ..files.locks import launched_rank
 from ..records import RolloutEpisode, read_records
 from .loop import (
     RolloutResult,
@@ -21,19 +22,6 @@ from .loop import (
     write_outputs,
 )
 from .rollout import RolloutConfig
-
-
-def launched_rank() -> tuple[int, int]:
-    """(rank, world) of a process started by `accelerate launch` / `torchrun` (their RANK and
-    WORLD_SIZE), (0, 1) otherwise."""
-    import os
-
-    try:
-        return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1))
-    except ValueError:
-        raise NavcotError(
-            f"RANK={os.environ.get('RANK')!r} / WORLD_SIZE={os.environ.get('WORLD_SIZE')!r}: not integers"
-        ) from None
 
 
 def shard_path(path: Path, rank: int, world: int) -> Path:

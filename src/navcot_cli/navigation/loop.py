@@ -31,8 +31,8 @@ from pathlib import Path
 from ..datasets import load_episodes
 from ..env.graph import NavGraphs
 from ..errors import NavcotError
-from ..fingerprint import digest, normalise
-from ..models.openai_compat import ServerUnavailable
+from ..files.fingerprint import digest, normalise
+from ..models.backends.openai_compat import ServerUnavailable
 from ..progress import progress
 from ..records import (
     Prediction,
@@ -120,6 +120,14 @@ def select_episodes(data_dir: Path, cfg: RolloutConfig, eps: list | None = None)
     return [(k, e) for k, e in chosen if k % n == i]
 
 
+def _check_starts(graphs: NavGraphs, selected, cfg: RolloutConfig) -> None:
+    for _, e in selected:
+        try:
+            graphs[e.scan].ix(e.start)
+        except NavcotError as err:
+            raise NavcotError(f"{cfg.dataset} {cfg.split}: instr_id {e.instr_id}: {err}") from None
+
+
 def run_rollout(
     data_dir: Path,
     out: Path,
@@ -141,11 +149,7 @@ def run_rollout(
     selected = select_episodes(data_dir, cfg, split)
     if not selected:
         raise NavcotError(f"{cfg.dataset} {cfg.split}: no episodes selected")
-    for _, e in selected:  # an unknown scan or start fails here, before any model loads
-        try:
-            graphs[e.scan].ix(e.start)
-        except NavcotError as err:
-            raise NavcotError(f"{cfg.dataset} {cfg.split}: instr_id {e.instr_id}: {err}") from None
+    _check_starts(graphs, selected, cfg)  # an unknown scan or start fails here, before any model loads
     if cfg.observations != "captions":  # every view an agent could be shown, before anything loads or is written
         check_shown_views(graphs, selected, cfg.views or data_dir / "views")
     settings = cfg.settings(backend, split, data_dir, verifier)
@@ -208,7 +212,7 @@ def verifier_summary(verifier) -> dict | None:
     built from (a server's: the served model) and its settings as the run card holds them (`verifier`)."""
     if verifier is None:
         return None
-    from ..fingerprint import settings_of
+    from ..files.fingerprint import settings_of
 
     out: dict = {"name": getattr(verifier, "name", type(verifier).__name__)}
     spec = getattr(verifier, "spec", None)  # a models.spec.LazyBackend

@@ -118,7 +118,7 @@ class RolloutConfig:
         prefix-cache size, ...), the split's episodes and the captions by content, and a separate verifier
         backend's settings as `verifier` (absent without one). Not which episodes run (--subset, --limit,
         sharding), batching, progress display or --overwrite."""
-        from .. import fingerprint as fp
+        from ..files import fingerprint as fp
         from ..text.captions import caption_source_path
 
         # version: the episodes' hash below already says which REVERIE release they are
@@ -134,7 +134,7 @@ class RolloutConfig:
         if self.observations != "images":  # images alone read no caption
             s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
         if self.mode == "llm-clip":
-            from ..models.embedders import default_sentence_model
+            from ..models.weights.embedders import default_sentence_model
 
             s["sim_model"] = fp.model_ref(self.sim_model or default_sentence_model())
         s.update(fp.settings_of(backend))
@@ -146,7 +146,7 @@ class RolloutConfig:
 def trained_prompt_settings(*folders) -> tuple[Path, dict] | None:
     """(run card, its prompt settings) of the finetune run a model or adapter folder came from, if any (an
     exported folder's navcot_export.json holds its run's)."""
-    from ..checked_reads import load_json
+    from ..files.reads import load_json
 
     for folder in folders:
         if folder is None:

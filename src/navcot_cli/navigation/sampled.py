@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from ..models.sampling import Sampling, row_seed
+from ..models.decoding.sampling import Sampling, row_seed
 from ..records import SampledChain, Selection, VerifierCheck
 from ..text.verify_prompts import (
     choose_masked_entity,

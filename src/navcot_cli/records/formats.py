@@ -171,6 +171,12 @@ class RunCard(Record):
     FORMAT = "run-card"
     command: str = spec("the command line")
     config: dict[str, Any] = spec("the FinetuneConfig, as JSON")
+    options: dict[str, Any] | None = spec(
+        "the options the command was given (command line or --config), as --config reads them back",
+        default=None,
+        omit_none=True,
+        kw_only=True,
+    )
     data: dict[str, Any] = spec("train/eval files, their sha256, example and episode counts")
     parameters: dict[str, float] = spec("trainable, total, fraction")
     training: dict[str, Any] = spec("steps, precision, device, wall time, tokens/s")

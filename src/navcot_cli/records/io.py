@@ -2,7 +2,7 @@
 
 `-` is standard input for every reader and standard output for every writer. Writes to a file
 are atomic (a temp file renamed into place); `RecordWriter` appends one record at a time and
-resumes (`resumable_writer.ResumableWriter`), except on standard output, where there is nothing to resume.
+resumes (`files.resumable.ResumableWriter`), except on standard output, where there is nothing to resume.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Generic, TypeVar
 
-from ..checked_reads import TOO_DEEP, not_utf8, open_text_file, parse_json, path_problem
 from ..errors import NavcotError, where
+from ..files.reads import TOO_DEEP, not_utf8, open_text_file, parse_json, path_problem
 from .base import Record
 from .values import Bad
 
@@ -156,7 +156,7 @@ def open_output(path):
         yield sys.stdout
         sys.stdout.flush()
         return
-    from ..jsonl import atomic_open
+    from ..files.atomic import atomic_open
 
     with atomic_open(path) as f:
         yield f
@@ -191,7 +191,7 @@ def write_record(path, record: Record, indent: int | None = 1) -> None:
 
 class RecordWriter(Generic[R]):
     """Append records one at a time and resume after a kill: the typed layer over
-    `resumable_writer.ResumableWriter` (which owns locking, torn lines, settings cards and --overwrite;
+    `files.resumable.ResumableWriter` (which owns locking, torn lines, settings cards and --overwrite;
     `settings` and `overwrite` go to it). `done` holds `key(record)` of every record already in
     the file; a line there that is not a `cls` record is an error naming file:line.
     On standard output ('-') nothing is resumed: `done` starts empty."""
@@ -205,7 +205,7 @@ class RecordWriter(Generic[R]):
 
             self._w, self._raw, self.done = jsonlines.Writer(sys.stdout, flush=True), None, set()
             return
-        from ..resumable_writer import ResumableWriter
+        from ..files.resumable import ResumableWriter
 
         bad: list[Bad] = []
 

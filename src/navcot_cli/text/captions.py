@@ -114,7 +114,7 @@ def _read_navcot_scan(scan_dir: Path) -> dict[str, list]:
 
 
 def _load(path: Path):
-    from ..checked_reads import parse_json
+    from ..files.reads import parse_json
 
     with open(path, encoding="utf-8") as f:
         return parse_json(f.read(), path)

@@ -88,13 +88,14 @@ TEMPLATES: dict[str, Template] = {
     "zero-shot-cot": Template("zero-shot-cot", ("", ""), ZERO_SHOT_PREAMBLE, "Let's think step by step."),
     # NavCoT's query without its one-shot example, for a backbone trained from scratch: the example prompts a
     # pretrained LLM in context, which such a backbone cannot read, and it doubles the sequence. On the
-    # synthetic world (README) the example cost a 0.2 M backbone most of its imagination at a CPU budget.
+    # synthetic world (docs/results/synthetic-world.md) the example cost a 0.2 M backbone most of its
+    # imagination at a CPU budget.
     "navcot-no-example": Template("navcot-no-example", ("", "")),
     "dap-no-example": Template("dap-no-example", ("", "")),
     # The query alone with its fields reordered (Instruction, History, Observation): the options end the query,
     # next to the answer that names one of them. A backbone trained from scratch finds the option that shows
     # the imagined word only across what lies between the two; with the history in between it does not learn
-    # to in a CPU budget, with nothing in between it does (README, "The synthetic world").
+    # to in a CPU budget, with nothing in between it does (docs/results/synthetic-world.md).
     "navcot-observation-last": Template("navcot-observation-last", ("", ""), observation_last=True),
     "dap-observation-last": Template("dap-observation-last", ("", ""), observation_last=True),
 }

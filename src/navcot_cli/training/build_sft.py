@@ -16,7 +16,7 @@ also carries the letters its prompt offers and the target's letter, so nobody pa
        word of its caption that no other option shows (ids ..._vif_all_<letter>; `action` stays the expert's).
        Every option is a target once, so the options' direction words say nothing of the letter: on the
        synthetic world they alone name the expert's letter on 71% of the moves, a shortcut a backbone from
-       scratch takes instead of reading the options (README, "does the chain teach?")
+       scratch takes instead of reading the options (docs/results/synthetic-world.md)
   ap   prompt + "Imagination: <label>. Filtered observation: C ... . " -> "Action: C."
   dap  DAP prompt (examples answer "Action: B.") -> "Action: C."
   tfv  DV-VLN's True-False Verification (`text.verify_prompts`): the expert's option as the candidate -> "True.",
@@ -35,7 +35,6 @@ Output '-' is standard output (then no `--hf-dataset`).
 
 from __future__ import annotations
 
-import re
 import statistics
 import time
 from collections.abc import Iterable, Iterator
@@ -46,21 +45,15 @@ from ..datasets import Episode, load_episodes
 from ..env.expert import walk_expert_path
 from ..env.geometry import AgentState, Candidate, candidates
 from ..errors import NavcotError, where
-from ..jsonl import atomic_dir, write_json
-from ..labelling.landmark_vocabulary import STOPWORDS
+from ..files.atomic import atomic_dir, write_json
 from ..records import SFT_TASKS, ImaginationLabel, SFTSample, display, is_stdio, open_output, read_records
 from ..text.captions import CaptionStore
 from ..text.observations import DEFAULT_IMAGE_SIZE, check_observations
 from ..text.options import Option, history_text, options_from_candidates, reference_view_for_step, sorted_candidates
 from ..text.prompts import (
     TEMPLATES,
-    build_step_prompt,
-    cot_target,
-    dap_target,
-    dap_template,
-    filtered_text,
-    imagination_text,
 )
+from .sft_samples import ExpertStep, step_samples
 from .sft_views import checked_views, with_views
 from .shortcuts import direction_key, direction_rule_accuracy
 
@@ -92,15 +85,6 @@ class BuildSFTConfig:
 
     def __post_init__(self):
         _check_config(self)
-
-
-@dataclass
-class ExpertStep:
-    step: int
-    state: AgentState
-    options: list[Option]
-    target: Option  # options[0] (stop) at the last step
-    history: str  # the History field text
 
 
 # ------------------------------------------------------------------ teacher forcing
@@ -156,96 +140,6 @@ class TeacherForcing:
             taken.append(target.text)
 
 
-# ------------------------------------------------------------------ samples
-
-
-def step_samples(ep: Episode, st: ExpertStep, tasks, label: str | None, template: str) -> Iterator[SFTSample]:
-    letter = st.target.letter
-    letters = tuple(o.letter for o in st.options)
-    base = None
-    for task in tasks:
-        if task in ("tfv", "mev"):
-            yield from verifier_samples(ep, st, task, label, TEMPLATES[template].observation_last)
-            continue
-        if task == "vif_all":
-            if base is None:
-                base = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template=template)
-            yield from every_option_filter_samples(ep, st, label, base)
-            continue
-        if task == "dap":
-            prompt = build_step_prompt(
-                ep.instruction, st.options, st.history, step=st.step, template=dap_template(template)
-            )
-            completion = dap_target(letter)
-        else:
-            if base is None:
-                base = build_step_prompt(ep.instruction, st.options, st.history, step=st.step, template=template)
-            full, imag = cot_target(label, letter), imagination_text(label)
-            if task == "cot":
-                prompt, completion = base, full
-            elif task == "fi":
-                prompt, completion = base, imag
-            elif task == "vif":
-                prompt, completion = f"{base}{imag} ", filtered_text(letter)
-            else:  # ap
-                prompt, completion = f"{base}{imag} {filtered_text(letter)} ", dap_target(letter)
-        yield SFTSample(
-            f"{ep.instr_id}_{st.step}_{task}", ep.instr_id, st.step, task, prompt, completion, letters, letter
-        )
-
-
-CAPTION_FILLERS = STOPWORDS | {"its", "is", "are"}  # the landmark extractor's, and a caption's verbs
-
-
-def every_option_filter_samples(ep: Episode, st: ExpertStep, label: str | None, base: str) -> Iterator[SFTSample]:
-    """The step's filter sample for each move option: its letter given an imagination that only it shows."""
-    letters = tuple(o.letter for o in st.options)
-    words = {o.letter: caption_words(o) for o in st.options if not o.is_stop}  # the move options'
-    for option in (o for o in st.options if not o.is_stop):
-        if option is st.target:
-            word = label
-        else:
-            others = {w for other, ws in words.items() if other != option.letter for w in ws}
-            word = next((w for w in reversed(words[option.letter]) if w not in others), None)
-        if not word:
-            continue  # nothing of its own to imagine (or no caption: an image-only observation)
-        sid = f"{ep.instr_id}_{st.step}_vif_all_{option.letter}"
-        prompt, completion = f"{base}{imagination_text(word)} ", filtered_text(option.letter)
-        yield SFTSample(sid, ep.instr_id, st.step, "vif_all", prompt, completion, letters, st.target.letter)
-
-
-def caption_words(option: Option) -> list[str]:
-    """The words of an option's caption in order, less articles and prepositions ("a garage with a table" ->
-    garage, table)."""
-    return [w for w in re.findall(r"[a-z]+", (option.caption or "").lower()) if w not in CAPTION_FILLERS]
-
-
-def verifier_samples(
-    ep: Episode, st: ExpertStep, task: str, label: str | None, observation_last: bool = False
-) -> Iterator[SFTSample]:
-    """The step's TFV pair (True for the expert's option, False for another) or its MEV sample; their query's
-    fields in the order of the CoT template beside them (`observation_last`)."""
-    import random
-
-    from ..text.verify_prompts import mask_entity, mev_prompt, mev_target, tfv_prompt, tfv_target
-
-    letter, letters = st.target.letter, tuple(o.letter for o in st.options)
-    sid = f"{ep.instr_id}_{st.step}_{task}"
-    if task == "tfv":
-        others = [o for o in st.options if o.letter != letter]
-        if not others:
-            return
-        wrong = random.Random(sid).choice(others)  # seeded by the step's id: the same file on every run
-        for cand, right, suffix in ((st.target, True, ""), (wrong, False, "_false")):
-            prompt = tfv_prompt(ep.instruction, st.options, st.history, cand, observation_last)
-            yield SFTSample(sid + suffix, ep.instr_id, st.step, task, prompt, tfv_target(right), letters, letter)
-        return
-    masked = mask_entity(ep.instruction, label) if label and label != "stop" else None
-    if masked is not None:
-        prompt = mev_prompt(masked, st.options, st.history, st.target, observation_last)
-        yield SFTSample(sid, ep.instr_id, st.step, task, prompt, mev_target(label), letters, letter)
-
-
 def load_labels(path, episodes: Iterable[Episode] = ()) -> dict[tuple[str, int], str]:
     """(instr_id, step) -> label of the labelled steps (null: missing); a step past its episode's path is refused."""
     steps = {e.instr_id: len(e.path) for e in episodes}
@@ -265,8 +159,8 @@ def load_labels(path, episodes: Iterable[Episode] = ()) -> dict[tuple[str, int],
 def load_all_episodes(data_dir: Path, cfg: BuildSFTConfig) -> list[Episode]:
     eps = load_episodes(data_dir, cfg.dataset, cfg.split, version=cfg.version)
     if cfg.extra_episodes is not None:
-        from ..checked_reads import load_json
         from ..datasets.r2r import expand_r2r_entries
+        from ..files.reads import load_json
 
         extra = expand_r2r_entries(load_json(cfg.extra_episodes), Path(cfg.extra_episodes), dataset="aug")
         seen = {e.instr_id for e in eps}
@@ -314,6 +208,17 @@ def _length_stats(xs: list[int]) -> dict:
     return {"min": s[0], "mean": round(statistics.fmean(s), 1), "p50": q(0.5), "p95": q(0.95), "max": s[-1]}
 
 
+def _step_label(labels: dict, cfg: BuildSFTConfig, instr_id: str, step: int, last: int) -> str:
+    """A step's imagination label; the stop step's defaults to "stop", any other missing is an error."""
+    label = labels.get((instr_id, step))
+    if label is None and step != last:
+        raise NavcotError(
+            f"{cfg.labels}: no imagination label for instr_id {instr_id} step {step}"
+            " (missing, or null because its instruction has no landmarks)"
+        )
+    return "stop" if label is None else label
+
+
 def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dataset: str | Path | None = None) -> dict:
     """Write the SFT JSONL to `out` (atomically); return counts and prompt-length statistics."""
     from ..env.graph import NavGraphs
@@ -352,18 +257,9 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
             last = len(ep.path) - 1
             for st in builder.expert_steps(ep):
                 n_steps += 1
-                label = None
-                if LABEL_TASKS & set(cfg.tasks):
-                    label = labels.get((ep.instr_id, st.step))
-                    if label is None:
-                        if st.step != last:
-                            raise NavcotError(
-                                f"{cfg.labels}: no imagination label for instr_id {ep.instr_id} step {st.step}"
-                                " (missing, or null because its instruction has no landmarks)"
-                            )
-                        label = "stop"
-                    if st.step != last:
-                        step_labels.append(label)
+                label = _step_label(labels, cfg, ep.instr_id, st.step, last) if LABEL_TASKS & set(cfg.tasks) else None
+                if label is not None and st.step != last:
+                    step_labels.append(label)
                 for rec in step_samples(ep, st, cfg.tasks, label, cfg.template):
                     rec = with_views(rec) if cfg.observations != "captions" else rec
                     lines.write(rec.to_json())
@@ -405,7 +301,7 @@ def build_sft(data_dir: str | Path, out: str | Path, cfg: BuildSFTConfig, hf_dat
 
 def sft_card_path(out: str | Path) -> Path:
     """The run card beside an SFT file: OUT.run.json, like every stage's."""
-    from ..fingerprint import card_path
+    from ..files.fingerprint import card_path
 
     return card_path(out)
 
@@ -413,7 +309,7 @@ def sft_card_path(out: str | Path) -> Path:
 def read_sft_card(train: str | Path | None) -> dict:
     """The run card build-sft wrote beside the SFT file `train` ({} where there is none: stdin, a
     --hf-dataset, a file written elsewhere)."""
-    from ..checked_reads import load_json
+    from ..files.reads import load_json
 
     card = sft_card_path(train) if train and str(train) != "-" else None
     obj = load_json(card) if card is not None and card.is_file() else {}
@@ -424,7 +320,7 @@ def sft_card(cfg: BuildSFTConfig, stats: dict) -> dict:
     """The SFT file's run card. Its `prompt` is what finetune carries into its own run card (rollout
     checks it); `settings` say where the data came from (another stage resuming onto this file sees
     a card of another stage and refuses)."""
-    from ..fingerprint import make_card
+    from ..files.fingerprint import make_card
     from ..text.prompts import prompt_settings
 
     settings = {

@@ -13,11 +13,11 @@ from dataclasses import asdict
 from pathlib import Path
 
 from ..errors import NavcotError
-from ..fingerprint import first_difference, normalise
-from ..jsonl import atomic_open
-from ..models.hub import resolve_model
-from ..models.peft_methods import load_trainable_state, trainable_state
-from ..navcot_folders import all_files, ensure_navcot_dir, foreign_files
+from ..files.atomic import atomic_open
+from ..files.fingerprint import first_difference, normalise
+from ..files.folders import all_files, ensure_navcot_dir, foreign_files
+from ..models.weights.hub import resolve_model
+from ..models.weights.peft_methods import load_trainable_state, trainable_state
 
 # What a run writes into its folder before it is finished (the marker lists its files only at the end):
 # the checkpoints, then the trained model or adapter, the tokenizer, the plot and the card.
@@ -38,7 +38,7 @@ def resume_key(cfg, precision: str | None = None, device: str | None = None, vis
     content hash (a changed train file or a model replaced in the same folder is another run); a VLM's
     (`vision_sft.VisionInputs`) also what its records show, the image size, the shown views by content
     and whether the projector trains (a text run's key is as it was)."""
-    from ..fingerprint import content_hash, model_ref
+    from ..files.fingerprint import content_hash, model_ref
 
     keep = (
         "lr",
@@ -87,7 +87,7 @@ def save_checkpoint(
     ensure_navcot_dir(out, grows=RUN_GROWS)
     d = out / "checkpoints" / f"step-{step}"
     d.mkdir(parents=True, exist_ok=True)
-    from ..save_errors import writing
+    from ..files.save_errors import writing
 
     with writing(d / "state.pt"), atomic_open(d / "state.pt", "wb") as f:  # a kill leaves a temp file
         torch.save(

@@ -33,10 +33,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import NavcotError
-from ..jsonl import atomic_dir
-from ..models.hf_vision import is_vision_model
-from ..navcot_folders import folder_problem
-from ..save_errors import writing
+from ..files.atomic import atomic_dir
+from ..files.folders import folder_problem
+from ..files.save_errors import writing
+from ..models.weights.vision_inputs import is_vision_model
 from .export_checks import BIAS_SWITCHES, PROBE, check_reloaded
 from .export_vision import build_vision_model, check_vision_export, vision_logits, vision_reload_check
 
@@ -75,7 +75,7 @@ def find_converter(path: str | None) -> Path:
 
 def check(cfg: ExportConfig) -> tuple[Path, dict, dict]:
     """Everything that can be wrong before a model loads: (trained dir, method file, run card)."""
-    from ..models.trained_runs import find_trained_dir, read_trained_run
+    from ..models.weights.trained_runs import find_trained_dir, read_trained_run
 
     run, out = Path(cfg.run).resolve(), Path(cfg.out).resolve()
     trained = read_trained_run(run, "export")
@@ -122,7 +122,7 @@ def _torch_dtype(name: str, base_dir: Path):
 
 def build_model(tdir: Path, saved: dict, base: Path | None, dtype):
     """The run as one standard model (in memory), and the exact reference it must match."""
-    from ..models.trained_runs import load_trained
+    from ..models.weights.trained_runs import load_trained
 
     method = saved["method"]
     model, tokenizer = load_trained(tdir, base_model=str(base) if base else None, dtype=dtype)

@@ -61,7 +61,7 @@ def build_vision_model(tdir: Path, saved: dict, base: Path | None, dtype):
     """(the run as one standard VLM in memory, the processor it trained through)."""
     from transformers import AutoProcessor
 
-    from ..models.hf_vision import load_vision_model
+    from ..models.backends.hf_vision import load_vision_model
 
     method = saved["method"]
     run_tokenizer = tdir.parent / "tokenizer"
@@ -78,8 +78,8 @@ def build_vision_model(tdir: Path, saved: dict, base: Path | None, dtype):
 
 def switch_language_biases_on(model) -> None:
     """Turn on the language model's config switches so a fresh model has every bias bias tuning trained."""
-    from ..models.peft_methods import block_linears
-    from ..models.vision_methods import is_vision_part
+    from ..models.weights.peft_methods import block_linears
+    from ..models.weights.vision_methods import is_vision_part
 
     text = model.config.get_text_config()
     have = {n.rsplit(".", 1)[-1] for n, m in block_linears(model) if not is_vision_part(n) and m.bias is not None}
@@ -94,7 +94,7 @@ def probe_inputs(processor, model_type: str) -> dict:
     """The probe prompt with one image before it, as the processor encodes it: a fixed 32x24 gradient."""
     from PIL import Image
 
-    from ..models.hf_vision import image_text
+    from ..models.weights.vision_inputs import image_text
 
     picture = Image.linear_gradient("L").resize((32, 24)).convert("RGB")
     text = image_text(processor, model_type) + "\n" + PROBE

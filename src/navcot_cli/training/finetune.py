@@ -39,14 +39,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import NavcotError
-from ..fingerprint import normalise
-from ..io_guard import launched_rank
-from ..jsonl import atomic_dir
-from ..models.hub import resolve_model
-from ..models.peft_methods import MethodConfig, apply_method, check_method
-from ..models.placement import pick_device
-from ..models.trained_runs import find_trained_dir, load_trained_into, read_trained_run
-from ..navcot_folders import MARKER, all_files, folder_problem, foreign_files, write_marker
+from ..files.atomic import atomic_dir
+from ..files.fingerprint import normalise
+from ..files.folders import MARKER, all_files, folder_problem, foreign_files, write_marker
+from ..files.locks import launched_rank
+from ..models.weights.hub import resolve_model
+from ..models.weights.model_files import read_model_type
+from ..models.weights.peft_methods import MethodConfig, apply_method, check_method
+from ..models.weights.placement import pick_device
+from ..models.weights.trained_runs import find_trained_dir, load_trained_into, read_trained_run
 from ..progress import progress
 from .checkpoints import check_latest_checkpoint, local_model, resume, resume_key, save_checkpoint
 from .finetune_card import write_run
@@ -171,25 +172,12 @@ def _param_groups(model, wd):
     return [{"params": no_decay, "weight_decay": 0.0}, {"params": decay, "weight_decay": wd}]
 
 
-def read_model_type(model_dir: Path) -> str:
-    """The config's model_type, read without loading anything."""
-    import json
-
-    f = Path(model_dir) / "config.json"
-    if not f.exists():
-        raise NavcotError(f"{model_dir}: not a transformers model folder (no config.json)")
-    try:
-        return json.loads(f.read_text()).get("model_type", "?")
-    except ValueError as e:
-        raise NavcotError(f"{f}: not JSON ({e})") from None
-
-
 def finetune(cfg: FinetuneConfig) -> dict:
     """Train, save adapter/model + tokenizer + run card + loss curve into cfg.out; return the run card.
 
     A new run is written into cfg.out as it goes (its checkpoints are what --resume continues); an
     earlier run there is replaced only with cfg.overwrite, and then the new run is trained in a
-    folder beside it and swapped in at the end (`jsonl.atomic_dir`): a failed run leaves the old one.
+    folder beside it and swapped in at the end (`files.atomic.atomic_dir`): a failed run leaves the old one.
     """
     out = Path(cfg.out)
     if (out / "run_card.json").exists() and not (cfg.resume or cfg.overwrite):
@@ -205,7 +193,7 @@ def finetune(cfg: FinetuneConfig) -> dict:
     # every input is read and checked before the model loads and anything is written (a bad --eval
     # line used to fail after training, leaving an unfinished run)
     data = _read_inputs(cfg)
-    main = launched_rank() == 0  # only the main process writes
+    main = launched_rank()[0] == 0  # only the main process writes
     if cfg.overwrite and main and out.is_dir() and any(p.name != MARKER for p in out.iterdir()):
         with atomic_dir(out, overwrite=True) as work:
             return _finetune(cfg, work, data)
@@ -229,7 +217,7 @@ def _read_inputs(cfg: FinetuneConfig) -> tuple[list, list | None, object]:
             find_trained_dir(Path(cfg.init_from))  # says what it expected
         elif cfg.method.method != "full":
             run.check_base(local_model(cfg.model))  # its adapter only fits the base it was trained on
-    from ..io_guard import check_model_files
+    from ..models.weights.model_files import check_model_files
 
     # a cut model.safetensors, a config-only folder or one without a tokenizer: one line, not a traceback
     model_dir = resolve_model(cfg.model, "--model")
@@ -322,8 +310,8 @@ def _setup_model(
     dtype = torch.bfloat16 if half else torch.float32
     # straight onto this process's device in the training dtype: no fp32 copy of a 7B on the host
     if vision:
-        from ..models.hf_vision import load_vision_model
-        from ..models.vision_methods import apply_vision_method
+        from ..models.backends.hf_vision import load_vision_model
+        from ..models.weights.vision_methods import apply_vision_method
 
         model = apply_vision_method(
             load_vision_model(base, None, dtype, acc.device)[0], cfg.method, cfg.train_projector

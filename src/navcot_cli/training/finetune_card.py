@@ -8,10 +8,11 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ..fingerprint import make_card
-from ..jsonl import atomic_open
-from ..models.trained_runs import save_trained
-from ..navcot_folders import ensure_navcot_dir
+from ..files.atomic import atomic_open
+from ..files.fingerprint import make_card
+from ..files.folders import ensure_navcot_dir
+from ..files.locks import command_config
+from ..models.weights.trained_runs import save_trained
 from .checkpoints import RUN_GROWS
 from .sft_data import data_hash
 
@@ -45,7 +46,7 @@ def write_run(
     base = cfg.model if not Path(cfg.model).exists() else str(model_dir.resolve())
     extra = {"train_projector": cfg.train_projector} if vision is not None else None
     trained_dir = save_trained(model, out, cfg.method, base_model=base, extra=extra)
-    from ..save_errors import writing
+    from ..files.save_errors import writing
 
     for folder in [out / "tokenizer"] + ([trained_dir] if vision is not None and cfg.method.method == "full" else []):
         with writing(folder):
@@ -100,6 +101,7 @@ def _run_card(
     n_total = sum(p.numel() for p in model.parameters())
     card = {
         "command": cfg.command or " ".join(sys.argv),
+        **({"options": options} if (options := command_config()) is not None else {}),
         "config": {**asdict(cfg), "tasks": list(cfg.tasks) if cfg.tasks else None},
         "data": {
             "train": cfg.train or cfg.hf_dataset,

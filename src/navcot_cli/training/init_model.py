@@ -13,9 +13,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import NavcotError
-from ..models.tiny import SIZES, count_parameters, make_tiny_llama
-from ..navcot_folders import folder_problem
-from ..save_errors import writing
+from ..files.folders import folder_problem
+from ..files.save_errors import writing
+from ..models.weights.tiny import SIZES, count_parameters, make_tiny_llama
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import NavcotError
+from ..models.base import IGNORE
 from ..records import SFTSample, read_records
 
-IGNORE = -100
 Example = SFTSample  # what the training code calls one record
 
 

@@ -3,7 +3,7 @@
 A rule that reads no landmark, only the tuple of direction phrases on offer (stop first, e.g. ("stop",
 "go back", "turn left", "go forward")), and names the place most often right for that tuple. On the
 synthetic world it names the expert's letter on ~71% of the moves. That is the level where the mini
-backbone's letter stops (README, "does the chain teach?"). A backbone that scores what this rule scores has
+backbone's letter stops (docs/results/synthetic-world.md). A backbone that scores what this rule scores has
 learnt the world's geometry, not to read the options. `build-sft --tasks vif_all` asks the filter step of
 every option, so on its records the rule falls to chance.
 """

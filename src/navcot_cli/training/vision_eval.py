@@ -16,11 +16,10 @@ def evaluate_vision(model, processor, vision, records: list, limit: int | None, 
     """The eval metrics of `model` on `records` (`vision`: the run's `VisionInputs`)."""
     import torch
 
-    from ..models.hf_generate import generate_from_inputs
-    from ..models.hf_vision import image_text, prompt_inputs
-    from .sft_data import IGNORE
+    from ..models.base import IGNORE
+    from ..models.decoding.hf_generate import generate_from_inputs
+    from ..models.weights.vision_inputs import collate_vision, image_text, prompt_inputs
     from .sft_eval import eval_sample, score_answers
-    from .vision_sft import collate_vision
 
     exs = eval_sample(records, limit, seed)
     tok, shown = processor.tokenizer, image_text(processor, vision.model_type)

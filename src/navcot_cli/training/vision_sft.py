@@ -1,82 +1,26 @@
-"""SFT records that show images, made into a vision model's training batch through its processor.
+"""`navcot finetune` on a vision-language model: what its records show, and their training batches.
 
-    batch = collate_vision(processor, model_type, records, views, image_size)
-    loss = model(**batch).loss          # the completion's tokens only, as a text run's (`sft_data.encode`)
-
-Each record's prompt is written as the vision backend writes it at rollout (`models.hf_vision.processor_text`:
-every `<|view:...|>` marker the family's image text) and run through the processor with the views it names
-(read from the folder of views, the longer side resized to `image_size`, as rollout does), so the model is
-trained on the image tokens it will be shown. The completion's tokens and eos follow; labels are -100 on the
-prompt (images included) and on the padding. Rows are processed one by one and right-padded: per-token
-tensors (input_ids, attention_mask, a processor's token-type ids) are padded, the image tensors
-(pixel_values, image_grid_thw, ...) concatenated in row order, which is how Qwen2-VL and LLaVA take a batch
-(Idefics3 takes (rows, images, ...): a row's missing images are zeros, which the model skips).
+`vision_inputs` decides, before the model loads, what the records show and where their views are (the SFT
+file's run card, or --views / --image-size), and `vision_train_set` is the data finetune's loop reads (records
+collated through the processor per micro-batch by `models.vision_inputs.collate_vision`, nothing cut).
 
 `freeze_vision_tower(model)`: the vision encoder takes no gradient (the default of NavCoT-style VLM tuning:
 the language model learns the task, the encoder keeps its features; `models.vision_methods` is what
 finetune applies: the method on the language model, tower and projector frozen).
-
-`navcot finetune` on a VLM: `vision_inputs` decides, before the model loads, what the records show and
-where their views are (the SFT file's run card, or --views / --image-size), and `vision_train_set` is the
-data finetune's loop reads (records collated through the processor per micro-batch, nothing cut).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import NavcotError
-from ..models.vision_methods import VISION_TOWERS, check_vision_method
+from ..models.base import IGNORE
+from ..models.weights.model_files import read_model_type
+from ..models.weights.vision_inputs import collate_vision
+from ..models.weights.vision_methods import VISION_TOWERS, check_vision_method
 from ..records import SFTSample
-from .sft_data import IGNORE, TrainSet, schedule
-
-ROW_IMAGES = ("idefics3", "smolvlm")  # families whose image tensors are (rows, images per row, ...)
-
-
-def collate_vision(processor, model_type: str, records: Sequence[SFTSample], views: Path, image_size: int) -> dict:
-    """The batch of `records`: input_ids, attention_mask, labels (B, T) and the processor's image tensors."""
-    import torch
-
-    from ..env.views import load_view
-    from ..models.hf_vision import image_text, processor_text
-
-    tok, marker = processor.tokenizer, image_text(processor, model_type)
-    rows, images = [], []
-    for rec in records:
-        text, refs = processor_text(rec.prompt, marker)
-        pics = [load_view(views, *ref, size=image_size) for ref in refs]
-        enc = processor(text=[text], images=pics or None, return_tensors="pt")
-        completion = tok(rec.completion, add_special_tokens=False)["input_ids"] + [tok.eos_token_id]
-        rows.append((enc, torch.tensor(completion)))
-        images.append({k: v for k, v in enc.items() if not _per_token(k, v, enc)})
-    T = max(enc["input_ids"].shape[1] + len(c) for enc, c in rows)
-    batch: dict = {}
-    for k in [k for k, v in rows[0][0].items() if _per_token(k, v, rows[0][0])]:
-        pad = tok.pad_token_id if k == "input_ids" else 0
-        out = torch.full((len(rows), T), pad, dtype=rows[0][0][k].dtype)
-        for i, (enc, c) in enumerate(rows):
-            n = enc[k].shape[1]
-            out[i, :n] = enc[k][0]
-            out[i, n : n + len(c)] = c if k == "input_ids" else (1 if k == "attention_mask" else 0)
-        batch[k] = out
-    labels = torch.full((len(rows), T), IGNORE, dtype=torch.long)
-    for i, (enc, c) in enumerate(rows):
-        n = enc["input_ids"].shape[1]
-        labels[i, n : n + len(c)] = c
-    batch["labels"] = labels
-    for k in dict.fromkeys(k for im in images for k in im):  # a row without a view adds none
-        parts = [im[k] for im in images if k in im]
-        if model_type in ROW_IMAGES:  # (1, images, ...) per row: pad the images with zeros (no image) and stack
-            most = max(p.shape[1] for p in parts)
-            parts = [torch.nn.functional.pad(p, (0, 0) * (p.dim() - 2) + (0, most - p.shape[1])) for p in parts]
-        batch[k] = torch.cat(parts)
-    return batch
-
-
-def _per_token(key: str, value, enc) -> bool:
-    return hasattr(value, "shape") and value.dim() == 2 and value.shape == enc["input_ids"].shape
+from .sft_data import TrainSet, schedule
 
 
 def freeze_vision_tower(model) -> int:
@@ -113,7 +57,7 @@ def vision_inputs(cfg, model_dir: Path, examples: list[SFTSample]) -> VisionInpu
     """None for a text-only --model given text records; else the checked `VisionInputs`: a text-only model
     given image records, a method or --init-from a VLM run does not take, no folder of views, or a
     view image missing are one NavcotError line."""
-    from ..models.hf_vision import is_vision_model
+    from ..models.weights.vision_inputs import is_vision_model
     from ..text.observations import DEFAULT_IMAGE_SIZE
 
     shows = next((e for e in examples if e.images), None)
@@ -131,8 +75,6 @@ def vision_inputs(cfg, model_dir: Path, examples: list[SFTSample]) -> VisionInpu
     settings, prompt = _sft_card(cfg.train)
     observations = prompt.get("observations", "captions") if prompt else ("images" if shows else "captions")
     image_size = cfg.image_size or prompt.get("image_size") or DEFAULT_IMAGE_SIZE
-    from .finetune import read_model_type
-
     model_type = read_model_type(model_dir)
     if shows is None:  # captions on a VLM: plain text through its processor
         return VisionInputs(model_type, observations, None, image_size, None)
@@ -159,7 +101,7 @@ def _views_hash(views: Path, examples: list[SFTSample]) -> str:
     import hashlib
 
     from ..env.views import check_views, view_path
-    from ..fingerprint import file_sha256
+    from ..files.fingerprint import file_sha256
 
     refs = sorted({(v.scan, v.viewpoint, v.view) for e in examples for v in e.images or ()})
     check_views(views, refs)

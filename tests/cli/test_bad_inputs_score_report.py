@@ -120,6 +120,23 @@ CASES = [
         ),
         "predictions and reasoning of two rollouts?",
     ),
+    (
+        "report-landmarks-of-another-split",
+        lambda p, o: (
+            "report",
+            p.preds_last,
+            "--reasoning",
+            p.steps_last,
+            *D(p.world),
+            "--split",
+            "val_unseen",
+            "--landmarks",
+            p.landmarks_train,
+            "--out",
+            o / "r",
+        ),
+        "names none of the 2 episodes shown (of another split?)",
+    ),  # fmt: skip
     # report
     (
         "report-no-reasoning",

@@ -112,8 +112,9 @@ class SamplingStandIn:
 
     WORDS = ("kitchen", "stairs", "bedroom", "hallway", "door", "table")
 
-    def __init__(self, owner="vllm", true_share=None, models=("m",)):
+    def __init__(self, owner="vllm", true_share=None, models=("m",), logprobs=True):
         self.bodies, self.lock, self.owner = [], threading.Lock(), owner
+        self.gives_logprobs = logprobs  # False: a server that answers without them even when asked
         self.true_share = true_share or (lambda prompt: (_draw(prompt) % 100) / 100)
         outer = self
         served = [{"id": m, "object": "model", "owned_by": owner} for m in models]
@@ -145,7 +146,7 @@ class SamplingStandIn:
         if letters:
             text = " " + letters[_draw("letter", *key) % len(letters)]
         elif body.get("logprobs"):
-            text, logprobs = " True", self._logprobs(prompt, chat)
+            text, logprobs = " True", self._logprobs(prompt, chat) if self.gives_logprobs else None
         else:
             word = self.WORDS[_draw("cot", *key) % len(self.WORDS)]
             text, finish = f"Imagination: {word}. Filtered observation: the {word}. Action: B. More", "length"

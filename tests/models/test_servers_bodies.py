@@ -358,6 +358,27 @@ def test_a_closed_port_fails_in_seconds_naming_the_url(monkeypatch):
     assert BackendSpec("openai", base_url="http://127.0.0.1:9/v1", server_timeout=60).startup == 60  # the user's
 
 
+def test_a_port_that_never_answers_fails_within_the_startup_window(monkeypatch):
+    """Issue 39: a port that accepts connections and never answers /v1/models held the first try for its whole
+    timeout (129 s), then said no server had started there; now it is the startup window, and says what it saw."""
+    import socket
+
+    import navcot_cli.models.backends.openai_compat as oc
+
+    monkeypatch.setattr(oc, "STARTUP_S", 1.0)
+    silent = socket.socket()
+    silent.bind(("127.0.0.1", 0))
+    silent.listen(8)  # the kernel accepts the connections; nobody ever reads or answers
+    try:
+        cfg = BackendSpec("openai", base_url=f"http://127.0.0.1:{silent.getsockname()[1]}/v1")
+        t0 = time.monotonic()
+        with pytest.raises(ServerUnavailable, match=r"takes the connection there but sent no answer within 1 s"):
+            build_backend(cfg).load()
+        assert time.monotonic() - t0 < 4
+    finally:
+        silent.close()
+
+
 def test_the_fingerprint_names_what_is_served_not_the_address(capsys):
     """Issue 20: `localhost` instead of `127.0.0.1` refused the resume (base_url in the fingerprint), while
     a server whose model changed under the same URL and name was resumed. `created` (the request's time on

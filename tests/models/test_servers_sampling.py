@@ -153,6 +153,15 @@ def test_answers_outside_the_top_tokens_score_minus_infinity(server):
     assert _true_share(-1.0, float("-inf")) == 1.0 and _true_share(float("-inf"), -1.0) == 0.0
 
 
+def test_a_server_that_answers_without_logprobs_is_refused_not_voted(server):
+    """Issue 39: a server that sent no logprobs made every P(True) 0.5, and verify turned into vote silently."""
+    srv = server("vllm", logprobs=False)
+    with pytest.raises(
+        NavcotError, match=r"answered /completions without the token logprobs --select verify asked for"
+    ):
+        OpenAIBackend(srv.url).answer_logprobs(["p"], ["True.", "False."])
+
+
 def test_verify_is_refused_where_the_route_has_no_logprobs(server):
     srv = server("tgi")
     be = OpenAIBackend(srv.url, "m", server="tgi", api="completions")

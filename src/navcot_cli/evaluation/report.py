@@ -248,6 +248,12 @@ def _read_inputs(predictions: Path, reasoning: Path, data_dir: Path, cfg: Report
     landmarks = (
         {r.instr_id: list(r.landmarks) for _, r in read_records(cfg.landmarks, Landmarks)} if cfg.landmarks else {}
     )
+    if cfg.landmarks and not any(iid in landmarks for iid in chosen):  # another split's: matched nothing
+        raise NavcotError(
+            f"--landmarks {display(cfg.landmarks)}: names none of the {len(chosen)} episodes shown "
+            f"({'it is empty' if not landmarks else 'of another split?'}); give the `navcot extract-landmarks` "
+            f"output of {cfg.dataset} {cfg.split}, or leave it out"
+        )
     if other and not lined_steps:
         raise NavcotError(
             f"{display(reasoning)}: none of its {other} lines is of an episode of {display(predictions)} shown "

@@ -84,7 +84,10 @@ def post_json(
     start, wait, last = time.monotonic(), 0.25, ""
     while True:
         req = urllib.request.Request(url, data=data, headers=headers, method=method)
-        attempt = Deadline(min(start + deadline, time.monotonic() + timeout))
+        # a server that has never answered gets its startup window, per try too: a port that takes the
+        # connection and never answers held one try for the whole --server-timeout (129 s, then "no server")
+        new = startup is not None and startup < deadline and _origin(url) not in _ANSWERED
+        attempt = Deadline(min(start + (startup if new else deadline), time.monotonic() + timeout))
         try:
             try:
                 with attempt.opener().open(req, timeout=max(attempt.left(), 0.001)) as r:
@@ -119,10 +122,13 @@ def post_json(
             )
         elapsed = time.monotonic() - start
         if startup is not None and startup < deadline and elapsed + wait >= startup and _origin(url) not in _ANSWERED:
-            raise ServerUnavailable(
-                f"{url}: nothing answers there ({last}; no server started there within "
-                f"{startup:g} s: is it running at this address? --server-timeout S waits longer)"
+            what = (
+                f"something takes the connection there but sent no answer within {startup:g} s: is it an "
+                "OpenAI-compatible server, still starting?"
+                if last == "no complete answer in time"
+                else f"{last}; no server started there within {startup:g} s: is it running at this address?"
             )
+            raise ServerUnavailable(f"{url}: nothing answers there ({what} --server-timeout S waits longer)")
         if elapsed + wait >= deadline:
             raise ServerUnavailable(f"{url}: no answer for {elapsed:.0f} s ({last}; --server-timeout {deadline:g} s)")
         time.sleep(wait)

@@ -137,7 +137,14 @@ def answer_logprobs(backend, prefixes: list[str], answers: list[str]) -> list[li
 
     def score(prefix: str) -> list[float]:
         route, body = backend.request_body(prefix, 1, extra=extra)
-        tops = next_token_top(backend.answer_text(route, body)[2])
+        choice = backend.answer_text(route, body)[2]
+        tops = next_token_top(choice)
+        if not tops:  # none at all (not merely none that spells an answer): every P(True) would be 0.5, a vote
+            raise NavcotError(
+                f"--select verify: the server at {backend.base_url} answered {route} without the token logprobs "
+                f"--select verify asked for ({', '.join(extra)}); TFV reads P(True) from them: serve the verifier "
+                "where logprobs are returned (vLLM, SGLang, llama.cpp), or use --select vote"
+            )
         return [_logsumexp([v for t, v in tops if _spells(t, w)]) for w in words]
 
     return backend.map_requests(score, prefixes)

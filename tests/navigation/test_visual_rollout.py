@@ -204,3 +204,28 @@ def test_bad_visual_inputs_are_one_line_and_create_nothing(navcot, run, trained,
         assert r.code == 1 and what in r.err and r.err.strip().count("\n") == 0, (what, r.err)
         assert r.err.startswith("Error: ")
         assert list(tmp_path.glob(f"bad{i}*")) == [], what
+
+
+def test_a_visual_rollout_is_not_resumed_after_its_view_images_changed(navcot, run, trained, tmp_path):
+    """Issue 39: the fingerprint held the views folder's path, not its images: a rollout whose views were all
+    replaced resumed and mixed two sets of pictures in one predictions file (changed captions were refused)."""
+    import shutil
+
+    from PIL import Image
+
+    _, world = run
+    copy = tmp_path / "world"
+    shutil.copytree(world, copy)
+    out = tmp_path / "p.json"
+    assert _rollout(navcot, copy, trained, out, "--limit", "2").code == 0
+    assert _rollout(navcot, copy, trained, out, "--limit", "2").code == 0  # the same images: resumed
+    settings = json.loads(Path(str(out) + ".episodes.jsonl.run.json").read_text())["settings"]
+    assert settings["views_content"].startswith("sha256:")
+    from navcot_cli.env.views import view_path
+    from navcot_cli.records.view_markers import prompt_views
+
+    first = next(s for _, s in read_records(Path(str(out) + ".steps.jsonl"), RolloutStep) if s.prompt)
+    view = view_path(copy / "views", *prompt_views(first.prompt)[0])  # a picture the agent was shown
+    Image.new("RGB", Image.open(view).size, (1, 2, 3)).save(view)  # changed: same name, same size in pixels
+    r = _rollout(navcot, copy, trained, out, "--limit", "2")
+    assert r.code != 0 and "views_content" in r.err and "made with other settings" in r.err, r.err

@@ -42,6 +42,21 @@ def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
         open_image(path, f"scan {scan}, viewpoint {vp}, view {view}", decode=False)
 
 
+def views_hash(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> str:
+    """ "sha256:..." of the views `refs` names, by name and bytes (checked first: a missing or unreadable one
+    is one line): what a resume fingerprint holds, so a run whose view images changed is not continued."""
+    import hashlib
+
+    from ..files.fingerprint import file_sha256
+
+    refs = sorted(set(refs))
+    check_views(root, refs)
+    h = hashlib.sha256()
+    for ref in refs:
+        h.update(f"{'/'.join(map(str, ref))}\0{file_sha256(view_path(root, *ref))}\n".encode())
+    return "sha256:" + h.hexdigest()
+
+
 def _wrong_layout(root: Path, scan: str, vp: str) -> NavcotError | None:
     """A folder of views laid out otherwise (no scan folders, or images straight in a scan's folder), in words."""
     layout = f"expected {root}/SCAN/VIEWPOINT/VIEW.png"

@@ -133,6 +133,8 @@ class RolloutConfig:
         s["episodes"] = fp.records_hash(episodes)
         if self.observations != "images":  # images alone read no caption
             s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
+        if self.observations != "captions":  # the images by content: a resume after they changed is refused
+            s["views_content"] = _views_content(self.views or Path(data_dir) / "views", data_dir, episodes)
         if self.mode == "llm-clip":
             from ..models.weights.embedders import default_sentence_model
 
@@ -141,6 +143,16 @@ class RolloutConfig:
         if verifier is not None:  # --verifier-model/--verifier-adapter: TFV and MEV answer from this backend
             s["verifier"] = fp.settings_of(verifier)
         return s
+
+
+def _views_content(views: Path, data_dir: Path, episodes: list) -> str:
+    """The content hash of every view an agent can be shown in the split's scans (each option's view)."""
+    from ..env.geometry import option_views
+    from ..env.graph import NavGraphs
+    from ..env.views import views_hash
+
+    graphs = NavGraphs.from_data_dir(data_dir)
+    return views_hash(views, option_views(graphs, {e.scan for e in episodes}))
 
 
 def trained_prompt_settings(*folders) -> tuple[Path, dict] | None:

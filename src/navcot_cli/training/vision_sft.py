@@ -98,17 +98,9 @@ def _sft_card(train: str | None) -> tuple[dict, dict]:
 
 def _views_hash(views: Path, examples: list[SFTSample]) -> str:
     """ "sha256:..." of every view the records show, by name and bytes; a missing one fails here (one line)."""
-    import hashlib
+    from ..env.views import views_hash
 
-    from ..env.views import check_views, view_path
-    from ..files.fingerprint import file_sha256
-
-    refs = sorted({(v.scan, v.viewpoint, v.view) for e in examples for v in e.images or ()})
-    check_views(views, refs)
-    h = hashlib.sha256()
-    for ref in refs:
-        h.update(f"{'/'.join(map(str, ref))}\0{file_sha256(view_path(views, *ref))}\n".encode())
-    return "sha256:" + h.hexdigest()
+    return views_hash(views, ((v.scan, v.viewpoint, v.view) for e in examples for v in e.images or ()))
 
 
 def vision_train_set(

@@ -358,6 +358,20 @@ def test_a_closed_port_fails_in_seconds_naming_the_url(monkeypatch):
     assert BackendSpec("openai", base_url="http://127.0.0.1:9/v1", server_timeout=60).startup == 60  # the user's
 
 
+def test_a_huge_answer_is_cut_off_and_named_the_servers(monkeypatch):
+    """Issue 39: a 300 MB answer was read whole (1.9 GB at the peak) and then blamed on the request."""
+    import navcot_cli.models.backends.openai_compat as oc
+
+    monkeypatch.setattr(oc, "MAX_ANSWER_MB", 0.01)  # 10 kB here stands for the 64 MB cap
+    srv = Refuses(200, {"choices": [{"text": " B" * 20_000, "finish_reason": "stop"}]})
+    try:
+        with pytest.raises(NavcotError, match=r"/completions: the server's answer is over 0.01 MB"):
+            OpenAIBackend(srv.url, server="llamacpp").generate(["p"], 4)
+        assert srv.posts == 1  # not retried: it will not get smaller
+    finally:
+        srv.close()
+
+
 def test_a_port_that_never_answers_fails_within_the_startup_window(monkeypatch):
     """Issue 39: a port that accepts connections and never answers /v1/models held the first try for its whole
     timeout (129 s), then said no server had started there; now it is the startup window, and says what it saw."""

@@ -54,6 +54,7 @@ class ServerUnavailable(NavcotError):
     """The server did not answer before the deadline (refused, timed out, 5xx, 429)."""
 
 
+MAX_ANSWER_MB = 64.0  # an answer is a few tokens (with their logprobs) or the model list: far under this
 STARTUP_S = 5.0  # how long a server that has never answered is waited for, unless --server-timeout says otherwise
 _ANSWERED: set[str] = set()  # the servers (scheme://host:port) that have answered this process
 
@@ -91,7 +92,12 @@ def post_json(
         try:
             try:
                 with attempt.opener().open(req, timeout=max(attempt.left(), 0.001)) as r:
-                    raw = r.read()
+                    raw = r.read(int(MAX_ANSWER_MB * 1e6) + 1)  # never a whole 300 MB answer in memory
+                    if len(raw) > MAX_ANSWER_MB * 1e6:
+                        raise NavcotError(
+                            f"{url}: the server's answer is over {MAX_ANSWER_MB:g} MB (an answer is a few tokens): "
+                            "is --base-url an OpenAI-compatible server?"
+                        )
             finally:
                 attempt.cancel()
             _ANSWERED.add(_origin(url))

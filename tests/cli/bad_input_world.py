@@ -337,6 +337,8 @@ def _visual_inputs(p, texts) -> None:
         for scan in folder.iterdir():
             write(sorted(scan.rglob("*.png"))[-1])
         setattr(p, name, folder)
+    p.views_loop = p.root / "views_loop"  # a symbolic link to itself: resolving it was a traceback
+    p.views_loop.symlink_to("views_loop")
     p.views_flat = p.root / "views_flat"  # VIEWS/scan/viewpoint_view.png: no viewpoint folders
     p.views_unscanned = p.root / "views_unscanned"  # VIEWS/viewpoint/view.png: no scan folders
     for png in p.views.rglob("*.png"):

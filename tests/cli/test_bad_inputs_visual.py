@@ -19,6 +19,7 @@ CASES = [
         for name, flags, needle in (
             ("view-missing", lambda p: ("--views", p.views_missing), "view image missing"),
             ("views-flat", lambda p: ("--views", p.views_flat), "not in viewpoint folders"),
+            ("views-link-loop", lambda p: ("--views", p.views_loop), "views_loop: a symbolic link loop"),
             ("views-unscanned", lambda p: ("--views", p.views_unscanned), "not a folder of views laid out by scan"),
             ("view-bomb", lambda p: ("--views", p.views_bomb), "more pixels than navcot decodes"),
             ("view-truncated", lambda p: ("--views", p.views_truncated), "not a readable image"),

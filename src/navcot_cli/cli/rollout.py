@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
-from pathlib import Path
 from types import SimpleNamespace
 
 import typer
@@ -226,7 +225,9 @@ def run_rollout_command(o: SimpleNamespace) -> None:
     if o.landmarks is not None:  # read whole now: a bad line is one error before anything loads
         check_landmarks_cover(o.landmarks, data_dir, cfg)
     if cfg.observations != "captions":  # the folder of views: --views, else DATA/views
-        cfg = replace(cfg, views=Path(o.views or data_dir / "views").resolve())
+        from ..env.views import resolved_views
+
+        cfg = replace(cfg, views=resolved_views(o.views or data_dir / "views"))
     verifier_folders = [o.verifier_model, o.verifier_adapter] if o.backend.value == "hf" else []  # a server's: a name
     check_inputs(files=[o.landmarks], folders=[o.adapter, o.sim_model, *verifier_folders])
     check_threads(o.threads)

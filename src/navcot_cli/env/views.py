@@ -29,6 +29,17 @@ def view_path(root: str | Path, scan: str, viewpoint: str, view: int) -> Path | 
     return None
 
 
+def resolved_views(root: str | Path) -> Path:
+    """The folder of views as an absolute path; a symbolic link loop is one line (resolving it was a traceback)."""
+    from ..files.reads import link_problem
+
+    root = Path(root)
+    why = link_problem(root) if root.is_symlink() else None
+    if why:
+        raise NavcotError(f"views folder {why}")
+    return root.resolve()
+
+
 def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
     """Every view of `refs` has a readable image under `root`; otherwise one line naming the first missing or
     unreadable one (0-byte, random bytes, text, truncated, a decompression bomb: found here, not mid-run)."""

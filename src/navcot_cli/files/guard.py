@@ -91,6 +91,12 @@ def data_files(data_dir: PathLike) -> list[Path]:
 
 def check_inputs(files: Iterable[PathLike | None] = (), folders: Iterable[PathLike | None] = ()) -> None:
     """Inputs that exist must be of the right kind (a file, a folder). Missing ones are the stage's to report."""
+    from .reads import link_problem
+
+    for p in _paths([*files, *folders]):  # a link loop was a traceback where the path was first resolved
+        why = link_problem(p) if p.is_symlink() else None
+        if why:
+            raise NavcotError(why)
     for p in _paths(files):
         if p.is_dir():
             raise NavcotError(f"{p}: is a directory, expected a file")

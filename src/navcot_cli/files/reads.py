@@ -40,21 +40,27 @@ def path_problem(path) -> str | None:
     if path.is_file() or is_pipe(path):
         return None
     if path.is_symlink():
-        try:
-            path.resolve(strict=True)
-        except RuntimeError:  # (Python < 3.13 raises RuntimeError for a loop)
-            return f"{path}: a symbolic link loop (it leads back to itself)"
-        except OSError as e:
-            import errno
-
-            if e.errno == errno.ELOOP:
-                return f"{path}: a symbolic link loop (it leads back to itself)"
-            return f"{path}: a symbolic link to {os.readlink(path)}, which does not exist"
+        return link_problem(path) or f"{path}: not a file"
     if path.is_dir():
         return f"{path}: is a directory, expected a file"
     if not path.exists():
         return f"{path}: file not found"
     return f"{path}: not a file"
+
+
+def link_problem(path: Path) -> str | None:
+    """Why a symbolic link leads nowhere (a loop, or a link to nothing), or None when it leads somewhere."""
+    try:
+        path.resolve(strict=True)
+    except RuntimeError:  # (Python < 3.13 raises RuntimeError for a loop)
+        return f"{path}: a symbolic link loop (it leads back to itself)"
+    except OSError as e:
+        import errno
+
+        if e.errno == errno.ELOOP:
+            return f"{path}: a symbolic link loop (it leads back to itself)"
+        return f"{path}: a symbolic link to {os.readlink(path)}, which does not exist"
+    return None
 
 
 def open_text_file(path: Path, mode: str = "rt"):

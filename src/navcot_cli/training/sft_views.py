@@ -30,11 +30,11 @@ def shown_views(builder, episodes) -> Iterator[tuple[str, str, int]]:
 def checked_views(cfg, data_dir: Path, builder, episodes):
     """A `BuildSFTConfig` showing images with its folder of views resolved (--views, else DATA/views), once
     every view the episodes show is in it (else one NavcotError line); a captions config as it is."""
-    from ..env.views import check_views
+    from ..env.views import check_views, resolved_views
 
     if cfg.observations == "captions":
         return cfg
-    views = Path(cfg.views or Path(data_dir) / "views").resolve()
+    views = resolved_views(cfg.views or Path(data_dir) / "views")
     check_views(views, shown_views(builder, episodes))
     return replace(cfg, views=views)
 

@@ -91,10 +91,10 @@ def data_files(data_dir: PathLike) -> list[Path]:
 
 def check_inputs(files: Iterable[PathLike | None] = (), folders: Iterable[PathLike | None] = ()) -> None:
     """Inputs that exist must be of the right kind (a file, a folder). Missing ones are the stage's to report."""
-    from .reads import link_problem
+    from .reads import is_pipe, link_problem
 
     for p in _paths([*files, *folders]):  # a link loop was a traceback where the path was first resolved
-        why = link_problem(p) if p.is_symlink() else None
+        why = link_problem(p) if p.is_symlink() and not is_pipe(p) else None
         if why:
             raise NavcotError(why)
     for p in _paths(files):

@@ -195,3 +195,18 @@ def test_eval_scores_a_vlm_run_as_rollout_answers_and_training_collates(family, 
     by_id = {r.id: r for r in recs[:6]}
     outputs = [s["output"] for s in m["samples"]]
     assert outputs == [g.text for g in trained.generate([by_id[s["id"]].prompt for s in m["samples"]], 12)]
+
+
+def test_measuring_the_records_shows_a_progress_bar(world, tmp_path, capsys):
+    """Issue 39: every image record goes through the processor before the first step; at --image-size 4096 that
+    took minutes in silence. It has its own bar now (and --quiet still hides it)."""
+    from dataclasses import replace
+
+    from navcot_cli.training.finetune import finetune
+
+    root, sft, _, bases = world
+    base = bases["Qwen2-VL"]
+    finetune(replace(_config(base, tmp_path / "loud", sft, max_steps=1), quiet=False))
+    assert "measuring the records with their images" in capsys.readouterr().err
+    finetune(_config(base, tmp_path / "quiet", sft, max_steps=1))
+    assert "measuring the records" not in capsys.readouterr().err

@@ -19,6 +19,7 @@ from ..models.base import IGNORE
 from ..models.weights.model_files import read_model_type
 from ..models.weights.vision_inputs import collate_vision
 from ..models.weights.vision_methods import VISION_TOWERS, check_vision_method
+from ..progress import progress
 from ..records import SFTSample
 from .sft_data import TrainSet, schedule
 
@@ -121,14 +122,18 @@ def vision_train_set(
         )
 
     counts = []  # loss tokens per record, read off the labels the loop will see
-    for i, e in enumerate(examples):  # the length with the image tokens the processor expands
-        one = batch([i])
-        n = one["input_ids"].shape[1]
-        if n > cfg.max_length:
-            raise NavcotError(
-                f"{cfg.train or cfg.hf_dataset}: record {e.id} is {n} tokens with its images, above --max-length "
-                f"{cfg.max_length} (a prompt that shows images is not cut); give a larger --max-length"
-            )
-        counts.append(int((one["labels"] != IGNORE).sum()))
+    # every record through the processor once (its length with the image tokens it expands to): at a large
+    # --image-size this took minutes before the first step without a word, so it has its own bar
+    with progress(len(examples), "finetune: measuring the records with their images", cfg.quiet) as advance:
+        for i, e in enumerate(examples):
+            one = batch([i])
+            n = one["input_ids"].shape[1]
+            if n > cfg.max_length:
+                raise NavcotError(
+                    f"{cfg.train or cfg.hf_dataset}: record {e.id} is {n} tokens with its images, above "
+                    f"--max-length {cfg.max_length} (a prompt that shows images is not cut); give a larger --max-length"
+                )
+            counts.append(int((one["labels"] != IGNORE).sum()))
+            advance()
     per_epoch, total = schedule(len(examples), cfg.global_batch, cfg.epochs, cfg.max_steps)
     return TrainSet(processor, examples, held_out, counts, batch, 0, per_epoch, total)

@@ -337,6 +337,15 @@ def _visual_inputs(p, texts) -> None:
         for scan in folder.iterdir():
             write(sorted(scan.rglob("*.png"))[-1])
         setattr(p, name, folder)
+    p.views_jpeg_cut = p.root / "views_jpeg_cut"  # the same views as JPEGs, one cut short: verify() read its header
+    shutil.copytree(p.views, p.views_jpeg_cut)
+    for png in sorted(p.views_jpeg_cut.rglob("*.png")):
+        Image.open(png).convert("RGB").save(png.with_suffix(".jpg"), quality=90)
+        png.unlink()
+    cuts = [p.views_jpeg_cut / first["scan"] / first["viewpoint"] / f"{first['view']}.jpg"]
+    cuts += [sorted(scan.rglob("*.jpg"))[-1] for scan in p.views_jpeg_cut.iterdir()]  # one of every scan too
+    for cut in cuts:
+        cut.write_bytes(cut.read_bytes()[: cut.stat().st_size - 40])
     p.views_loop = p.root / "views_loop"  # a symbolic link to itself: resolving it was a traceback
     p.views_loop.symlink_to("views_loop")
     p.views_flat = p.root / "views_flat"  # VIEWS/scan/viewpoint_view.png: no viewpoint folders

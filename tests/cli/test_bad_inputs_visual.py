@@ -23,6 +23,7 @@ CASES = [
             ("views-unscanned", lambda p: ("--views", p.views_unscanned), "not a folder of views laid out by scan"),
             ("view-bomb", lambda p: ("--views", p.views_bomb), "more pixels than navcot decodes"),
             ("view-truncated", lambda p: ("--views", p.views_truncated), "not a readable image"),
+            ("jpeg-view-truncated", lambda p: ("--views", p.views_jpeg_cut), "image file is truncated"),
             ("view-not-an-image", lambda p: ("--views", p.views_text), "not a readable image"),
         )
     ],

@@ -115,6 +115,8 @@ def open_image(path: Path, what: str, decode: bool = True):
                 raise Image.DecompressionBombError(f"{pixels} pixels, over {Image.MAX_IMAGE_PIXELS}")
             if not decode:
                 img.verify()
+                if img.format == "JPEG" and not _ends_with_eoi(path):  # verify reads a JPEG's header only
+                    raise OSError("image file is truncated (no end-of-image marker)")
                 return None
             return img.convert("RGB")
     except Image.DecompressionBombError as e:
@@ -122,6 +124,14 @@ def open_image(path: Path, what: str, decode: bool = True):
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:  # SyntaxError: PIL's broken PNG chunks
         why = f"not a readable image ({str(e).splitlines()[0][:120] if str(e) else type(e).__name__})"
     raise NavcotError(f"{path}: {why} ({what})")
+
+
+def _ends_with_eoi(path: Path) -> bool:
+    """A JPEG ends with its end-of-image marker FF D9 (a few padding bytes after it are allowed)."""
+    with open(path, "rb") as f:
+        f.seek(0, 2)
+        f.seek(max(0, f.tell() - 64))
+        return b"\xff\xd9" in f.read()
 
 
 def fit_longer_side(img, size: int | None):

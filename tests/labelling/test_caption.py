@@ -13,7 +13,7 @@ from tiny_vision import make_tiny_blip
 from navcot_cli.env.skybox import cube_directions, render_view, sample_cube
 from navcot_cli.errors import NavcotError
 from navcot_cli.labelling import caption as cap
-from navcot_cli.labelling.caption import CaptionConfig, ViewImages, caption_views
+from navcot_cli.labelling.caption import CaptionConfig, PanoramaImages, caption_views
 
 # A Matterport-like pose: the skybox camera frame has y pointing down (world -z) and z
 # horizontal, as the connectivity poses do (e.g. 17DRP5sb8fy/51857544..., rounded).
@@ -173,7 +173,7 @@ def test_skybox_layout_renders_and_captions(tmp_path, blip, synthetic_world):
     sky.mkdir(parents=True)
     for i, f in enumerate(solid_faces(32)):
         Image.fromarray(f).save(sky / f"{vp}_skybox{i}_sami.jpg")
-    imgs = ViewImages(tmp_path / "scans", "skybox", data_dir, size=(64, 48))
+    imgs = PanoramaImages(tmp_path / "scans", "skybox", data_dir, size=(64, 48))
     assert imgs.viewpoints(scan) == [vp]
     assert imgs.load(scan, vp, 30).size == (64, 48)
     cfg = CaptionConfig(layout="skybox", batch_size=12, max_new_tokens=4, size=(64, 48), quiet=True)
@@ -181,7 +181,7 @@ def test_skybox_layout_renders_and_captions(tmp_path, blip, synthetic_world):
     assert s["written"] == 36
     (sky / f"{vp}_skybox3_sami.jpg").unlink()
     with pytest.raises(NavcotError, match="skybox3_sami.jpg: skybox face missing"):
-        ViewImages(tmp_path / "scans", "skybox", data_dir, size=(64, 48)).load(scan, vp, 0)
+        PanoramaImages(tmp_path / "scans", "skybox", data_dir, size=(64, 48)).load(scan, vp, 0)
 
 
 def test_only_candidate_views_and_missing_image_error(tmp_path, blip, synthetic_world):

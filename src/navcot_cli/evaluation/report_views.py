@@ -30,8 +30,8 @@ IMAGE_BUDGET = 32 * 2**20  # bytes of data URLs one page may hold
 
 
 @dataclass(frozen=True)
-class ViewImages:
-    """What the page needs to show a visual rollout's views."""
+class ReportViews:
+    """What the report page needs to show a visual rollout's views (thumbnails as data URLs)."""
 
     views: Path  # the folder of views the thumbnails came from
     image_size: int  # the rollout's --image-size (the thumbnails' longer side, up to THUMB_SIDE)
@@ -64,7 +64,7 @@ def shown_views(rows: list[dict]) -> dict[tuple[str, str, int], int]:
     return counts
 
 
-def view_images(predictions: Path, rows: list[dict], data_dir: Path, views: Path | None) -> ViewImages | None:
+def view_images(predictions: Path, rows: list[dict], data_dir: Path, views: Path | None) -> ReportViews | None:
     """The thumbnails of every view the shown steps offer (None: a text rollout, no view markers)."""
     from ..env.views import check_views
     from ..text.observations import DEFAULT_IMAGE_SIZE
@@ -86,7 +86,7 @@ def view_images(predictions: Path, rows: list[dict], data_dir: Path, views: Path
                 f"{folder}: the view images of these {len(rows)} episodes would put more than {IMAGE_BUDGET:,} "
                 "bytes into report.html (its limit for images); show fewer episodes with --sample N or --episodes"
             )
-    return ViewImages(folder, size, str(settings.get("observations") or "images"), urls)
+    return ReportViews(folder, size, str(settings.get("observations") or "images"), urls)
 
 
 def _data_url(folder: Path, ref: tuple[str, str, int], side: int) -> str:

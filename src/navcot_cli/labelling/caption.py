@@ -72,7 +72,7 @@ def scan_poses(data_dir: Path, scan: str) -> dict[str, np.ndarray]:
     return out
 
 
-class ViewImages:
+class PanoramaImages:
     """PIL images of discretized views, from rendered views or from skyboxes."""
 
     def __init__(self, root: str | Path, layout: str, data_dir: Path | None = None, size: tuple[int, int] = (640, 480)):
@@ -150,7 +150,7 @@ class ViewImages:
         return Image.fromarray(render_view(self._skybox_faces(scan, vp), pose, view, *self.size))
 
 
-def _found(images: ViewImages, scans: list[str], cfg: CaptionConfig) -> str:
+def _found(images: PanoramaImages, scans: list[str], cfg: CaptionConfig) -> str:
     """What the image folder holds, for the line that says it holds nothing to caption."""
     layout = {"views": "{scan}/{viewpoint}/{view}.jpg", "skybox": "{scan}/matterport_skybox_images/"}[images.layout]
     folders = images.scans()
@@ -233,7 +233,7 @@ def build_captioner(kind: str, model_path: Path | None, cfg: CaptionConfig, serv
     return BlipCaptioner(model_path, cfg.device)
 
 
-def selected_views(images: ViewImages, cfg: CaptionConfig, data_dir: Path | None) -> list[tuple[str, str, int]]:
+def selected_views(images: PanoramaImages, cfg: CaptionConfig, data_dir: Path | None) -> list[tuple[str, str, int]]:
     """(scan, viewpoint, view) of every view to caption, in order."""
     scans = list(cfg.scans) or images.scans()
     if cfg.splits:  # only the scans some episode of these splits is in
@@ -256,7 +256,7 @@ def caption_views(
     images_root: Path, model_path: Path | None, out_path: Path, cfg: CaptionConfig, data_dir: Path | None = None
 ) -> dict:
     """Caption every selected view into `out_path` (resumable). Returns counts."""
-    images = ViewImages(images_root, cfg.layout, data_dir, cfg.size)
+    images = PanoramaImages(images_root, cfg.layout, data_dir, cfg.size)
     items = selected_views(images, cfg, data_dir)
     kind = caption_kind(model_path, cfg)
     server = None

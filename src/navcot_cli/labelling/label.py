@@ -6,7 +6,7 @@ path[t+1] in (the candidate's `view_index`, walking the expert path with the
 simulator's start heading and move rule). Similarity is
 
 * image mode: CLIP, landmark text vs the view image (rendered views or
-  Matterport skyboxes, see `labelling.caption.ViewImages`);
+  Matterport skyboxes, see `labelling.caption.PanoramaImages`);
 * text mode: a sentence-embedding model, landmark text vs that view's caption.
 
 Each distinct landmark and each distinct caption/image is embedded once. The
@@ -81,11 +81,11 @@ class _Scorer:
             self.store = CaptionStore.open(cfg.captions, data_dir=self.data_dir)
             self.model = embedders.SentenceEmbedder(cfg.model_path, cfg.device, cfg.batch_size)
         elif cfg.mode == "image":
-            from .caption import ViewImages
+            from .caption import PanoramaImages
 
             if not cfg.images or not cfg.model_path:
                 raise NavcotError("image mode needs --images DIR and --model (a CLIP folder or checkpoint)")
-            self.images = ViewImages(cfg.images, cfg.image_layout, self.data_dir)
+            self.images = PanoramaImages(cfg.images, cfg.image_layout, self.data_dir)
             if cfg.clip == "open_clip":
                 self.model = embedders.OpenClipEmbedder(cfg.clip_arch, cfg.model_path, cfg.device, cfg.batch_size)
             else:

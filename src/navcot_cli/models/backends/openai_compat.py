@@ -46,7 +46,7 @@ from ...files.fingerprint import backend_settings
 from ..base import LETTER_TOKEN, Generation, cut_at_stop, finish_text
 from .flavours import FLAVOURS, Flavour, flavour_named, flavour_of
 from .http_guards import Deadline, error_body, error_reason, redirect_target, says_invalid, scrub
-from .server_images import MAX_REQUEST_MB, ViewImages, check_request_size
+from .server_images import MAX_REQUEST_MB, ImageParts, check_request_size
 from .server_sampling import answer_logprobs, next_token_top, sampled_generate
 
 
@@ -206,7 +206,7 @@ class OpenAIBackend:
         asked = {k: v for k, v in locals().items() if k not in ("self", "base_url")}
         if views is None:  # a text run's fingerprint stays what it was before images
             asked = {k: v for k, v in asked.items() if k not in ("views", "image_size")}
-        self.images, self.max_request_mb = ViewImages(views, image_size), max_request_mb
+        self.images, self.max_request_mb = ImageParts(views, image_size), max_request_mb
         self.base_url = base_url.rstrip("/")
         if not self.base_url.endswith("/v1"):
             self.base_url += "/v1"

@@ -41,7 +41,7 @@ MAX_REQUEST_MB = 20.0  # a 224-pixel view is ~0.1 MB as base64 PNG: 20 MB is far
 CACHED_VIEWS = 256  # data URLs kept: a step's two requests (chain of thought, letter) encode each view once
 
 
-class ViewImages:
+class ImageParts:
     """Turns a prompt's view markers into OpenAI content parts, each view's data URL encoded once."""
 
     def __init__(self, views: str | Path | None, image_size: int):

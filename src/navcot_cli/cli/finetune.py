@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import typer
 
 from . import app
-from .options import Method, Precision, Seed, split_list
+from .options import Method, Precision, Seed, Tracker, split_list
 from .options_models import MemoryGb
 from .options_outputs import Json, Quiet, ReplaceRun, RunOut
 from .options_training import (
@@ -37,6 +37,7 @@ from .options_training import (
     MicroBatch,
     MinLr,
     MixedPrecision,
+    ReportTo,
     Resume,
     SaveEvery,
     Train,
@@ -86,6 +87,7 @@ def finetune_cmd(
     eval_limit: EvalLimit = 500,
     gen_tokens: GenTokens = 64,
     precision: MixedPrecision = Precision.auto,
+    report_to: ReportTo = Tracker.none,
     device: TrainDevice = "auto",
     grad_ckpt: GradientCheckpointing = None,
     dry_run: FinetuneDryRun = False,
@@ -234,6 +236,7 @@ def finetune_config(o: SimpleNamespace):
         eval_limit=o.eval_limit or None,
         gen_tokens=o.gen_tokens,
         precision=o.precision.value,
+        report_to=o.report_to.value,
         device=o.device,
         gradient_checkpointing=o.grad_ckpt,
         views=str(o.views) if o.views else None,

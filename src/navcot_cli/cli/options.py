@@ -101,6 +101,13 @@ class Precision(_Choice):
     fp16 = "fp16"
 
 
+class Tracker(_Choice):  # finetune --report-to (training.tracking.TRACKERS)
+    none = "none"
+    tensorboard = "tensorboard"
+    trackio = "trackio"
+    wandb = "wandb"
+
+
 class Method(_Choice):
     bias = "bias"
     adapter = "adapter"

@@ -14,6 +14,7 @@ from .options import (
     Method,
     ModelSize,
     Precision,
+    Tracker,
     check_tasks,
     fraction,
     non_negative_float,
@@ -110,6 +111,14 @@ GenTokens = Annotated[
 ]
 MixedPrecision = Annotated[
     Precision, typer.Option("--precision", help="Mixed precision: auto (bf16 on CUDA), no, bf16, fp16.")
+]
+ReportTo = Annotated[
+    Tracker,
+    typer.Option(
+        "--report-to",
+        help="Log losses, learning rate and held-out metrics to an experiment tracker: none, tensorboard "
+        "(event files in OUT/logs), trackio or wandb (WANDB_MODE=offline works).",
+    ),
 ]
 TrainDevice = Annotated[
     str, typer.Option("--device", help="auto (CUDA when present), cpu or cuda (several GPUs: accelerate launch).")

@@ -21,7 +21,7 @@ from ..models.weights.peft_methods import load_trainable_state, trainable_state
 
 # What a run writes into its folder before it is finished (the marker lists its files only at the end):
 # the checkpoints, then the trained model or adapter, the tokenizer, the plot and the card.
-RUN_GROWS = ("checkpoints", "model", "adapter", "tokenizer", "loss_curve.png", "run_card.json")
+RUN_GROWS = ("checkpoints", "model", "adapter", "tokenizer", "loss_curve.png", "run_card.json", "logs")
 
 
 def local_model(spec: str):

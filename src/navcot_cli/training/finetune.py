@@ -52,6 +52,7 @@ from ..progress import progress
 from .checkpoints import check_latest_checkpoint, local_model, resume, resume_key, save_checkpoint
 from .finetune_card import write_run
 from .sft_data import TrainSet, completion_loss, global_batch_indices, load_examples, text_train_set
+from .tracking import check_tracker, end_tracking, start_tracking, tracker_settings, tracking_card
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class FinetuneConfig:
     eval_limit: int | None = 500  # eval examples (None: all)
     gen_tokens: int = 64  # max new tokens when generating for accuracy
     precision: str = "auto"  # auto | no | bf16 | fp16
+    report_to: str = "none"  # an experiment tracker (accelerate's): none | tensorboard | trackio | wandb
     device: str = "auto"  # auto (CUDA when present) | cpu | cuda
     gradient_checkpointing: bool | None = None  # None: on for CUDA
     views: str | None = None  # a VLM on image records: the folder of views (None: the SFT card's)
@@ -130,6 +132,7 @@ class FinetuneConfig:
             raise NavcotError(f"--save-every must be >= 0, got {self.save_every}")
         if self.precision not in ("auto", "no", "bf16", "fp16"):
             raise NavcotError(f"--precision {self.precision!r}: expected auto, no, bf16 or fp16")
+        check_tracker(self.report_to)
         if self.resume and self.overwrite:
             raise NavcotError("give --resume (continue the run in --out) or --overwrite (replace it), not both")
         if self.image_size is not None and not 8 <= self.image_size <= 4096:
@@ -240,7 +243,7 @@ def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None, obj
     model_dir = resolve_model(cfg.model, "--model")
     init_dir = resolve_model(cfg.init_from, "--init-from") if cfg.init_from else None
     check_method(cfg.method.method, read_model_type(model_dir), f"--model {cfg.model}")  # before any data is read
-    acc, precision, cuda = _setup_device(cfg)
+    acc, precision, cuda = _setup_device(cfg, out)
     train_set = _setup_data(cfg, model_dir, data)
     vision = data[2]
     model, optimizer, gc = _setup_model(cfg, acc, precision, cuda, model_dir, init_dir, vision is not None)
@@ -248,6 +251,7 @@ def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None, obj
     start, history = resume(cfg, out, model, optimizer, key, acc.is_main_process)
     model, optimizer = acc.prepare(model, optimizer)
     model.train()
+    start_tracking(cfg, acc, out)
     train_s, tokens_seen = _train(cfg, out, acc, train_set, model, optimizer, start, history, key)
     acc.wait_for_everyone()
     if not acc.is_main_process:
@@ -262,12 +266,15 @@ def _finetune(cfg: FinetuneConfig, out: Path, data: tuple[list, list | None, obj
         "device": str(acc.device),
         "wall_s": round(train_s, 2),
         "tokens_per_s": round(tokens_seen / train_s, 1) if train_s > 0 else None,
+        **tracking_card(cfg),
     }
     trained = acc.unwrap_model(model)
-    return write_run(cfg, out, acc, model_dir, train_set, trained, gc, training, history, key, vision)
+    card = write_run(cfg, out, acc, model_dir, train_set, trained, gc, training, history, key, vision)
+    end_tracking(cfg, acc, card["metrics"], train_set.total)
+    return card
 
 
-def _setup_device(cfg: FinetuneConfig):
+def _setup_device(cfg: FinetuneConfig, out: Path):
     """(accelerate's Accelerator, the precision --precision auto resolved to, whether on CUDA), torch seeded."""
     import torch
     from accelerate import Accelerator
@@ -276,7 +283,7 @@ def _setup_device(cfg: FinetuneConfig):
     precision = (
         cfg.precision if cfg.precision != "auto" else ("bf16" if cuda and torch.cuda.is_bf16_supported() else "no")
     )
-    acc = Accelerator(mixed_precision=precision, cpu=not cuda)
+    acc = Accelerator(mixed_precision=precision, cpu=not cuda, **tracker_settings(cfg, out))
     if cfg.global_batch % acc.num_processes:
         raise NavcotError(f"--global-batch {cfg.global_batch} is not divisible by {acc.num_processes} processes")
     torch.manual_seed(cfg.seed)
@@ -346,6 +353,8 @@ def _train(cfg: FinetuneConfig, out: Path, acc, data: TrainSet, model, optimizer
             step_loss, tokens = _optimizer_step(cfg, acc, data, model, optimizer, step)
             tokens_seen += tokens
             history.append({"step": step + 1, "loss": step_loss, "lr": optimizer.param_groups[0]["lr"]})
+            if cfg.report_to != "none":
+                acc.log({"train/loss": step_loss, "train/lr": history[-1]["lr"], "train/tokens": tokens}, step=step + 1)
             advance(status=f"loss {step_loss:.3f}")
             if cfg.save_every and (step + 1) % cfg.save_every == 0 and step + 1 < data.total and acc.is_main_process:
                 save_checkpoint(out, step + 1, acc.unwrap_model(model), optimizer, history, normalise(key))

@@ -87,6 +87,20 @@ def formed_at(history: list[dict], threshold: float, window: int = 50) -> int | 
     return None
 
 
+def reads_the_options(reasoning: Path) -> dict:
+    """How the agent reads its options at rollout, on every step with an imagined word (not stop): the share
+    whose chosen option shows the word (the lookup), and the share where some option shows it at all."""
+    chosen = shown = steps = 0
+    for line in reasoning.read_text().splitlines():
+        s = json.loads(line)
+        word = (s.get("parsed") or {}).get("imagination")
+        if not word or word == "stop" or s["resolution"] == "forced_stop":
+            continue
+        having = {o["letter"] for o in s["options"] if word in o["text"]}
+        steps, shown, chosen = steps + 1, shown + bool(having), chosen + (s["action"] in having)
+    return {"lookup": chosen / steps if steps else None, "word_shown": shown / steps if steps else None}
+
+
 def agent_run(demo, run: Path, task: str, setting: str, a) -> dict:
     """One finetune + rollout + score under `setting`'s environment; its row is kept in row.json."""
     out = run / f"{task}-{setting}"
@@ -122,6 +136,7 @@ def agent_run(demo, run: Path, task: str, setting: str, a) -> dict:
         action_acc=card["metrics"]["action_acc"],
         imagination_acc=card["metrics"].get("imagination_acc"),
         formed_at=formed_at(card["history"], a.formed_loss) if task == "cot" else None,
+        **(reads_the_options(reasoning) if task == "cot" else {}),
         final_loss=statistics.fmean(h["loss"] for h in card["history"][-50:]),
         finetune_s=seconds[0],
         seconds=seconds[-1],
@@ -156,13 +171,13 @@ def summary(rows: list[dict], walks: dict[str, dict], bar: tuple[float, float]) 
 
 def print_table(rows: list[dict], walks: dict[str, dict], s: dict, bar: tuple[float, float]) -> None:
     print(f"\n{'world':9}{'seed':>5}{'setting':>16}{'task':>6}{'SR':>8}{'nDTW':>8}{'walk SR':>9}{'action':>8}"
-          f"{'imag.':>7}{'formed at':>11}{'seconds':>9}")  # fmt: skip
+          f"{'imag.':>7}{'formed at':>11}{'lookup':>8}{'seconds':>9}")  # fmt: skip
     for r in sorted(rows, key=lambda r: (r["task"] != "cot", r["world"], r["seed"], r["setting"])):
         im = "-" if r["imagination_acc"] is None else f"{r['imagination_acc']:.2f}"
         print(
             f"{r['world']:9}{r['seed']:5}{r['setting']:>16}{r['task']:>6}{r['sr']:8.2f}{r['ndtw']:8.2f}"
             f"{walks[r['world']]['sr']:9.2f}{r['action_acc']:8.2f}{im:>7}{str(r['formed_at'] or 'never'):>11}"
-            f"{r['seconds']:9.0f}"
+            f"{'-' if r.get('lookup') is None else format(r['lookup'], '8.1%'):>8}{r['seconds']:9.0f}"
         )
     print(
         f"\nCoT over {s['runs']} runs: SR min {s['sr_min']:.2f} / median {s['sr_median']:.2f} / max {s['sr_max']:.2f}; "
@@ -249,7 +264,12 @@ def main(argv: list[str] | None = None) -> dict:
         jobs += [(runs[k], "cot", s) for k in mine for s in settings]
         jobs += [(runs[k], "dap", settings[0]) for k in mine if seed in ints(a.dap_seeds)]
     if a.finished_only:  # a bench still running, or stopped: the table of the runs it has finished
-        rows = [json.loads(f.read_text()) for run, task, s in jobs if (f := run / f"{task}-{s}" / "row.json").exists()]
+        rows = []
+        for run, task, s in jobs:
+            if (done := run / f"{task}-{s}" / "row.json").exists():
+                rows.append(json.loads(done.read_text()))
+                if task == "cot" and "lookup" not in rows[-1]:  # a row from before the lookup column
+                    rows[-1].update(reads_the_options(done.parent / "reasoning.jsonl"))
     else:
         print(f"spread: {len(jobs)} runs, {a.jobs} at a time", file=sys.stderr, flush=True)
         with ThreadPoolExecutor(a.jobs) as pool:

@@ -126,3 +126,27 @@ def test_answer_logprobs_score_the_tokens_finetune_trains_on(tiny_model):
             want = sum(float(logp[t - 1, ids[t]]) for t in range(len(ids)) if labels[t] != -100)
             assert math.isclose(lp, want, rel_tol=1e-4, abs_tol=1e-4)
         assert row[0] != row[1]
+
+
+def test_a_model_the_loop_does_not_run_samples_through_generate_the_loops_way(tiny_model, tmp_path):
+    """Issue 36: the synthetic demo's mini-conv backbone (LFM2 convolution layers) decodes with transformers'
+    generate, and sampling was refused there, so generate-then-verify never ran on the one backbone shown to
+    learn. It samples now, each row from its own generator: the same texts whatever the batch, and for a model
+    both paths run, generate's draws are the loop's."""
+    from navcot_cli.models.weights.tiny import make_tiny_llama
+
+    texts = PROMPTS * 10 + ["Imagination: kitchen. Filtered observation: B matches the imagination. Action: B."] * 20
+    conv = make_tiny_llama(tmp_path / "conv", texts, seed=0, num_layers=3, conv_layers=2, conv_kernel=4)
+    seeds = [row_seed(7, i) for i in range(4)]
+    wide = [PROMPTS[0], PROMPTS[0], PROMPTS[1], PROMPTS[1]]
+    be = TransformersBackend(conv, threads=1)
+    assert be.decoding(64, 24) != "loop"  # the conv layers: transformers' generate
+    a = _texts(be.generate(wide, 24, sampling=HOT, seeds=seeds))
+    assert a == _texts(TransformersBackend(conv, threads=1, batch_size=1).generate(wide, 24, sampling=HOT, seeds=seeds))
+    assert a[0] != a[1] or a[2] != a[3]
+    # on an all-attention model, generate's sampled rows equal the loop's (the same per-row draws)
+    loop = TransformersBackend(tiny_model, threads=1)
+    assert loop.decoding(64, 24) == "loop"
+    by_loop = _texts(loop.generate(wide, 24, sampling=HOT, seeds=seeds))
+    loop.decoding = lambda *a: "generate (forced by the test)"
+    assert _texts(loop.generate(wide, 24, sampling=HOT, seeds=seeds)) == by_loop

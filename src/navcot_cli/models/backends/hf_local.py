@@ -32,7 +32,6 @@ from ...errors import NavcotError
 from ...files.fingerprint import backend_settings
 from ...text.parser import ACTION
 from ..base import ACTION_OPEN, LETTER_TOKEN, Generation, finish_text
-from ..decoding.sampling import check_sampling_decodes
 from ..weights.placement import sliding_window
 
 _SAID: set[str] = set()
@@ -189,8 +188,6 @@ class TransformersBackend:
         oom = getattr(torch, "OutOfMemoryError", torch.cuda.OutOfMemoryError)
         longest = max((len(x) for x in ids), default=1)
         how = self.decoding(longest, max_new_tokens)
-        if sampling is not None:
-            check_sampling_decodes(how)
         step = max(1, min(len(ids), self.rows_per_call(longest, max_new_tokens)))
         tokens, forced, logits, i = [], set(), [], 0
         while i < len(ids):
@@ -219,6 +216,8 @@ class TransformersBackend:
                         sub,
                         self.tok.eos_token_id,
                         self.tok.pad_token_id,
+                        sampling,
+                        [seeds[r] for r in rows] if seeds is not None else None,
                     )
             except oom:
                 if step == 1:
@@ -246,7 +245,6 @@ class TransformersBackend:
         if sampling is not None:
             if seeds is None or len(seeds) != len(prompts):
                 raise ValueError("sampling needs one seed per prompt")
-            check_sampling_decodes(self.decoding(max(map(len, ids), default=1), max_new_tokens))  # before any work
             first: dict[str, int] = {}  # each distinct prompt's first row
             for i, p in enumerate(prompts):
                 first.setdefault(p, i)

@@ -26,8 +26,11 @@ def generate_with_transformers(
     control: DecodeControl | None = None,
     eos_id: int | None = None,
     pad_id: int = 0,
+    sampling: Sampling | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> GreedyResult:
-    """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt."""
+    """Greedy continuation of each prompt (token ids); with max_new_tokens == 0, the logits after each prompt.
+    With `sampling` (one seed per row), each row's tokens drawn from its own generator, as in navcot's loop."""
     import torch
 
     n, W = len(prompts), max(len(p) for p in prompts)
@@ -37,7 +40,7 @@ def generate_with_transformers(
         ids[i, W - len(p) :] = torch.tensor(list(p), dtype=torch.long)
         mask[i, W - len(p) :] = 1
     return generate_from_inputs(
-        model, {"input_ids": ids, "attention_mask": mask}, max_new_tokens, control, eos_id, pad_id
+        model, {"input_ids": ids, "attention_mask": mask}, max_new_tokens, control, eos_id, pad_id, sampling, seeds
     )
 
 

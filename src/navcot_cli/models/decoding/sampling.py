@@ -1,6 +1,7 @@
 """Sampled decoding: temperature and nucleus (top-p) sampling with one seeded generator per prompt.
 
-API (used by the hf backend's decoding loop and by rollout's --samples)::
+API (used by the hf backend's decoding loop, transformers' generate through `vision_sampling.SampledRows`
+for the models the loop does not run, and rollout's --samples)::
 
     Sampling(temperature, top_p, draws=1)        validated when made; draws: a decision's rows per prompt
     sample_token(logits, sampling, generator, allowed=None) -> int
@@ -8,7 +9,6 @@ API (used by the hf backend's decoding loop and by rollout's --samples)::
     draw(probs_row, generator) -> int            multinomial's one-sample draw, from a row of nucleus_probs
     sampled_pick(logits, sampling, generator, allowed=None, probs=None) -> (token, forced)
     row_seed(seed, *parts) -> int                a prompt's own seed, from the run's seed and what names the row
-    check_sampling_decodes(how)                  refuses a model that decodes with transformers' generate
 
 Why one generator per prompt: the tokens a prompt samples must not depend on which other prompts share its
 batch, how the batch is ordered, or how many draft tokens a step checks. Each prompt draws from its own
@@ -108,12 +108,3 @@ def sampled_pick(
         forced = bool(allowed) and int(logits.argmax()) not in allowed
         return sample_token(logits, sampling, generator, allowed), forced
     return draw(probs, generator), False
-
-
-def check_sampling_decodes(how: str) -> None:
-    """Sampling draws in navcot's decoding loop; a model decoded by transformers' generate cannot sample."""
-    if how != "loop":
-        raise NavcotError(
-            f"sampling (--temperature > 0) needs navcot's decoding loop, and this model decodes with "
-            f"transformers' generate ({how}); use --temperature 0 --samples 1"
-        )

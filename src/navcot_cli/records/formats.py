@@ -171,12 +171,8 @@ class RunCard(Record):
     FORMAT = "run-card"
     command: str = spec("the command line")
     config: dict[str, Any] = spec("the FinetuneConfig, as JSON")
-    options: dict[str, Any] | None = spec(
-        "the options the command was given (command line or --config), as --config reads them back",
-        default=None,
-        omit_none=True,
-        kw_only=True,
-    )
+    # the options the command was given (on its command line or in a --config file), as --config reads them back
+    options: dict[str, Any] | None = spec("the options it was given", default=None, omit_none=True, kw_only=True)
     data: dict[str, Any] = spec("train/eval files, their sha256, example and episode counts")
     parameters: dict[str, float] = spec("trainable, total, fraction")
     training: dict[str, Any] = spec("steps, precision, device, wall time, tokens/s")

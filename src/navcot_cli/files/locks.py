@@ -46,7 +46,7 @@ def launched_rank() -> tuple[int, int]:
 
 
 # How to find the running command's context (its name, a hook for when it ends) and the options it was given
-# (what a run card's `config` holds): the command line registers both (`set_context_lookup`); navcot called
+# (what a run card's `options` hold): the command line registers both (`set_context_lookup`); navcot called
 # from Python has neither.
 _context_lookup: Callable[[], object] | None = None
 _config_lookup: Callable[[], dict | None] | None = None

@@ -39,7 +39,10 @@ def test_captions_is_the_default_byte_for_byte(navcot, world, tmp_path):
     _build(navcot, world, tmp_path / "plain.jsonl")
     recs = _build(navcot, world, tmp_path / "captions.jsonl", "--observations", "captions")
     assert (tmp_path / "plain.jsonl").read_bytes() == (tmp_path / "captions.jsonl").read_bytes()
-    assert (tmp_path / "plain.jsonl.run.json").read_bytes() == (tmp_path / "captions.jsonl.run.json").read_bytes()
+    plain, captions = (json.loads((tmp_path / f"{n}.jsonl.run.json").read_text()) for n in ("plain", "captions"))
+    given = plain.pop("options"), captions.pop("options")  # what each command was given: --out, --observations
+    assert plain == captions  # every setting and count the same
+    assert "observations" not in given[0] and given[1]["observations"] == "captions"
     assert all(r.images is None and "<|view:" not in r.prompt for r in recs)
     assert "observations" not in json.loads((tmp_path / "plain.jsonl.run.json").read_text())["prompt"]
 

@@ -69,6 +69,9 @@ def test_the_command_line_overrides_the_file(navcot, data_dir, tmp_path):
         ('method = "bais"\n', "cfg.toml: key 'method': 'bais' is not one of"),
         ("max_steps = 4\n[nested]\n", "cfg.toml: key 'nested' is not an option"),
         ("max_steps = = 4\n", "cfg.toml: not TOML"),
+        ('tasks = ["cot", "dap"]\n', "cfg.toml: key 'tasks': expected one value, got a list"),
+        ("seed = true\n", "cfg.toml: key 'seed': expected a value, got true"),
+        ("max-steps = 4\nmax_steps = 5\n", "cfg.toml: key 'max_steps' gives --max-steps a second time"),
     ],
 )
 def test_a_bad_config_is_one_line_naming_the_file_and_key(navcot, tmp_path, text, needle):
@@ -115,3 +118,16 @@ def test_run_cards_replay_a_rollout_and_a_finetune_byte_for_byte(navcot, data_di
     assert replay.code == 0, replay.err
     assert (tmp_path / "p1.json").read_bytes() == (tmp_path / "p2.json").read_bytes()
     assert (tmp_path / "r1.jsonl").read_bytes() == (tmp_path / "r2.jsonl").read_bytes()
+
+
+def test_a_run_card_without_options_says_so(navcot, tmp_path):
+    card = tmp_path / "old.json.episodes.jsonl.run.json"  # what a rollout of the previous version left
+    card.write_text(json.dumps({"navcot": "0.1.0", "fingerprint": "x", "settings": {"stage": "rollout"}}))
+    r = navcot("rollout", "--config", card, "--out", tmp_path / "p.json")
+    assert r.code != 0 and "a run card without the options its run was given" in r.err
+
+
+def test_a_lone_value_for_a_repeated_option_is_a_list_of_one(navcot, data_dir, tmp_path):
+    cfg = tmp_path / "check.toml"
+    cfg.write_text(f'data_dir = "{data_dir}"\nsplit = "val_unseen"\n')  # data check --split repeats
+    assert navcot("data", "check", "--config", cfg).code == 0

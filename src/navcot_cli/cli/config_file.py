@@ -30,17 +30,21 @@ import typer
 SUFFIXES = (".toml", ".yaml", ".yml", ".json")
 
 
-def read_config(path: Path, command) -> dict:
-    """The command's parameter values in `path`, checked as the command line checks them (name -> raw value)."""
+def read_config(path: Path, command, where: str = "the command") -> dict:
+    """The command's parameter values in `path` (name -> value, a repeatable option's a tuple); `where`: the
+    command as the user typed it, for messages."""
     from ..errors import NavcotError
 
     doc = _read_document(path)
     if not isinstance(doc, dict):
         raise NavcotError(f"{path}: expected a table of option names and values, got {type(doc).__name__}")
-    if "options" in doc and ("navcot" in doc or "command" in doc):  # a run card: the options its run was given
+    if "navcot" in doc or ("command" in doc and "config" in doc):  # a run card: the options its run was given
+        if not isinstance(doc.get("options"), dict):
+            raise NavcotError(
+                f"{path}: a run card without the options its run was given (written before navcot "
+                "kept them): replay it from its command instead"
+            )
         doc = doc["options"]
-        if not isinstance(doc, dict):
-            raise NavcotError(f"{path}: field 'options': expected a table of option names and values")
     params = {key_of(p): p for p in command.params if p.name != "config" and p.expose_value}
     names = {**{p.name: p for p in params.values()}, **params}  # `json` and its parameter's name `json_out`
     values = {}
@@ -48,10 +52,30 @@ def read_config(path: Path, command) -> dict:
         name = str(key).replace("-", "_")
         if name not in names:
             near = difflib.get_close_matches(name, params, n=1)
-            hint = f"; did you mean '{near[0]}'?" if near else f"; {command.name} takes {', '.join(sorted(params))}"
-            raise NavcotError(f"{path}: key '{key}' is not an option of navcot {command.name}{hint}")
-        values[names[name].name] = value
+            hint = f"; did you mean '{near[0]}'?" if near else f"; it takes {', '.join(sorted(params))}"
+            raise NavcotError(f"{path}: key '{key}' is not an option of {where}{hint}")
+        param = names[name]
+        if param.name in values:
+            raise NavcotError(f"{path}: key '{key}' gives --{key_of(param).replace('_', '-')} a second time")
+        values[param.name] = _one_shape(path, key, param, value)
     return values
+
+
+def _one_shape(path: Path, key, param, value):
+    """A list for a repeatable option (a lone value made one), one value for any other; a flag takes true or
+    false and nothing else does (TOML's true would be the text 'True' or the number 1)."""
+    from ..errors import NavcotError
+
+    if param.multiple:
+        return tuple(value) if isinstance(value, list) else (value,)
+    if isinstance(value, (list, dict)):
+        raise NavcotError(
+            f"{path}: key '{key}': expected one value, got a {'list' if isinstance(value, list) else 'table'}"
+        )
+    flag = getattr(param, "type_descriptor", None) is not None and param.type_descriptor.annotation is bool
+    if isinstance(value, bool) and not flag:
+        raise NavcotError(f"{path}: key '{key}': expected a value, got {str(value).lower()} (a flag's value)")
+    return value
 
 
 def key_of(param) -> str:
@@ -96,8 +120,6 @@ def _check_values(ctx, path: Path, values: dict) -> None:
     params = {p.name: p for p in ctx.command.params}
     for name, value in values.items():
         param = params[name]
-        if isinstance(value, list) or param.multiple:
-            value = tuple(value) if isinstance(value, list) else (value,)
         try:  # as the command line's value is: coerced, then the option's own check
             param.process_value(ctx, value)
         except Exception as e:  # its message: a bad type, out of range, not a choice
@@ -110,7 +132,7 @@ def _load_config(ctx, param, value):
     if value is None or ctx.resilient_parsing:
         return value
     path = Path(value)
-    values = read_config(path, ctx.command)
+    values = read_config(path, ctx.command, ctx.command_path)
     _check_values(ctx, path, values)
     ctx.default_map = {**(ctx.default_map or {}), **values}
     return value
@@ -163,7 +185,10 @@ NO_CONFIG = {"schema"}  # prints a format's schema: nothing to configure
 def given_options(ctx) -> dict:
     """The running command's options the user gave (on the command line, in a --config file or the
     environment), as plain JSON values: what a run card's `config` holds."""
-    from typer._click.core import ParameterSource
+    try:  # typer >= 0.2x vendors its own click
+        from typer._click.core import ParameterSource
+    except ImportError:  # pragma: no cover
+        from click.core import ParameterSource
 
     keys = {p.name: key_of(p) for p in ctx.command.params}
     out = {}

@@ -53,18 +53,22 @@ def check_views(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> None:
         open_image(path, f"scan {scan}, viewpoint {vp}, view {view}", decode=False)
 
 
-def views_hash(root: str | Path, refs: Iterable[tuple[str, str, int]]) -> str:
-    """ "sha256:..." of the views `refs` names, by name and bytes (checked first: a missing or unreadable one
-    is one line): what a resume fingerprint holds, so a run whose view images changed is not continued."""
+def views_hash(root: str | Path, refs: Iterable[tuple[str, str, int]], check: bool = True) -> str:
+    """ "sha256:..." of the views `refs` names, by name and bytes: what a resume fingerprint holds, so a run whose
+    view images changed is not continued. `check`: each must be there and readable (one line otherwise); without
+    it, the views the folder lacks are left out (a rollout checks the views its own episodes show)."""
     import hashlib
 
     from ..files.fingerprint import file_sha256
 
     refs = sorted(set(refs))
-    check_views(root, refs)
+    if check:
+        check_views(root, refs)
     h = hashlib.sha256()
     for ref in refs:
-        h.update(f"{'/'.join(map(str, ref))}\0{file_sha256(view_path(root, *ref))}\n".encode())
+        path = view_path(root, *ref)
+        if path is not None:
+            h.update(f"{'/'.join(map(str, ref))}\0{file_sha256(path)}\n".encode())
     return "sha256:" + h.hexdigest()
 
 
@@ -116,7 +120,8 @@ def open_image(path: Path, what: str, decode: bool = True):
             if not decode:
                 img.verify()
                 if img.format == "JPEG" and not _ends_with_eoi(path):  # verify reads a JPEG's header only
-                    raise OSError("image file is truncated (no end-of-image marker)")
+                    with Image.open(path) as again:  # padding after the marker is allowed: decode to decide
+                        again.load()
                 return None
             return img.convert("RGB")
     except Image.DecompressionBombError as e:

@@ -37,7 +37,7 @@ CARD_SUFFIX = ".run.json"
 PATH_ARGS = {"model_path", "adapter", "checkpoint", "path", "model_dir"}
 # Files in a model folder that do not decide its answers (a run's logs, plots, checkpoints).
 IGNORED_IN_MODELS = {"run_card.json", "loss_curve.png", "README.md", ".gitattributes"}
-IGNORED_DIRS = {"checkpoints", ".git", "__pycache__", ".cache"}
+IGNORED_DIRS = {"checkpoints", ".git", "__pycache__", ".cache", "logs"}  # logs: finetune --report-to's
 
 
 def card_path(path: str | os.PathLike) -> Path:

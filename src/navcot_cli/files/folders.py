@@ -13,7 +13,7 @@ import json
 import os
 from pathlib import Path
 
-from .locks import command_config, current_stage
+from .locks import current_stage
 
 MARKER = ".navcot"
 
@@ -38,11 +38,9 @@ def write_marker(folder: str | os.PathLike, files: list[str] | None = None, grow
     folder = Path(folder)
     files = all_files(folder) if files is None else sorted(files)
     marker = {"navcot": __version__, "files": files, "grows": list(grows)}
-    stage, options = current_stage(), command_config()
+    stage = current_stage()
     if stage:  # navcot called from Python leaves it out: no stage to compare with
         marker["stage"] = stage
-    if options is not None:  # what --config reads back to replay the command
-        marker["options"] = options
     with open(folder / MARKER, "w", encoding="utf-8") as f:
         json.dump(marker, f, indent=0)
         f.write("\n")

@@ -37,8 +37,8 @@ def launched_rank() -> tuple[int, int]:
     """(rank, world) of a process started by `accelerate launch` / `torchrun` (their RANK and WORLD_SIZE),
     (0, 1) otherwise: rank 0 holds the locks and writes the folders."""
     try:
-        world = int(os.environ.get("WORLD_SIZE", 1))
-        return (int(os.environ.get("RANK", 0)) if world > 1 else 0), world
+        world = int(os.environ.get("WORLD_SIZE") or 1)  # empty is unset
+        return (int(os.environ.get("RANK") or 0) if world > 1 else 0), world
     except ValueError:
         raise NavcotError(
             f"RANK={os.environ.get('RANK')!r} / WORLD_SIZE={os.environ.get('WORLD_SIZE')!r}: not integers"

@@ -146,13 +146,17 @@ class RolloutConfig:
 
 
 def _views_content(views: Path, data_dir: Path, episodes: list) -> str:
-    """The content hash of every view an agent can be shown in the split's scans (each option's view)."""
+    """The content hash of the views an agent can be shown in the split's scans (each option's view) that the
+    folder holds: the same on a resume with another --limit or shard; a scan without views is left out (the
+    views the run's own episodes show are checked, one line for a missing one, by `loop.check_shown_views`)."""
     from ..env.geometry import option_views
     from ..env.graph import NavGraphs
     from ..env.views import views_hash
 
     graphs = NavGraphs.from_data_dir(data_dir)
-    return views_hash(views, option_views(graphs, {e.scan for e in episodes}))
+    if not Path(views).is_dir():
+        return "no views folder"
+    return views_hash(views, option_views(graphs, {e.scan for e in episodes}), check=False)
 
 
 def trained_prompt_settings(*folders) -> tuple[Path, dict] | None:

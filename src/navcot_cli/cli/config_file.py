@@ -1,5 +1,5 @@
 """`--config FILE` on every stage command: the command's options from a TOML, YAML or JSON file, or from a run
-card navcot wrote (its `config`), the command line overriding the file.
+card navcot wrote (its `options`), the command line overriding the file.
 
     # finetune.toml
     model = "runs/demo/model"

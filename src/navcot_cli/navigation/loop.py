@@ -152,7 +152,7 @@ def run_rollout(
     _check_starts(graphs, selected, cfg)  # an unknown scan or start fails here, before any model loads
     if cfg.observations != "captions":  # every view an agent could be shown, before anything loads or is written
         check_shown_views(graphs, selected, cfg.views or data_dir / "views")
-    settings = cfg.settings(backend, split, data_dir, verifier)
+    settings = cfg.settings(backend, split, data_dir, verifier, graphs)  # the graphs loaded above, not again
     fp = digest(normalise(settings))  # each episode record carries it: merge-rollouts joins one run's shards only
 
     wpath = work_path(out)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from ..env.graph import NavGraphs
 from ..errors import NavcotError
 
 MAX_MOVES = {"r2r": 15, "r4r": 30, "rxr": 20, "reverie": 15}
@@ -112,12 +113,12 @@ class RolloutConfig:
             raise NavcotError("--landmarks (the entities MEV masks) needs --select verify")
         return select
 
-    def settings(self, backend, episodes: list, data_dir: Path, verifier=None) -> dict:
+    def settings(self, backend, episodes: list, data_dir: Path, verifier=None, graphs=None) -> dict:
         """What decides the trajectories, for the work file's run card: the prompt and decoding settings,
         the backend's own settings (model and adapter by content hash, dtype, device, lookahead,
         prefix-cache size, ...), the split's episodes and the captions by content, and a separate verifier
         backend's settings as `verifier` (absent without one). Not which episodes run (--subset, --limit,
-        sharding), batching, progress display or --overwrite."""
+        sharding), batching, progress display or --overwrite. `graphs`: the split's, if the caller loaded them."""
         from ..files import fingerprint as fp
         from ..text.captions import caption_source_path
 
@@ -134,7 +135,8 @@ class RolloutConfig:
         if self.observations != "images":  # images alone read no caption
             s["captions_content"] = fp.content_hash(caption_source_path(self.captions, data_dir))
         if self.observations != "captions":  # the images by content: a resume after they changed is refused
-            s["views_content"] = _views_content(self.views or Path(data_dir) / "views", data_dir, episodes)
+            views = self.views or Path(data_dir) / "views"
+            s["views_content"] = _views_content(views, graphs or NavGraphs.from_data_dir(data_dir), episodes)
         if self.mode == "llm-clip":
             from ..models.weights.embedders import default_sentence_model
 
@@ -145,15 +147,13 @@ class RolloutConfig:
         return s
 
 
-def _views_content(views: Path, data_dir: Path, episodes: list) -> str:
+def _views_content(views: Path, graphs, episodes: list) -> str:
     """The content hash of the views an agent can be shown in the split's scans (each option's view) that the
     folder holds: the same on a resume with another --limit or shard; a scan without views is left out (the
     views the run's own episodes show are checked, one line for a missing one, by `loop.check_shown_views`)."""
     from ..env.geometry import option_views
-    from ..env.graph import NavGraphs
     from ..env.views import views_hash
 
-    graphs = NavGraphs.from_data_dir(data_dir)
     if not Path(views).is_dir():
         return "no views folder"
     return views_hash(views, option_views(graphs, {e.scan for e in episodes}), check=False)
